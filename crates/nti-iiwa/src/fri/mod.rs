@@ -1,0 +1,1 @@
+//! FRI (placeholder while writing).
