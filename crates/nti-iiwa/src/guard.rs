@@ -123,10 +123,12 @@ pub struct GuardConfig {
     pub joint_margin_rad: f64,
     /// Fraction of the data-sheet joint speeds allowed (default 0.25).
     pub velocity_scale: f64,
-    /// Largest joint acceleration, rad/s² (default 2).
+    /// Largest joint acceleration, rad/s² (default 10; the interpolation
+    /// of full increments stays well below it).
     pub max_joint_acceleration_rad_s2: f64,
     /// Time constant τ of each of the three interpolation filters, seconds
-    /// (default 0.02 s).
+    /// (default 0.05 s: a full increment settles in about 0.3 s, with peak
+    /// speed 0.27·A/τ and acceleration 0.23·A/τ²).
     pub smoothing_time_constant_s: f64,
     /// Hold when no target arrived for this long, seconds (default 0.5 s,
     /// i.e. several periods of a 5–30 Hz caller).
@@ -145,8 +147,8 @@ impl Default for GuardConfig {
             workspace: WorkspaceBox::default(),
             joint_margin_rad: 5f64.to_radians(),
             velocity_scale: 0.25,
-            max_joint_acceleration_rad_s2: 2.0,
-            smoothing_time_constant_s: 0.02,
+            max_joint_acceleration_rad_s2: 10.0,
+            smoothing_time_constant_s: 0.05,
             watchdog_timeout_s: 0.5,
             cycle_s: 0.005,
             elbow: None,
@@ -335,23 +337,30 @@ impl CommandGuard {
         Ok(())
     }
 
-    /// A bound on the setpoint's jerk along x or z, m/s³, for cycle `dt_s`:
-    /// `A · Σ_k |Δ³s_k| / dt³`, with `A` the largest translation increment
-    /// per step and `s` the filter's unit step response.
-    pub fn jerk_bound_m_s3(&self, dt_s: f64) -> f64 {
+    /// A bound on the setpoint's jerk along x or z, m/s³, for robot cycle
+    /// `dt_s` and a caller that sends a target at most every
+    /// `caller_period_s`: by superposition of the filter's step response `s`,
+    /// `|jerk| ≤ A · max_p Σ_m |Δ³s_{p+mN}| / dt³`, with `A` the largest
+    /// translation increment and `N = caller_period_s / dt_s` cycles.
+    /// It is of the order `A/τ³`.
+    pub fn jerk_bound_m_s3(&self, dt_s: f64, caller_period_s: f64) -> f64 {
         let a = 1.0 - (-dt_s / self.cfg.smoothing_time_constant_s).exp();
-        // Unit step response of three cascaded stages, and its L1 third difference.
+        let len = (40.0 * self.cfg.smoothing_time_constant_s / dt_s).ceil() as usize + 10;
         let mut y = [0.0f64; 3];
         let mut hist = [0.0f64; 4];
-        let mut l1 = 0.0;
-        for _ in 0..(20.0 * self.cfg.smoothing_time_constant_s / dt_s).ceil() as usize + 10 {
+        let mut d3 = Vec::with_capacity(len);
+        for _ in 0..len {
             y[0] += a * (1.0 - y[0]);
             y[1] += a * (y[0] - y[1]);
             y[2] += a * (y[1] - y[2]);
             hist = [hist[1], hist[2], hist[3], y[2]];
-            l1 += (hist[3] - 3.0 * hist[2] + 3.0 * hist[1] - hist[0]).abs();
+            d3.push((hist[3] - 3.0 * hist[2] + 3.0 * hist[1] - hist[0]).abs());
         }
-        self.cfg.increment_limits.max_translation_m * l1 / dt_s.powi(3)
+        let n = ((caller_period_s / dt_s).round() as usize).max(1);
+        let worst = (0..n.min(len))
+            .map(|p| d3.iter().skip(p).step_by(n).sum::<f64>())
+            .fold(0.0, f64::max);
+        self.cfg.increment_limits.max_translation_m * worst / dt_s.powi(3)
     }
 
     /// One robot cycle of length `dt_s` at time `now_s`: the joints to send.
