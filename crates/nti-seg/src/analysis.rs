@@ -1,0 +1,685 @@
+//! Steps 4 and 5 of the post-processing: skeleton analysis with
+//! 8-connectivity ([`analyze_skeleton`]), filtering with reasons
+//! ([`FilterConfig::check`]) and selection ([`select_largest_mean_x`]).
+
+use crate::label::Labels;
+use crate::mask::{BinaryMask, PixelBox};
+use crate::SegError;
+use serde::{Deserialize, Serialize};
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+use std::fmt;
+
+const SQRT_2: f64 = std::f64::consts::SQRT_2;
+
+/// Settings of the skeleton analysis (spur pruning).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AnalysisConfig {
+    /// A branch from an end point to a junction is a spur, and is pruned,
+    /// when its length is below `spur_length_factor × width_px` (thinning a
+    /// tube of width w leaves forks and stubs about w long at its ends and
+    /// bumps). Default 1.0.
+    pub spur_length_factor: f64,
+    /// Spurs shorter than this are pruned whatever the width. Default 3 px.
+    pub min_spur_length_px: f64,
+    /// At most this many pruning rounds (each round prunes every spur of the
+    /// current skeleton, which can expose new ones). Default 4.
+    pub max_pruning_rounds: usize,
+}
+
+impl Default for AnalysisConfig {
+    fn default() -> Self {
+        Self {
+            spur_length_factor: 1.0,
+            min_spur_length_px: 3.0,
+            max_pruning_rounds: 4,
+        }
+    }
+}
+
+/// What the analysis of one component's skeleton found (after spur pruning).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SkeletonAnalysis {
+    /// The component's label in the mask labelling.
+    pub label: u32,
+    /// Pixels of the component (in the mask, not the skeleton).
+    pub area_px: usize,
+    /// Mean column of the component's mask pixels (step 5 selects on it).
+    pub mean_x_px: f64,
+    /// Bounding box of the component in the mask.
+    pub bbox: PixelBox,
+    /// Skeleton pixels left after pruning, `(x, y)`, in raster order.
+    pub skeleton: Vec<(u32, u32)>,
+    /// End points (crossing number 1), `(x, y)`.
+    pub ends: Vec<(u32, u32)>,
+    /// Junctions: 8-adjacent junction pixels (crossing number ≥ 3) count once.
+    pub junctions: usize,
+    /// Branches: 8-connected pieces of the skeleton once junction pixels are
+    /// taken out (a simple curve or a loop has 1, a T has 3).
+    pub branches: usize,
+    /// Spurs removed by pruning.
+    pub pruned_spurs: usize,
+    /// The longest geodesic path through the skeleton, `(x, y)`, from one end
+    /// to the other (see [`ordered_path`]).
+    pub path: Vec<(u32, u32)>,
+    /// Length of `path`: 1 per orthogonal step, √2 per diagonal step.
+    pub length_px: f64,
+    /// Width `2·mean(d) − 1`, with `d` the Euclidean distance transform of
+    /// the component (distance to the nearest pixel outside it, as
+    /// `scipy.ndimage.distance_transform_edt`) along the skeleton; exact for
+    /// an odd-width band. Infinite when the image has no pixel outside.
+    pub width_px: f64,
+}
+
+/// Why a component is not the tube.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Rejection {
+    /// Thinner than `FilterConfig::min_width_px`.
+    TooThin {
+        /// Measured width.
+        width_px: f64,
+        /// Bound.
+        min_width_px: f64,
+    },
+    /// Wider than `FilterConfig::max_width_px` (also when the component
+    /// covers the whole image, so that its width is unbounded).
+    TooWide {
+        /// Measured width.
+        width_px: f64,
+        /// Bound.
+        max_width_px: f64,
+    },
+    /// Shorter than `FilterConfig::min_length_px`.
+    TooShort {
+        /// Measured length.
+        length_px: f64,
+        /// Bound.
+        min_length_px: f64,
+    },
+    /// Length / width below `FilterConfig::min_elongation`.
+    NotElongated {
+        /// Measured length / width.
+        elongation: f64,
+        /// Bound.
+        min_elongation: f64,
+    },
+    /// Number of end points outside `[min_ends, max_ends]`.
+    EndCount {
+        /// Measured.
+        ends: usize,
+        /// Lower bound.
+        min_ends: usize,
+        /// Upper bound.
+        max_ends: usize,
+    },
+    /// More junctions than `FilterConfig::max_junctions`.
+    TooManyJunctions {
+        /// Measured.
+        junctions: usize,
+        /// Bound.
+        max_junctions: usize,
+    },
+}
+
+impl fmt::Display for Rejection {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Rejection::TooThin {
+                width_px,
+                min_width_px,
+            } => write!(f, "width {width_px:.1} px < min {min_width_px:.1} px"),
+            Rejection::TooWide {
+                width_px,
+                max_width_px,
+            } => write!(f, "width {width_px:.1} px > max {max_width_px:.1} px"),
+            Rejection::TooShort {
+                length_px,
+                min_length_px,
+            } => write!(f, "length {length_px:.1} px < min {min_length_px:.1} px"),
+            Rejection::NotElongated {
+                elongation,
+                min_elongation,
+            } => write!(f, "length/width {elongation:.2} < min {min_elongation:.2}"),
+            Rejection::EndCount {
+                ends,
+                min_ends,
+                max_ends,
+            } => write!(f, "{ends} end point(s), need {min_ends}..={max_ends}"),
+            Rejection::TooManyJunctions {
+                junctions,
+                max_junctions,
+            } => write!(f, "{junctions} junction(s) > max {max_junctions}"),
+        }
+    }
+}
+
+/// Bounds a component's skeleton must meet to count as the tube (step 4).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct FilterConfig {
+    /// Minimum width. Default 2 px.
+    pub min_width_px: f64,
+    /// Maximum width. Default 60 px (a 9 mm tube seen from ~0.3 m at 640×480
+    /// is 15–30 px wide).
+    pub max_width_px: f64,
+    /// Minimum path length. Default 40 px.
+    pub min_length_px: f64,
+    /// Minimum length / width; keeps blobs out. Default 4.
+    pub min_elongation: f64,
+    /// Minimum number of end points. Default 2.
+    pub min_ends: usize,
+    /// Maximum number of end points. Default 2 (a tube after spur pruning).
+    pub max_ends: usize,
+    /// Maximum number of junctions after pruning. Default 0.
+    pub max_junctions: usize,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        Self {
+            min_width_px: 2.0,
+            max_width_px: 60.0,
+            min_length_px: 40.0,
+            min_elongation: 4.0,
+            min_ends: 2,
+            max_ends: 2,
+            max_junctions: 0,
+        }
+    }
+}
+
+impl FilterConfig {
+    /// Every bound `analysis` violates; empty when it passes.
+    pub fn check(&self, analysis: &SkeletonAnalysis) -> Vec<Rejection> {
+        let mut out = Vec::new();
+        let w = analysis.width_px;
+        if w.is_nan() || w < self.min_width_px {
+            out.push(Rejection::TooThin {
+                width_px: w,
+                min_width_px: self.min_width_px,
+            });
+        } else if w > self.max_width_px {
+            out.push(Rejection::TooWide {
+                width_px: w,
+                max_width_px: self.max_width_px,
+            });
+        }
+        if analysis.length_px < self.min_length_px {
+            out.push(Rejection::TooShort {
+                length_px: analysis.length_px,
+                min_length_px: self.min_length_px,
+            });
+        }
+        let elongation = analysis.length_px / w.max(1.0);
+        if !(elongation >= self.min_elongation) {
+            out.push(Rejection::NotElongated {
+                elongation,
+                min_elongation: self.min_elongation,
+            });
+        }
+        let ends = analysis.ends.len();
+        if ends < self.min_ends || ends > self.max_ends {
+            out.push(Rejection::EndCount {
+                ends,
+                min_ends: self.min_ends,
+                max_ends: self.max_ends,
+            });
+        }
+        if analysis.junctions > self.max_junctions {
+            out.push(Rejection::TooManyJunctions {
+                junctions: analysis.junctions,
+                max_junctions: self.max_junctions,
+            });
+        }
+        out
+    }
+}
+
+/// Step 5: among `passing`, the component with the largest mean x (the tube
+/// enters the image from the right in the paper's Camera 1). Ties keep the
+/// first. `None` when `passing` is empty.
+pub fn select_largest_mean_x<'a>(
+    passing: impl IntoIterator<Item = &'a SkeletonAnalysis>,
+) -> Option<&'a SkeletonAnalysis> {
+    passing.into_iter().fold(None, |best, a| match best {
+        Some(b) if b.mean_x_px >= a.mean_x_px => Some(b),
+        _ => Some(a),
+    })
+}
+
+/// Euclidean distance from `(x, y)` to the nearest image pixel for which
+/// `inside` is false, searched in square rings of growing radius (exact:
+/// the search stops once no farther ring can hold a closer pixel). Pixels
+/// beyond the image border do not count, as in
+/// `scipy.ndimage.distance_transform_edt`. `None` when every pixel is inside.
+fn distance_to_outside(
+    width: u32,
+    height: u32,
+    x: u32,
+    y: u32,
+    inside: impl Fn(u32, u32) -> bool,
+) -> Option<f64> {
+    if !inside(x, y) {
+        return Some(0.0);
+    }
+    let (w, h) = (i64::from(width), i64::from(height));
+    let (cx, cy) = (i64::from(x), i64::from(y));
+    let max_k = w.max(h);
+    let mut best: Option<i64> = None;
+    let probe = |px: i64, py: i64, best: &mut Option<i64>| {
+        if px >= 0 && py >= 0 && px < w && py < h && !inside(px as u32, py as u32) {
+            let d2 = (px - cx).pow(2) + (py - cy).pow(2);
+            if best.is_none_or(|b| d2 < b) {
+                *best = Some(d2);
+            }
+        }
+    };
+    for k in 1..=max_k {
+        for t in -k..=k {
+            probe(cx + t, cy - k, &mut best);
+            probe(cx + t, cy + k, &mut best);
+        }
+        for t in -k + 1..k {
+            probe(cx - k, cy + t, &mut best);
+            probe(cx + k, cy + t, &mut best);
+        }
+        if let Some(b) = best {
+            // Every pixel on ring k + 1 or beyond is at least k + 1 away.
+            if b <= (k + 1) * (k + 1) {
+                break;
+            }
+        }
+    }
+    best.map(|b| (b as f64).sqrt())
+}
+
+/// Euclidean distance from `(x, y)` to the nearest background pixel of
+/// `mask` (0 on the background itself), identical to
+/// `scipy.ndimage.distance_transform_edt(mask)[y, x]`: pixels beyond the
+/// border are not background. `None` when the mask has no background or
+/// `(x, y)` is outside the image.
+pub fn distance_to_background(mask: &BinaryMask, x: u32, y: u32) -> Option<f64> {
+    if x >= mask.width() || y >= mask.height() {
+        return None;
+    }
+    distance_to_outside(mask.width(), mask.height(), x, y, |px, py| {
+        mask.get(i64::from(px), i64::from(py))
+    })
+}
+
+/// A skeleton held on a small local grid (its bounding box plus a one-pixel
+/// background ring), so that neighbour look-ups need no bounds checks.
+struct LocalGrid {
+    x0: i64,
+    y0: i64,
+    gw: usize,
+    cells: Vec<u8>,
+}
+
+/// Neighbour offsets in clockwise order from north: N, NE, E, SE, S, SW, W, NW.
+fn ring_offsets(gw: usize) -> [isize; 8] {
+    let g = gw as isize;
+    [-g, -g + 1, 1, g + 1, g, g - 1, -1, -g - 1]
+}
+
+impl LocalGrid {
+    fn new(pixels: &[(u32, u32)]) -> Self {
+        let (mut xmin, mut ymin, mut xmax, mut ymax) = (u32::MAX, u32::MAX, 0, 0);
+        for &(x, y) in pixels {
+            xmin = xmin.min(x);
+            ymin = ymin.min(y);
+            xmax = xmax.max(x);
+            ymax = ymax.max(y);
+        }
+        if pixels.is_empty() {
+            (xmin, ymin) = (0, 0);
+        }
+        let gw = (xmax - xmin) as usize + 3;
+        let gh = (ymax - ymin) as usize + 3;
+        let mut grid = Self {
+            x0: i64::from(xmin) - 1,
+            y0: i64::from(ymin) - 1,
+            gw,
+            cells: vec![0; gw * gh],
+        };
+        for &(x, y) in pixels {
+            let i = grid.index(x, y);
+            grid.cells[i] = 1;
+        }
+        grid
+    }
+
+    fn index(&self, x: u32, y: u32) -> usize {
+        (i64::from(y) - self.y0) as usize * self.gw + (i64::from(x) - self.x0) as usize
+    }
+
+    fn coords(&self, i: usize) -> (u32, u32) {
+        (
+            (self.x0 + (i % self.gw) as i64) as u32,
+            (self.y0 + (i / self.gw) as i64) as u32,
+        )
+    }
+
+    fn on_pixels(&self) -> Vec<usize> {
+        (0..self.cells.len())
+            .filter(|&i| self.cells[i] != 0)
+            .collect()
+    }
+
+    /// Crossing number: 0→1 transitions around the 8-neighbourhood. 1 at an
+    /// end, 2 along a curve (also at staircase corners), ≥ 3 at a junction.
+    fn crossing_number(&self, i: usize, offs: &[isize; 8]) -> u32 {
+        let n: [u8; 8] = std::array::from_fn(|k| self.cells[(i as isize + offs[k]) as usize]);
+        (0..8).filter(|&k| n[k] == 0 && n[(k + 1) % 8] != 0).count() as u32
+    }
+}
+
+fn step_length(gw: usize, a: usize, b: usize) -> f64 {
+    let (ax, ay) = ((a % gw) as i64, (a / gw) as i64);
+    let (bx, by) = ((b % gw) as i64, (b / gw) as i64);
+    if ax != bx && ay != by {
+        SQRT_2
+    } else {
+        1.0
+    }
+}
+
+fn adjacent8(gw: usize, a: usize, b: usize) -> bool {
+    let (ax, ay) = ((a % gw) as i64, (a / gw) as i64);
+    let (bx, by) = ((b % gw) as i64, (b / gw) as i64);
+    (ax - bx).abs() <= 1 && (ay - by).abs() <= 1
+}
+
+/// Length of a walked chain of pixels, skipping a pixel whose predecessor and
+/// successor already touch (the redundant corner of a staircase).
+fn chain_length(gw: usize, chain: &[usize]) -> f64 {
+    let mut kept: Vec<usize> = Vec::with_capacity(chain.len());
+    for (k, &p) in chain.iter().enumerate() {
+        let redundant = k > 0
+            && k + 1 < chain.len()
+            && kept.last().is_some_and(|&q| adjacent8(gw, q, chain[k + 1]));
+        if !redundant {
+            kept.push(p);
+        }
+    }
+    kept.windows(2).map(|w| step_length(gw, w[0], w[1])).sum()
+}
+
+/// Walks from end pixel `start` along non-junction pixels. Returns the chain
+/// (without the junction) and whether it stopped at a junction pixel, plus
+/// the length including the step onto the junction.
+fn walk_branch(
+    grid: &LocalGrid,
+    is_junction: &[bool],
+    start: usize,
+    offs: &[isize; 8],
+    stamp: &mut [u32],
+    stamp_id: u32,
+) -> (Vec<usize>, bool, f64) {
+    let mut chain = vec![start];
+    stamp[start] = stamp_id;
+    let mut cur = start;
+    loop {
+        let mut junction_at: Option<usize> = None;
+        let mut next: Option<usize> = None;
+        // Orthogonal neighbours first (even offsets), so that staircase
+        // corners are walked through rather than left behind.
+        for k in [0usize, 2, 4, 6, 1, 3, 5, 7] {
+            let q = (cur as isize + offs[k]) as usize;
+            if grid.cells[q] == 0 || stamp[q] == stamp_id {
+                continue;
+            }
+            if is_junction[q] {
+                junction_at.get_or_insert(q);
+            } else if next.is_none() {
+                next = Some(q);
+            }
+        }
+        if let Some(j) = junction_at {
+            let mut with_junction = chain.clone();
+            with_junction.push(j);
+            let len = chain_length(grid.gw, &with_junction);
+            return (chain, true, len);
+        }
+        match next {
+            Some(q) => {
+                stamp[q] = stamp_id;
+                chain.push(q);
+                cur = q;
+            }
+            None => {
+                let len = chain_length(grid.gw, &chain);
+                return (chain, false, len);
+            }
+        }
+    }
+}
+
+/// The ordered path through an 8-connected set of pixels: the longest
+/// shortest path found by a double sweep of Dijkstra's algorithm (from the
+/// first end point, or the first pixel when there is none, to the farthest
+/// pixel, then from there to the farthest again), with step costs 1 and √2.
+/// On a simple curve this is the curve from one end to the other; on a tree
+/// it is the longest end-to-end path. Returns the path, `(x, y)`, starting at
+/// its end with the smaller `(y, x)`, and its length.
+pub fn ordered_path(pixels: &[(u32, u32)]) -> (Vec<(u32, u32)>, f64) {
+    if pixels.is_empty() {
+        return (Vec::new(), 0.0);
+    }
+    let grid = LocalGrid::new(pixels);
+    let offs = ring_offsets(grid.gw);
+    let on = grid.on_pixels();
+    let start = on
+        .iter()
+        .copied()
+        .find(|&i| grid.crossing_number(i, &offs) == 1)
+        .unwrap_or(on[0]);
+    let (a, _, _) = dijkstra(&grid, &offs, start);
+    let (b, len, prev) = dijkstra(&grid, &offs, a);
+    let mut path_idx = vec![b];
+    let mut cur = b;
+    while cur != a {
+        cur = prev[cur];
+        path_idx.push(cur);
+    }
+    let mut path: Vec<(u32, u32)> = path_idx.iter().map(|&i| grid.coords(i)).collect();
+    let (first, last) = (path[0], path[path.len() - 1]);
+    if (last.1, last.0) < (first.1, first.0) {
+        path.reverse();
+    }
+    (path, len)
+}
+
+/// Dijkstra from `src` over the grid's on-pixels. Returns the farthest pixel
+/// (ties: first in raster order), its distance and the predecessor table.
+fn dijkstra(grid: &LocalGrid, offs: &[isize; 8], src: usize) -> (usize, f64, Vec<usize>) {
+    let n = grid.cells.len();
+    let mut dist = vec![f64::INFINITY; n];
+    let mut prev = vec![usize::MAX; n];
+    let mut heap: BinaryHeap<Reverse<(u64, usize)>> = BinaryHeap::new();
+    dist[src] = 0.0;
+    heap.push(Reverse((0f64.to_bits(), src)));
+    while let Some(Reverse((dbits, u))) = heap.pop() {
+        let d = f64::from_bits(dbits);
+        if d > dist[u] {
+            continue;
+        }
+        for (k, off) in offs.iter().enumerate() {
+            let v = (u as isize + off) as usize;
+            if grid.cells[v] == 0 {
+                continue;
+            }
+            let nd = d + if k % 2 == 1 { SQRT_2 } else { 1.0 };
+            if nd < dist[v] {
+                dist[v] = nd;
+                prev[v] = u;
+                // Non-negative floats order like their bit patterns.
+                heap.push(Reverse((nd.to_bits(), v)));
+            }
+        }
+    }
+    let mut far = src;
+    for i in 0..n {
+        if dist[i].is_finite() && dist[i] > dist[far] {
+            far = i;
+        }
+    }
+    (far, dist[far], prev)
+}
+
+/// Step 4: analyse the skeleton of component `label` of `labels`.
+///
+/// Reads the skeleton pixels inside the component (`skeleton` is the
+/// thinning of the cleaned mask, see [`crate::skeletonize`]), measures the
+/// width from the distance transform, prunes spurs (end-to-junction branches
+/// shorter than `max(min_spur_length_px, spur_length_factor × width)`),
+/// then counts ends, junctions and branches of what is left and extracts the
+/// ordered path and its length. All neighbourhoods are 8-connected.
+///
+/// Errors when the two images differ in size or `label` is not a component.
+pub fn analyze_skeleton(
+    labels: &Labels,
+    skeleton: &BinaryMask,
+    label: u32,
+    config: &AnalysisConfig,
+) -> Result<SkeletonAnalysis, SegError> {
+    skeleton.ensure_same_size(labels.width(), labels.height())?;
+    let stats = *labels
+        .components()
+        .get((label as usize).wrapping_sub(1))
+        .ok_or_else(|| {
+            SegError::Config(format!(
+                "label {label} is not a component (there are {})",
+                labels.count()
+            ))
+        })?;
+    let bbox = stats.bbox;
+    let w = labels.width() as usize;
+    let raw_labels = labels.as_raw();
+    let raw_skel = skeleton.as_raw();
+    let mut pixels: Vec<(u32, u32)> = Vec::new();
+    for y in bbox.y_min..=bbox.y_max {
+        for x in bbox.x_min..=bbox.x_max {
+            let i = y as usize * w + x as usize;
+            if raw_skel[i] != 0 && raw_labels[i] == label {
+                pixels.push((x, y));
+            }
+        }
+    }
+    // Width from the distance transform of the component along the skeleton.
+    let (lw, lh) = (labels.width(), labels.height());
+    let inside = |x: u32, y: u32| raw_labels[y as usize * w + x as usize] == label;
+    let mut sum_d = 0.0;
+    let mut unbounded = false;
+    for &(x, y) in &pixels {
+        match distance_to_outside(lw, lh, x, y, inside) {
+            Some(d) => sum_d += d,
+            None => unbounded = true,
+        }
+    }
+    let width_px = if unbounded {
+        f64::INFINITY
+    } else if pixels.is_empty() {
+        0.0
+    } else {
+        2.0 * sum_d / pixels.len() as f64 - 1.0
+    };
+
+    let mut grid = LocalGrid::new(&pixels);
+    let offs = ring_offsets(grid.gw);
+    let spur_limit = config
+        .min_spur_length_px
+        .max(config.spur_length_factor * width_px.min(1e9));
+    let mut stamp = vec![0u32; grid.cells.len()];
+    let mut stamp_id = 0u32;
+    let mut pruned_spurs = 0usize;
+    for _ in 0..config.max_pruning_rounds {
+        let on = grid.on_pixels();
+        let mut is_junction = vec![false; grid.cells.len()];
+        let mut ends = Vec::new();
+        for &i in &on {
+            match grid.crossing_number(i, &offs) {
+                1 => ends.push(i),
+                c if c >= 3 => is_junction[i] = true,
+                _ => {}
+            }
+        }
+        let mut to_remove: Vec<usize> = Vec::new();
+        for &e in &ends {
+            stamp_id += 1;
+            let (chain, at_junction, len) =
+                walk_branch(&grid, &is_junction, e, &offs, &mut stamp, stamp_id);
+            if at_junction && len < spur_limit {
+                to_remove.extend(chain);
+                pruned_spurs += 1;
+            }
+        }
+        if to_remove.is_empty() {
+            break;
+        }
+        for i in to_remove {
+            grid.cells[i] = 0;
+        }
+    }
+
+    // Final topology.
+    let on = grid.on_pixels();
+    let mut is_junction = vec![false; grid.cells.len()];
+    let mut ends = Vec::new();
+    for &i in &on {
+        match grid.crossing_number(i, &offs) {
+            1 => ends.push(grid.coords(i)),
+            c if c >= 3 => is_junction[i] = true,
+            _ => {}
+        }
+    }
+    let junctions = count_groups(&grid, &offs, &on, |i| is_junction[i]);
+    let branches = count_groups(&grid, &offs, &on, |i| !is_junction[i]);
+    let skeleton_pixels: Vec<(u32, u32)> = on.iter().map(|&i| grid.coords(i)).collect();
+    let (path, length_px) = ordered_path(&skeleton_pixels);
+    Ok(SkeletonAnalysis {
+        label,
+        area_px: stats.area_px,
+        mean_x_px: stats.mean_x_px(),
+        bbox,
+        skeleton: skeleton_pixels,
+        ends,
+        junctions,
+        branches,
+        pruned_spurs,
+        path,
+        length_px,
+        width_px,
+    })
+}
+
+/// Number of 8-connected groups among the on-pixels that satisfy `member`.
+fn count_groups(
+    grid: &LocalGrid,
+    offs: &[isize; 8],
+    on: &[usize],
+    member: impl Fn(usize) -> bool,
+) -> usize {
+    let mut seen = vec![false; grid.cells.len()];
+    let mut groups = 0;
+    let mut stack = Vec::new();
+    for &s in on {
+        if seen[s] || !member(s) {
+            continue;
+        }
+        groups += 1;
+        seen[s] = true;
+        stack.push(s);
+        while let Some(u) = stack.pop() {
+            for off in offs {
+                let v = (u as isize + off) as usize;
+                if grid.cells[v] != 0 && !seen[v] && member(v) {
+                    seen[v] = true;
+                    stack.push(v);
+                }
+            }
+        }
+    }
+    groups
+}
