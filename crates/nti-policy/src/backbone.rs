@@ -1,0 +1,210 @@
+//! Image feature extractors: ResNet-18 with frozen batch norm (torchvision's names,
+//! `conv1`, `bn1`, `layer1.0.conv1`, …, `layer2.0.downsample.0`) and a small CNN.
+
+use candle_core::{Module, Tensor};
+use candle_nn::{Init, VarBuilder};
+
+use crate::config::BackboneConfig;
+
+/// Convolution weight (out, in, k, k) with He-normal (fan-out) init as torchvision.
+fn conv_weight(
+    out_c: usize,
+    in_c: usize,
+    k: usize,
+    vb: &VarBuilder,
+) -> candle_core::Result<Tensor> {
+    let stdev = (2.0 / (out_c * k * k) as f64).sqrt();
+    vb.get_with_hints(
+        (out_c, in_c, k, k),
+        "weight",
+        Init::Randn { mean: 0.0, stdev },
+    )
+}
+
+/// Batch norm with fixed statistics and affine terms (torchvision's
+/// `FrozenBatchNorm2d`, eps 1e-5): `y = (x − mean) / sqrt(var + eps) · w + b`.
+/// Its four tensors are buffers: stored in checkpoints, never trained.
+pub(crate) struct FrozenBatchNorm {
+    weight: Tensor,
+    bias: Tensor,
+    running_mean: Tensor,
+    running_var: Tensor,
+}
+
+impl FrozenBatchNorm {
+    fn new(c: usize, vb: VarBuilder) -> candle_core::Result<Self> {
+        Ok(FrozenBatchNorm {
+            weight: vb.get_with_hints(c, "weight", Init::Const(1.0))?,
+            bias: vb.get_with_hints(c, "bias", Init::Const(0.0))?,
+            running_mean: vb.get_with_hints(c, "running_mean", Init::Const(0.0))?,
+            running_var: vb.get_with_hints(c, "running_var", Init::Const(1.0))?,
+        })
+    }
+}
+
+impl Module for FrozenBatchNorm {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let c = self.weight.dim(0)?;
+        let scale = (self.weight.detach() / (self.running_var.detach() + 1e-5)?.sqrt()?)?;
+        let shift = (self.bias.detach() - (self.running_mean.detach() * &scale)?)?;
+        x.broadcast_mul(&scale.reshape((1, c, 1, 1))?)?
+            .broadcast_add(&shift.reshape((1, c, 1, 1))?)
+    }
+}
+
+/// 3x3, stride-2, padding-1 max-pool written as the maximum of nine strided views, so
+/// that it has a backward pass. Its input follows a ReLU (≥ 0), so zero padding is
+/// exact.
+fn max_pool_3x3_s2(x: &Tensor) -> candle_core::Result<Tensor> {
+    let (_, _, h, w) = x.dims4()?;
+    let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+    // Pad so that every view of length 2·n starting at offset ≤ 2 fits.
+    let x = x
+        .pad_with_zeros(2, 1, 2 * ho + 1 - h)?
+        .pad_with_zeros(3, 1, 2 * wo + 1 - w)?;
+    let mut out: Option<Tensor> = None;
+    for dy in 0..3 {
+        let rows = x.narrow(2, dy, 2 * ho)?;
+        let (b, c, _, wp) = rows.dims4()?;
+        let rows = rows
+            .reshape((b, c, ho, 2, wp))?
+            .narrow(3, 0, 1)?
+            .squeeze(3)?;
+        for dx in 0..3 {
+            let v = rows.narrow(3, dx, 2 * wo)?;
+            let v = v.reshape((b, c, ho, wo, 2))?.narrow(4, 0, 1)?.squeeze(4)?;
+            out = Some(match out {
+                Some(m) => m.maximum(&v)?,
+                None => v,
+            });
+        }
+    }
+    out.ok_or_else(|| candle_core::Error::Msg("empty max-pool window".into()))
+}
+
+/// torchvision's `BasicBlock`: two 3x3 convs with frozen BN and an identity or 1x1
+/// `downsample` shortcut.
+pub(crate) struct BasicBlock {
+    conv1: Tensor,
+    bn1: FrozenBatchNorm,
+    conv2: Tensor,
+    bn2: FrozenBatchNorm,
+    downsample: Option<(Tensor, FrozenBatchNorm)>,
+    stride: usize,
+}
+
+impl BasicBlock {
+    fn new(in_c: usize, out_c: usize, stride: usize, vb: VarBuilder) -> candle_core::Result<Self> {
+        let downsample = if stride != 1 || in_c != out_c {
+            Some((
+                conv_weight(out_c, in_c, 1, &vb.pp("downsample.0"))?,
+                FrozenBatchNorm::new(out_c, vb.pp("downsample.1"))?,
+            ))
+        } else {
+            None
+        };
+        Ok(BasicBlock {
+            conv1: conv_weight(out_c, in_c, 3, &vb.pp("conv1"))?,
+            bn1: FrozenBatchNorm::new(out_c, vb.pp("bn1"))?,
+            conv2: conv_weight(out_c, out_c, 3, &vb.pp("conv2"))?,
+            bn2: FrozenBatchNorm::new(out_c, vb.pp("bn2"))?,
+            downsample,
+            stride,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let y = x.conv2d(&self.conv1, 1, self.stride, 1, 1)?;
+        let y = self.bn1.forward(&y)?.relu()?;
+        let y = self.bn2.forward(&y.conv2d(&self.conv2, 1, 1, 1, 1)?)?;
+        let shortcut = match &self.downsample {
+            Some((w, bn)) => bn.forward(&x.conv2d(w, 0, self.stride, 1, 1)?)?,
+            None => x.clone(),
+        };
+        (y + shortcut)?.relu()
+    }
+}
+
+/// The feature extractor chosen by [`BackboneConfig`].
+pub(crate) enum Backbone {
+    ResNet18 {
+        conv1: Tensor,
+        bn1: FrozenBatchNorm,
+        layers: Vec<BasicBlock>,
+    },
+    SmallCnn {
+        convs: Vec<(Tensor, Tensor)>,
+    },
+}
+
+impl Backbone {
+    pub(crate) fn new(
+        cfg: &BackboneConfig,
+        in_channels: usize,
+        vb: VarBuilder,
+    ) -> candle_core::Result<Self> {
+        match cfg {
+            BackboneConfig::ResNet18 { base_width } => {
+                let w = *base_width;
+                let mut layers = Vec::new();
+                let mut in_c = w;
+                for (li, (out_c, stride)) in [(w, 1), (2 * w, 2), (4 * w, 2), (8 * w, 2)]
+                    .into_iter()
+                    .enumerate()
+                {
+                    let lvb = vb.pp(format!("layer{}", li + 1));
+                    layers.push(BasicBlock::new(in_c, out_c, stride, lvb.pp("0"))?);
+                    layers.push(BasicBlock::new(out_c, out_c, 1, lvb.pp("1"))?);
+                    in_c = out_c;
+                }
+                Ok(Backbone::ResNet18 {
+                    conv1: conv_weight(w, in_channels, 7, &vb.pp("conv1"))?,
+                    bn1: FrozenBatchNorm::new(w, vb.pp("bn1"))?,
+                    layers,
+                })
+            }
+            BackboneConfig::SmallCnn { channels } => {
+                let mut convs = Vec::new();
+                let mut in_c = in_channels;
+                for (i, &out_c) in channels.iter().enumerate() {
+                    let cvb = vb.pp(format!("conv{i}"));
+                    let w = conv_weight(out_c, in_c, 3, &cvb)?;
+                    let b = cvb.get_with_hints(out_c, "bias", Init::Const(0.0))?;
+                    convs.push((w, b));
+                    in_c = out_c;
+                }
+                Ok(Backbone::SmallCnn { convs })
+            }
+        }
+    }
+
+    /// (B, C, H, W) image to its last feature map (B, C', H', W').
+    pub(crate) fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        match self {
+            Backbone::ResNet18 { conv1, bn1, layers } => {
+                let y = bn1.forward(&x.conv2d(conv1, 3, 2, 1, 1)?)?.relu()?;
+                let mut y = max_pool_3x3_s2(&y)?;
+                for block in layers {
+                    y = block.forward(&y)?;
+                }
+                Ok(y)
+            }
+            Backbone::SmallCnn { convs } => {
+                let mut y = x.clone();
+                for (w, b) in convs {
+                    let c = b.dim(0)?;
+                    y = y
+                        .conv2d(w, 1, 2, 1, 1)?
+                        .broadcast_add(&b.reshape((1, c, 1, 1))?)?
+                        .relu()?;
+                }
+                Ok(y)
+            }
+        }
+    }
+}
+
+/// Whether a checkpoint tensor name is a frozen batch-norm buffer of the backbone.
+pub(crate) fn is_frozen_batch_norm(name: &str) -> bool {
+    name.contains(".backbone.") && (name.contains(".bn") || name.contains(".downsample.1."))
+}

@@ -1,0 +1,253 @@
+//! The [`Policy`] trait and [`ChunkingPolicy`], the model with its normalisation, its
+//! recurrent state and its temporal ensemble, run one control step at a time.
+
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+
+use crate::checkpoint;
+use crate::config::PolicyConfig;
+use crate::ensemble::OnlineEnsemble;
+use crate::model::{ChunkingModel, StepInput};
+use crate::normalize::NormStats;
+use crate::PolicyError;
+
+/// What the policy sees at one control step (raw, unnormalised values).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// [C, H, W] of `image`.
+    pub image_shape: [usize; 3],
+    /// The segmented Camera-1 image, (C, H, W) row-major, values in [0, 1].
+    pub image: Vec<f32>,
+    /// End-effector pose then end-effector 3-D force (the training data's order).
+    pub state: Vec<f32>,
+}
+
+/// The action to execute now and the confidence behind it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyAction {
+    /// The ensembled action (unnormalised).
+    pub action: Vec<f32>,
+    /// Ensembled confidence in (0, 1]; 1 for variants without a confidence head.
+    pub confidence: f32,
+}
+
+/// A closed-loop policy: observations in, one action per control step out.
+pub trait Policy {
+    /// Forgets all history (recurrent state, ensemble buffer): call at episode start.
+    fn reset(&mut self);
+    /// The action for this step.
+    fn act(&mut self, observation: &Observation) -> Result<PolicyAction, PolicyError>;
+}
+
+/// Predicted chunks of a batch (unnormalised).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChunkPrediction {
+    /// Batch size B.
+    pub batch: usize,
+    /// Actions (B, k, action_dim) row-major.
+    pub actions: Vec<f32>,
+    /// Confidences (B, k) for the confidence variants.
+    pub confidence: Option<Vec<f32>>,
+}
+
+/// An action-chunking transformer policy (ACT, ACCT, RACT or RACCT).
+pub struct ChunkingPolicy {
+    model: ChunkingModel,
+    varmap: VarMap,
+    stats: NormStats,
+    ensemble: OnlineEnsemble,
+    previous: Option<Tensor>,
+}
+
+impl ChunkingPolicy {
+    /// Wraps a built model and its statistics.
+    pub fn new(
+        model: ChunkingModel,
+        varmap: VarMap,
+        stats: NormStats,
+    ) -> Result<Self, PolicyError> {
+        let cfg = model.config();
+        stats.check(cfg.image_channels, cfg.state_dim, cfg.action_dim)?;
+        let ensemble = OnlineEnsemble::new(cfg.ensemble, cfg.chunk_size, cfg.action_dim);
+        Ok(ChunkingPolicy {
+            model,
+            varmap,
+            stats,
+            ensemble,
+            previous: None,
+        })
+    }
+
+    /// Loads a checkpoint directory written by [`ChunkingPolicy::save`] or the trainer.
+    pub fn load(dir: &Path) -> Result<Self, PolicyError> {
+        Self::load_on(dir, &Device::Cpu)
+    }
+
+    /// [`ChunkingPolicy::load`] onto a given device.
+    pub fn load_on(dir: &Path, device: &Device) -> Result<Self, PolicyError> {
+        let cfg = checkpoint::load_config(dir)?;
+        let stats = checkpoint::load_stats(dir)?;
+        let varmap = VarMap::new();
+        let model = ChunkingModel::new(&cfg, &varmap, 0, device)?;
+        let path = checkpoint::weights_path(dir);
+        let tensors = checkpoint::load_tensors(&path, device)?;
+        checkpoint::assign(&varmap, tensors, &path, &|_| false)?;
+        Self::new(model, varmap, stats)
+    }
+
+    /// Writes the checkpoint directory (config, statistics, weights).
+    pub fn save(&self, dir: &Path) -> Result<(), PolicyError> {
+        checkpoint::save(dir, self.model.config(), &self.stats, &self.varmap)
+    }
+
+    /// The model configuration.
+    pub fn config(&self) -> &PolicyConfig {
+        self.model.config()
+    }
+
+    /// The normalisation statistics.
+    pub fn stats(&self) -> &NormStats {
+        &self.stats
+    }
+
+    /// The network.
+    pub fn model(&self) -> &ChunkingModel {
+        &self.model
+    }
+
+    /// Checks a batch of raw images and states and builds normalised tensors.
+    fn inputs(
+        &self,
+        images: &[f32],
+        image_shape: &[usize],
+        states: &[f32],
+        batch: usize,
+    ) -> Result<(Tensor, Tensor), PolicyError> {
+        let cfg = self.model.config();
+        let want = [cfg.image_channels, cfg.image_height, cfg.image_width];
+        if image_shape != want {
+            return Err(PolicyError::Input {
+                name: cfg.image_key.clone(),
+                reason: format!(
+                    "image shape (C, H, W) = {image_shape:?}, the model expects {want:?}"
+                ),
+            });
+        }
+        let per: usize = want.iter().product();
+        if images.len() != batch * per {
+            return Err(PolicyError::Input {
+                name: cfg.image_key.clone(),
+                reason: format!("{} values for {batch} image(s) of {want:?}", images.len()),
+            });
+        }
+        if let Some(i) = images.iter().position(|v| !v.is_finite()) {
+            return Err(PolicyError::Input {
+                name: cfg.image_key.clone(),
+                reason: format!("pixel value {i} is not finite"),
+            });
+        }
+        if states.len() != batch * cfg.state_dim {
+            return Err(PolicyError::Input {
+                name: cfg.state_key.clone(),
+                reason: format!(
+                    "{} values for {batch} state(s) of length {}",
+                    states.len(),
+                    cfg.state_dim
+                ),
+            });
+        }
+        if let Some(i) = states.iter().position(|v| !v.is_finite()) {
+            return Err(PolicyError::Input {
+                name: cfg.state_key.clone(),
+                reason: format!(
+                    "entry {} of state {} is not finite ({})",
+                    i % cfg.state_dim,
+                    i / cfg.state_dim,
+                    states[i]
+                ),
+            });
+        }
+        let mut img = images.to_vec();
+        self.stats
+            .image
+            .normalise(&mut img, cfg.image_height * cfg.image_width);
+        let mut st = states.to_vec();
+        self.stats.state.normalise(&mut st, 1);
+        let dev = self.model.device();
+        Ok((
+            Tensor::from_vec(img, (batch, want[0], want[1], want[2]), dev)?,
+            Tensor::from_vec(st, (batch, cfg.state_dim), dev)?,
+        ))
+    }
+
+    /// Predicts one chunk per batch element from zero decoder queries (no recurrent
+    /// history, no ensemble). `images` (B, C, H, W), `states` (B, state_dim).
+    pub fn predict_chunks(
+        &self,
+        images: &[f32],
+        image_shape: &[usize],
+        states: &[f32],
+        batch: usize,
+    ) -> Result<ChunkPrediction, PolicyError> {
+        let (img, st) = self.inputs(images, image_shape, states, batch)?;
+        let out = self.model.forward_step(
+            &StepInput {
+                image: &img,
+                state: &st,
+                target: None,
+            },
+            None,
+        )?;
+        let mut actions = out.actions.flatten_all()?.to_vec1::<f32>()?;
+        self.stats.action.denormalise(&mut actions);
+        let confidence = match out.confidence {
+            Some(c) => Some(c.flatten_all()?.to_vec1::<f32>()?),
+            None => None,
+        };
+        Ok(ChunkPrediction {
+            batch,
+            actions,
+            confidence,
+        })
+    }
+}
+
+impl Policy for ChunkingPolicy {
+    fn reset(&mut self) {
+        self.previous = None;
+        self.ensemble.reset();
+    }
+
+    fn act(&mut self, observation: &Observation) -> Result<PolicyAction, PolicyError> {
+        let (img, st) = self.inputs(
+            &observation.image,
+            &observation.image_shape,
+            &observation.state,
+            1,
+        )?;
+        let out = self.model.forward_step(
+            &StepInput {
+                image: &img,
+                state: &st,
+                target: None,
+            },
+            self.previous.as_ref(),
+        )?;
+        if self.model.config().recurrent_decoder {
+            self.previous = Some(out.decoder_out);
+        }
+        let mut actions = out.actions.flatten_all()?.to_vec1::<f32>()?;
+        self.stats.action.denormalise(&mut actions);
+        let confidence = match out.confidence {
+            Some(c) => Some(c.flatten_all()?.to_vec1::<f32>()?),
+            None => None,
+        };
+        let e = self.ensemble.push(&actions, confidence.as_deref())?;
+        Ok(PolicyAction {
+            action: e.action,
+            confidence: e.confidence,
+        })
+    }
+}
