@@ -213,13 +213,19 @@ impl CommandGuard {
             ("joint margin", cfg.joint_margin_rad, true),
             ("velocity scale", cfg.velocity_scale, false),
             ("acceleration", cfg.max_joint_acceleration_rad_s2, false),
-            ("smoothing time constant", cfg.smoothing_time_constant_s, false),
+            (
+                "smoothing time constant",
+                cfg.smoothing_time_constant_s,
+                false,
+            ),
             ("watchdog timeout", cfg.watchdog_timeout_s, false),
             ("cycle", cfg.cycle_s, false),
         ];
         for (what, v, zero_ok) in positive {
             if !(v.is_finite() && (v > 0.0 || (zero_ok && v == 0.0))) {
-                return Err(IiwaError::Config(format!("{what} must be positive, got {v}")));
+                return Err(IiwaError::Config(format!(
+                    "{what} must be positive, got {v}"
+                )));
             }
         }
         if q0.iter().any(|v| !v.is_finite()) {

@@ -123,7 +123,7 @@ impl JointLimits {
     pub fn first_violation(&self, q: &[f64; 7], margin_rad: f64) -> Option<(usize, f64, f64)> {
         (0..7).find_map(|i| {
             let bound = self.position_rad[i] - margin_rad;
-            (!(q[i].abs() <= bound)).then_some((i, q[i], bound))
+            (q[i].is_nan() || q[i].abs() > bound).then_some((i, q[i], bound))
         })
     }
 
@@ -516,4 +516,3 @@ pub fn project_planar(pose: &Isometry3<f64>) -> PlanarPose {
         m[(0, 2)].atan2(m[(2, 2)]),
     )
 }
-

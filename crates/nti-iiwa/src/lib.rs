@@ -5,7 +5,7 @@
 //! - [`kinematics`]: forward kinematics of every link, the geometric
 //!   Jacobian, closed-form planar IK (x, z, θ) and damped least-squares IK,
 //!   end-effector force from external joint torques.
-//! - [`guard`]: [`CommandGuard`] (increment limits, workspace box, joint
+//! - [`guard`]: the [`CommandGuard`] (increment limits, workspace box, joint
 //!   position/velocity/acceleration limits, smooth interpolation, watchdog)
 //!   and [`GuardedArm`], which wraps any [`Arm`].
 //! - [`fri`]: protobuf messages, framing, the real-time client

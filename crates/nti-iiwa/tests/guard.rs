@@ -1,6 +1,8 @@
 //! Each limit of the command guard: inject the violation, check what the
 //! robot is sent.
 
+#![allow(clippy::needless_range_loop)] // joint-indexed checks read best as loops
+
 use nti_core::{Force3, PlanarPose};
 use nti_iiwa::{Arm, ArmState, CommandGuard, Elbow, GuardConfig, GuardedArm, IiwaError, Lbr};
 use std::f64::consts::FRAC_PI_2;
@@ -36,14 +38,21 @@ fn a_target_far_away_is_cut_to_one_increment() {
     let mut g = guard_with(Lbr::iiwa7(), patient());
     let p0 = start_pose();
     let acc = g
-        .set_target(PlanarPose::new(p0.x_m + 0.10, p0.z_m, p0.theta_rad + 0.5), 0.0)
+        .set_target(
+            PlanarPose::new(p0.x_m + 0.10, p0.z_m, p0.theta_rad + 0.5),
+            0.0,
+        )
         .unwrap();
     assert!((acc.x_m - (p0.x_m + 0.003)).abs() < 1e-12);
     assert!((acc.theta_rad - (p0.theta_rad + 1.5f64.to_radians())).abs() < 1e-12);
     let out = run(&mut g, 0.0, 2000);
     let last = out.last().unwrap();
     assert!(last.flags.increment_clamped);
-    assert!((last.pose.x_m - (p0.x_m + 0.003)).abs() < 1e-6, "{:?}", last.pose);
+    assert!(
+        (last.pose.x_m - (p0.x_m + 0.003)).abs() < 1e-6,
+        "{:?}",
+        last.pose
+    );
     assert!(out.iter().all(|o| o.pose.x_m <= p0.x_m + 0.003 + 1e-9));
 }
 
@@ -58,7 +67,9 @@ fn a_target_outside_the_workspace_box_is_clamped_to_its_edge() {
         .unwrap();
     assert_eq!(acc.z_m, p0.z_m + 0.001);
     let out = run(&mut g, 0.0, 2000);
-    assert!(out.iter().all(|o| o.pose.z_m <= cfg.workspace.z_max_m + 1e-9));
+    assert!(out
+        .iter()
+        .all(|o| o.pose.z_m <= cfg.workspace.z_max_m + 1e-9));
     assert!(out.last().unwrap().flags.workspace_clamped);
     assert!((out.last().unwrap().pose.z_m - cfg.workspace.z_max_m).abs() < 1e-6);
 }
@@ -82,7 +93,11 @@ fn joints_never_come_closer_to_a_limit_than_the_margin() {
         target.x_m -= 0.003;
         g.set_target(target, t).unwrap();
         for o in run(&mut g, t, 100) {
-            assert!(o.joints_rad[3].abs() <= bound + 1e-12, "A4 {}", o.joints_rad[3]);
+            assert!(
+                o.joints_rad[3].abs() <= bound + 1e-12,
+                "A4 {}",
+                o.joints_rad[3]
+            );
             limited |= o.flags.joint_limited;
         }
         t += 0.1;
@@ -99,14 +114,21 @@ fn joint_speed_never_exceeds_the_scaled_data_sheet_limit() {
     let lbr = Lbr::iiwa7();
     let mut g = guard_with(lbr, cfg);
     let p0 = start_pose();
-    g.set_target(PlanarPose::new(p0.x_m + 0.003, p0.z_m - 0.003, p0.theta_rad), 0.0)
-        .unwrap();
+    g.set_target(
+        PlanarPose::new(p0.x_m + 0.003, p0.z_m - 0.003, p0.theta_rad),
+        0.0,
+    )
+    .unwrap();
     let mut prev = g.last_output().joints_rad;
     let mut limited = false;
     for o in run(&mut g, 0.0, 200) {
         for i in 0..7 {
             let v = (o.joints_rad[i] - prev[i]) / DT;
-            assert!(v.abs() <= 0.001 * lbr.limits.velocity_rad_s[i] + 1e-9, "A{} {v}", i + 1);
+            assert!(
+                v.abs() <= 0.001 * lbr.limits.velocity_rad_s[i] + 1e-9,
+                "A{} {v}",
+                i + 1
+            );
         }
         limited |= o.flags.velocity_limited;
         prev = o.joints_rad;
@@ -150,8 +172,11 @@ fn slow_targets_are_interpolated_with_bounded_jerk_and_no_overshoot() {
     let mut max_jerk: f64 = 0.0;
     for step in 1..=20 {
         // A 10 Hz caller walking +x at the full increment.
-        g.set_target(PlanarPose::new(p0.x_m + 0.003 * step as f64, p0.z_m, p0.theta_rad), t)
-            .unwrap();
+        g.set_target(
+            PlanarPose::new(p0.x_m + 0.003 * step as f64, p0.z_m, p0.theta_rad),
+            t,
+        )
+        .unwrap();
         for o in run(&mut g, t, 100) {
             assert!(!o.flags.velocity_limited && !o.flags.acceleration_limited);
             let n = xs.len();
@@ -162,9 +187,15 @@ fn slow_targets_are_interpolated_with_bounded_jerk_and_no_overshoot() {
         }
         t += 0.1;
     }
-    assert!(max_jerk <= bound * (1.0 + 1e-6), "jerk {max_jerk} > bound {bound}");
+    assert!(
+        max_jerk <= bound * (1.0 + 1e-6),
+        "jerk {max_jerk} > bound {bound}"
+    );
     // The bound is of the analytic order A/τ³ (3 mm / (0.05 s)³ = 24 m/s³).
-    assert!(bound < 2.0 * 24.0 && max_jerk > 0.05 * bound, "{bound} {max_jerk}");
+    assert!(
+        bound < 2.0 * 24.0 && max_jerk > 0.05 * bound,
+        "{bound} {max_jerk}"
+    );
     assert!(*xs.last().unwrap() <= p0.x_m + 0.060 + 1e-9);
 }
 
@@ -175,8 +206,11 @@ fn the_watchdog_holds_when_targets_stop_arriving() {
     let p0 = start_pose();
     let mut t = 0.0;
     for step in 1..=3 {
-        g.set_target(PlanarPose::new(p0.x_m + 0.003 * step as f64, p0.z_m, p0.theta_rad), t)
-            .unwrap();
+        g.set_target(
+            PlanarPose::new(p0.x_m + 0.003 * step as f64, p0.z_m, p0.theta_rad),
+            t,
+        )
+        .unwrap();
         let out = run(&mut g, t, 100);
         assert!(out.iter().all(|o| !o.flags.watchdog_hold));
         t += 0.1;
@@ -273,13 +307,19 @@ fn guarded_arm_sends_the_inner_arm_only_guarded_setpoints() {
     for (k, p) in got.iter().enumerate() {
         // Monotone, and never ahead of one increment per caller step.
         let steps = (k + 1) as f64;
-        assert!(p.x_m >= prev.x_m && p.x_m <= s.x_m + 0.003 * steps + 1e-12, "{got:?}");
+        assert!(
+            p.x_m >= prev.x_m && p.x_m <= s.x_m + 0.003 * steps + 1e-12,
+            "{got:?}"
+        );
         assert!(p.z_m <= prev.z_m && p.z_m >= s.z_m - 0.003 * steps - 1e-12);
         let max_rot = 1.5f64.to_radians() * steps;
         assert!(p.theta_rad <= prev.theta_rad && p.theta_rad >= s.theta_rad - max_rot - 1e-12);
         prev = *p;
     }
-    assert!(prev.x_m > start_pose().x_m + 0.02, "it moved towards the target");
+    assert!(
+        prev.x_m > start_pose().x_m + 0.02,
+        "it moved towards the target"
+    );
     let state = arm.state().unwrap();
     assert_eq!(Some(&state.commanded_pose), arm.inner().received.last());
 }

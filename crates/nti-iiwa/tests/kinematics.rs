@@ -72,7 +72,10 @@ fn jacobian_equals_finite_differences_of_fk() {
             let dw = (tp.rotation * tm.rotation.inverse()).scaled_axis() / (2.0 * h);
             for r in 0..3 {
                 assert!((j[(r, i)] - dv[r]).abs() < 1e-7, "linear row {r} joint {i}");
-                assert!((j[(r + 3, i)] - dw[r]).abs() < 1e-7, "angular row {r} joint {i}");
+                assert!(
+                    (j[(r + 3, i)] - dw[r]).abs() < 1e-7,
+                    "angular row {r} joint {i}"
+                );
             }
         }
     }
@@ -110,7 +113,9 @@ fn planar_ik_round_trips_random_reachable_poses_below_1e_9_m() {
             }
             let pose = arm.fk_planar(&q);
             let elbow = arm.elbow_of(&q);
-            let back = arm.planar_ik(&pose, elbow).expect("reachable by construction");
+            let back = arm
+                .planar_ik(&pose, elbow)
+                .expect("reachable by construction");
             let got = arm.fk_planar(&back);
             assert!((got.x_m - pose.x_m).abs() < 1e-9 && (got.z_m - pose.z_m).abs() < 1e-9);
             let dth = (got.theta_rad - pose.theta_rad + 3.0 * std::f64::consts::PI)
@@ -118,7 +123,11 @@ fn planar_ik_round_trips_random_reachable_poses_below_1e_9_m() {
                 - std::f64::consts::PI;
             assert!(dth.abs() < 1e-9);
             for i in [1, 3, 5] {
-                assert!((back[i] - q[i]).abs() < 1e-7, "joint A{} {back:?} vs {q:?}", i + 1);
+                assert!(
+                    (back[i] - q[i]).abs() < 1e-7,
+                    "joint A{} {back:?} vs {q:?}",
+                    i + 1
+                );
             }
             assert_eq!([back[0], back[2], back[4], back[6]], [0.0; 4]);
         }
@@ -147,7 +156,10 @@ fn planar_ik_elbow_up_and_down_reach_the_same_pose_with_opposite_a4() {
 #[test]
 fn planar_ik_reports_a_pose_beyond_reach() {
     let err = Lbr::iiwa7()
-        .planar_ik(&PlanarPose::new(1.5, 0.34, std::f64::consts::FRAC_PI_2), Elbow::Up)
+        .planar_ik(
+            &PlanarPose::new(1.5, 0.34, std::f64::consts::FRAC_PI_2),
+            Elbow::Up,
+        )
         .unwrap_err();
     assert!(matches!(err, IiwaError::Unreachable { .. }), "{err}");
 }
@@ -171,7 +183,10 @@ fn planar_ik_refuses_solutions_beyond_joint_limits() {
     free.limits.position_rad = [10.0; 7];
     let pose = free.fk_planar(&q);
     let err = arm.planar_ik(&pose, free.elbow_of(&q)).unwrap_err();
-    assert!(matches!(err, IiwaError::JointLimit { joint: 4, .. }), "{err}");
+    assert!(
+        matches!(err, IiwaError::JointLimit { joint: 4, .. }),
+        "{err}"
+    );
 }
 
 #[test]
@@ -192,7 +207,9 @@ fn dls_ik_round_trips_random_full_poses_below_1e_9_m() {
         let q = random_q(&mut rng, 0.7);
         let target = arm.fk(&q);
         let start: [f64; 7] = std::array::from_fn(|i| q[i] + rng.random_range(-0.15..0.15));
-        let sol = arm.ik(&target, &start, &cfg).expect("converges from nearby");
+        let sol = arm
+            .ik(&target, &start, &cfg)
+            .expect("converges from nearby");
         let got = arm.fk(&sol);
         assert!((got.translation.vector - target.translation.vector).norm() < 1e-9);
         assert!((got.rotation * target.rotation.inverse()).angle() < 1e-9);

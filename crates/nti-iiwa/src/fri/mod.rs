@@ -1,1 +1,48 @@
-//! FRI (placeholder while writing).
+//! The Fast Robot Interface (FRI): messages, framing, the client and a
+//! robot emulator.
+//!
+//! ```no_run
+//! use nti_iiwa::fri::{loopback_pair, EmulatorConfig, SessionState};
+//! use nti_iiwa::Arm;
+//! use std::time::Duration;
+//!
+//! let (emulator, mut arm) = loopback_pair(EmulatorConfig::default(), |c| c)?;
+//! arm.wait_for_state(SessionState::CommandingActive, Duration::from_secs(2))?;
+//! let mut target = arm.state()?.pose;
+//! target.x_m += 0.002;
+//! arm.command(target)?;
+//! println!("{:?} {:?}", arm.telemetry(), emulator.stats());
+//! # Ok::<(), nti_iiwa::IiwaError>(())
+//! ```
+
+pub mod client;
+pub mod emulator;
+pub mod framing;
+pub mod messages;
+
+pub use client::{FriArm, FriConfig, Handled, PacketHandler, Telemetry};
+pub use emulator::{Emulator, EmulatorConfig, EmulatorStats, Faults};
+pub use framing::Framing;
+pub use messages::{ConnectionQuality, SessionState};
+
+use crate::IiwaError;
+use std::net::{SocketAddr, UdpSocket};
+
+/// An emulator and a client talking over 127.0.0.1 on ephemeral ports.
+/// `adjust` may change the client configuration (the robot address, bind
+/// address, framing and kinematics are set from the emulator's first).
+pub fn loopback_pair(
+    emu: EmulatorConfig,
+    adjust: impl FnOnce(FriConfig) -> FriConfig,
+) -> Result<(Emulator, FriArm), IiwaError> {
+    let socket = UdpSocket::bind(SocketAddr::from(([127, 0, 0, 1], 0)))?;
+    let robot_addr = socket.local_addr()?;
+    let mut cfg = FriConfig::new(robot_addr);
+    cfg.bind_addr = SocketAddr::from(([127, 0, 0, 1], 0));
+    cfg.framing = emu.framing;
+    cfg.lbr = emu.lbr;
+    let cfg = adjust(cfg);
+    let arm = FriArm::start(cfg)?;
+    let emulator = Emulator::start(socket, arm.local_addr(), emu)?;
+    Ok((emulator, arm))
+}

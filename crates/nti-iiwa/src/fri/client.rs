@@ -1,0 +1,635 @@
+//! The FRI client: a dedicated real-time thread answers every monitoring
+//! message; [`FriArm`] is the caller's handle and implements [`Arm`].
+
+use super::framing::Framing;
+use super::messages::*;
+use crate::arm::{Arm, ArmState};
+use crate::guard::{CommandGuard, GuardConfig, GuardOutput};
+use crate::kinematics::{project_planar, Lbr};
+use crate::IiwaError;
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use nti_core::{Force3, PlanarPose};
+use prost::Message;
+use serde::{Deserialize, Serialize};
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Settings of the FRI client.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FriConfig {
+    /// The robot controller's address; datagrams from anywhere else are
+    /// dropped (and counted as foreign).
+    pub robot_addr: SocketAddr,
+    /// Local address to listen on (KUKA's default port is 30200).
+    pub bind_addr: SocketAddr,
+    /// Datagram framing of the controller's FRI version.
+    pub framing: Framing,
+    /// Arm kinematics (for the pose when the message has none, and forces).
+    pub lbr: Lbr,
+    /// The command guard every target passes.
+    pub guard: GuardConfig,
+    /// Damping λ of the force estimate from external torques.
+    pub force_damping: f64,
+    /// Latency samples kept for the percentiles.
+    pub latency_window: usize,
+}
+
+impl FriConfig {
+    /// Defaults for a robot at `robot_addr`, listening on `0.0.0.0:30200`.
+    pub fn new(robot_addr: SocketAddr) -> Self {
+        Self {
+            robot_addr,
+            bind_addr: SocketAddr::from(([0, 0, 0, 0], 30200)),
+            framing: Framing::Bare,
+            lbr: Lbr::iiwa7(),
+            guard: GuardConfig::default(),
+            force_damping: 0.01,
+            latency_window: 1 << 16,
+        }
+    }
+}
+
+/// Counters and timing of the client, as seen from the client.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Telemetry {
+    /// Valid monitoring messages received.
+    pub monitoring_received: u64,
+    /// Command messages sent.
+    pub replies_sent: u64,
+    /// Monitoring messages never seen (gaps in the robot's sequence counter).
+    pub missed: u64,
+    /// Datagrams that failed framing or protobuf decoding.
+    pub malformed: u64,
+    /// Messages with a wrong message identifier.
+    pub wrong_id: u64,
+    /// Datagrams from an address other than the robot's (dropped).
+    pub foreign: u64,
+    /// Handling time (receipt to reply sent), microseconds: median over the
+    /// last [`FriConfig::latency_window`] replies.
+    pub latency_p50_us: f64,
+    /// 99th percentile of the handling time, microseconds.
+    pub latency_p99_us: f64,
+    /// Largest handling time since the start, microseconds.
+    pub latency_max_us: f64,
+    /// Mean |inter-arrival time − send period|, microseconds.
+    pub jitter_mean_us: f64,
+    /// Largest |inter-arrival time − send period|, microseconds.
+    pub jitter_max_us: f64,
+    /// Last connection quality the robot reported.
+    pub quality: Option<ConnectionQuality>,
+    /// Last session state the robot reported.
+    pub session_state: Option<SessionState>,
+}
+
+/// The latest measurements.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Snapshot {
+    time_s: f64,
+    joints: [f64; 7],
+    external_torque: Option<[f64; 7]>,
+    pose_from_message: Option<PlanarPose>,
+    commanded: Option<GuardOutput>,
+}
+
+#[derive(Debug)]
+struct Shared {
+    pending_target: Option<PlanarPose>,
+    hold_request: bool,
+    stop_request: bool,
+    stopped: bool,
+    snapshot: Option<Snapshot>,
+    telemetry: Telemetry,
+    latencies_us: Vec<f32>,
+    latency_next: usize,
+    jitter_sum_us: f64,
+    jitter_n: u64,
+    period_us: f64,
+    error: Option<String>,
+}
+
+fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    // A panicking holder leaves plain data behind; keep using it.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The caller's handle on an FRI connection: state, targets, telemetry.
+/// Dropping it stops the real-time thread.
+#[derive(Debug)]
+pub struct FriArm {
+    cfg: FriConfig,
+    local_addr: SocketAddr,
+    shared: Arc<Mutex<Shared>>,
+    shutdown: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl FriArm {
+    /// Binds the socket and starts the real-time thread.
+    pub fn start(cfg: FriConfig) -> Result<Self, IiwaError> {
+        if !(cfg.force_damping.is_finite() && cfg.force_damping >= 0.0) {
+            return Err(IiwaError::Config(format!(
+                "force damping must be finite and >= 0, got {}",
+                cfg.force_damping
+            )));
+        }
+        let socket = UdpSocket::bind(cfg.bind_addr)?;
+        socket.set_read_timeout(Some(Duration::from_millis(20)))?;
+        let local_addr = socket.local_addr()?;
+        let window = cfg.latency_window.max(16);
+        let shared = Arc::new(Mutex::new(Shared {
+            pending_target: None,
+            hold_request: false,
+            stop_request: false,
+            stopped: false,
+            snapshot: None,
+            telemetry: Telemetry::default(),
+            latencies_us: Vec::with_capacity(window),
+            latency_next: 0,
+            jitter_sum_us: 0.0,
+            jitter_n: 0,
+            period_us: 1000.0,
+            error: None,
+        }));
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let mut rt = RtLoop::new(cfg, socket, shared.clone(), shutdown.clone(), window);
+        let thread = std::thread::Builder::new()
+            .name("nti-fri-rt".into())
+            .spawn(move || rt.run())?;
+        Ok(Self {
+            cfg,
+            local_addr,
+            shared,
+            shutdown,
+            thread: Some(thread),
+        })
+    }
+
+    /// The address the client listens on (give it to the robot or emulator).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FriConfig {
+        &self.cfg
+    }
+
+    /// Counters, latency percentiles and the robot's reported quality.
+    pub fn telemetry(&self) -> Telemetry {
+        let s = lock(&self.shared);
+        let mut t = s.telemetry;
+        let mut lat = s.latencies_us.clone();
+        let (jsum, jn) = (s.jitter_sum_us, s.jitter_n);
+        drop(s);
+        if jn > 0 {
+            t.jitter_mean_us = jsum / jn as f64;
+        }
+        if !lat.is_empty() {
+            lat.sort_by(f32::total_cmp);
+            let pct = |p: f64| lat[((lat.len() - 1) as f64 * p).round() as usize] as f64;
+            t.latency_p50_us = pct(0.5);
+            t.latency_p99_us = pct(0.99);
+        }
+        t
+    }
+
+    /// The last session state the robot reported.
+    pub fn session_state(&self) -> Option<SessionState> {
+        lock(&self.shared).telemetry.session_state
+    }
+
+    /// Waits until the robot reports `state`, up to `timeout`.
+    pub fn wait_for_state(&self, state: SessionState, timeout: Duration) -> Result<(), IiwaError> {
+        let t0 = Instant::now();
+        loop {
+            let now = self.session_state();
+            if now == Some(state) {
+                return Ok(());
+            }
+            if t0.elapsed() > timeout {
+                return Err(IiwaError::Session(format!(
+                    "still {now:?} after {timeout:?}, waiting for {state:?}"
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Accept targets again after [`Arm::stop`].
+    pub fn restart(&mut self) {
+        let mut s = lock(&self.shared);
+        s.stopped = false;
+        s.stop_request = false;
+    }
+
+    /// Stops the real-time thread (also done on drop).
+    pub fn shutdown(&mut self) {
+        self.shutdown.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for FriArm {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+impl Arm for FriArm {
+    fn state(&mut self) -> Result<ArmState, IiwaError> {
+        let s = lock(&self.shared);
+        if let Some(e) = &s.error {
+            return Err(IiwaError::Session(format!("real-time thread failed: {e}")));
+        }
+        let snap = s
+            .snapshot
+            .ok_or_else(|| IiwaError::Session("no monitoring message received yet".into()))?;
+        drop(s);
+        let lbr = &self.cfg.lbr;
+        let pose = snap
+            .pose_from_message
+            .unwrap_or_else(|| lbr.fk_planar(&snap.joints));
+        let ee_force = match snap.external_torque {
+            Some(tau) => {
+                lbr.tcp_force_from_external_torque(&snap.joints, &tau, self.cfg.force_damping)?
+            }
+            None => Force3::ZERO,
+        };
+        Ok(ArmState {
+            time_s: snap.time_s,
+            pose,
+            commanded_pose: snap.commanded.map(|c| c.pose).unwrap_or(pose),
+            joint_positions_rad: Some(snap.joints),
+            ee_force,
+        })
+    }
+
+    /// Hands `target` to the real-time thread's guard. Refused while the
+    /// session is not commanding.
+    fn command(&mut self, target: PlanarPose) -> Result<(), IiwaError> {
+        if !target.is_finite() {
+            return Err(IiwaError::NotFinite {
+                what: "planar target",
+            });
+        }
+        let mut s = lock(&self.shared);
+        if s.stopped || s.stop_request {
+            return Err(IiwaError::Stopped);
+        }
+        match s.telemetry.session_state {
+            Some(SessionState::CommandingWait | SessionState::CommandingActive) => {
+                s.pending_target = Some(target);
+                Ok(())
+            }
+            other => Err(IiwaError::Session(format!(
+                "cannot command in session state {other:?}"
+            ))),
+        }
+    }
+
+    fn hold(&mut self) -> Result<(), IiwaError> {
+        let mut s = lock(&self.shared);
+        s.pending_target = None;
+        s.hold_request = true;
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), IiwaError> {
+        let mut s = lock(&self.shared);
+        s.pending_target = None;
+        s.stop_request = true;
+        Ok(())
+    }
+}
+
+/// The real-time side. Public so that benchmarks can time one packet.
+#[derive(Debug)]
+pub struct PacketHandler {
+    cfg: FriConfig,
+    guard: Option<CommandGuard>,
+    sequence: u32,
+    last_robot_seq: Option<u32>,
+    multiplier_count: u32,
+    last_state: SessionState,
+    payload: Vec<u8>,
+    out: Vec<u8>,
+    t0: Instant,
+}
+
+/// What [`PacketHandler::handle`] made of one datagram.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Handled {
+    /// A reply is in [`PacketHandler::reply`].
+    Reply,
+    /// A valid monitoring message that needs no reply (receive multiplier).
+    NoReply,
+    /// Undecodable.
+    Malformed,
+    /// Decoded, but not a monitoring message.
+    WrongId,
+}
+
+impl PacketHandler {
+    /// A handler with `cfg`'s framing, kinematics and guard.
+    pub fn new(cfg: FriConfig) -> Self {
+        Self {
+            cfg,
+            guard: None,
+            sequence: 0,
+            last_robot_seq: None,
+            multiplier_count: 0,
+            last_state: SessionState::Idle,
+            payload: Vec::with_capacity(2048),
+            out: Vec::with_capacity(2048),
+            t0: Instant::now(),
+        }
+    }
+
+    /// The framed reply of the last [`Handled::Reply`].
+    pub fn reply(&self) -> &[u8] {
+        &self.out
+    }
+
+    /// Decodes one datagram, updates `shared`, and builds the reply.
+    fn handle_with(&mut self, datagram: &[u8], shared: &mut Shared) -> Handled {
+        let payload = match self.cfg.framing.decode(datagram) {
+            Ok(p) => p,
+            Err(_) => return Handled::Malformed,
+        };
+        let msg = match FriMonitoringMessage::decode(payload) {
+            Ok(m) => m,
+            Err(_) => return Handled::Malformed,
+        };
+        if msg.header.message_identifier != MONITOR_MESSAGE_ID {
+            return Handled::WrongId;
+        }
+        let Some(joints) = msg
+            .monitor_data
+            .as_ref()
+            .and_then(|m| joints7(&m.measured_joint_position))
+        else {
+            return Handled::Malformed;
+        };
+        let conn = msg.connection_info.as_ref();
+        let state = conn
+            .and_then(|c| SessionState::try_from(c.session_state).ok())
+            .unwrap_or(SessionState::Idle);
+        let quality = conn.and_then(|c| ConnectionQuality::try_from(c.quality).ok());
+        let period_s = conn.and_then(|c| c.send_period).unwrap_or(1).max(1) as f64 * 1e-3;
+        let multiplier = conn.and_then(|c| c.receive_multiplier).unwrap_or(1).max(1);
+        let seq = msg.header.sequence_counter;
+        shared.period_us = period_s * 1e6;
+        let t = &mut shared.telemetry;
+        if let Some(last) = self.last_robot_seq {
+            let gap = seq.wrapping_sub(last);
+            if gap > 1 && gap < u32::MAX / 2 {
+                t.missed += (gap - 1) as u64;
+            }
+        }
+        self.last_robot_seq = Some(seq);
+        t.monitoring_received += 1;
+        t.session_state = Some(state);
+        t.quality = quality;
+        let now_s = self.t0.elapsed().as_secs_f64();
+        let monitor = msg.monitor_data.as_ref();
+        let external_torque = monitor.and_then(|m| joints7(&m.external_torque));
+        let pose_from_message = monitor
+            .and_then(|m| m.measured_cartesian_pose.as_ref())
+            .and_then(|p| pose_of(p, &self.cfg.lbr));
+
+        // Commanding: sync the guard when commanding starts, then stream it.
+        let commanding = matches!(
+            state,
+            SessionState::CommandingWait | SessionState::CommandingActive
+        );
+        let mut commanded = None;
+        if commanding {
+            let ipo = msg
+                .ipo_data
+                .as_ref()
+                .and_then(|i| joints7(&i.joint_position))
+                .unwrap_or(joints);
+            let entering = !matches!(
+                self.last_state,
+                SessionState::CommandingWait | SessionState::CommandingActive
+            );
+            if entering || self.guard.is_none() {
+                self.guard = CommandGuard::new(self.cfg.lbr, self.cfg.guard, ipo, now_s).ok();
+            }
+            if let Some(g) = self.guard.as_mut() {
+                if shared.stop_request {
+                    g.stop();
+                    shared.stop_request = false;
+                    shared.stopped = true;
+                }
+                if shared.hold_request {
+                    g.hold();
+                    shared.hold_request = false;
+                }
+                if state == SessionState::CommandingActive {
+                    if let Some(target) = shared.pending_target.take() {
+                        // A refused target (NaN, stopped) is simply not used.
+                        let _ = g.set_target(target, now_s);
+                    }
+                    commanded = Some(g.step(now_s, period_s * multiplier as f64));
+                } else {
+                    // Waiting: echo the interpolator to synchronise.
+                    commanded = Some(GuardOutput {
+                        joints_rad: ipo,
+                        pose: self.cfg.lbr.fk_planar(&ipo),
+                        flags: Default::default(),
+                    });
+                }
+            }
+        } else {
+            self.guard = None;
+        }
+        self.last_state = state;
+        shared.snapshot = Some(Snapshot {
+            time_s: now_s,
+            joints,
+            external_torque,
+            pose_from_message,
+            commanded,
+        });
+
+        self.multiplier_count += 1;
+        if self.multiplier_count < multiplier {
+            return Handled::NoReply;
+        }
+        self.multiplier_count = 0;
+        self.sequence = self.sequence.wrapping_add(1);
+        let reply = FriCommandMessage {
+            header: MessageHeader {
+                message_identifier: COMMAND_MESSAGE_ID,
+                sequence_counter: self.sequence,
+                reflected_sequence_counter: seq,
+            },
+            command_data: commanded.map(|c| MessageCommandData {
+                joint_position: Some(joint_values(&c.joints_rad)),
+                ..Default::default()
+            }),
+            end_of_message_data: None,
+        };
+        self.payload.clear();
+        if reply.encode(&mut self.payload).is_err() {
+            return Handled::Malformed;
+        }
+        self.cfg.framing.encode_into(&self.payload, &mut self.out);
+        Handled::Reply
+    }
+
+    /// Handles one datagram without a connection (for benchmarks and tests):
+    /// returns what it made of it; the reply is in [`PacketHandler::reply`].
+    pub fn handle(&mut self, datagram: &[u8]) -> Handled {
+        let mut scratch = Shared {
+            pending_target: None,
+            hold_request: false,
+            stop_request: false,
+            stopped: false,
+            snapshot: None,
+            telemetry: Telemetry::default(),
+            latencies_us: Vec::new(),
+            latency_next: 0,
+            jitter_sum_us: 0.0,
+            jitter_n: 0,
+            period_us: 1000.0,
+            error: None,
+        };
+        self.handle_with(datagram, &mut scratch)
+    }
+}
+
+fn pose_of(p: &CartesianPose, lbr: &Lbr) -> Option<PlanarPose> {
+    if p.position_m.len() != 3 || p.quaternion.len() != 4 {
+        return None;
+    }
+    if p.position_m
+        .iter()
+        .chain(&p.quaternion)
+        .any(|v| !v.is_finite())
+    {
+        return None;
+    }
+    let q = Quaternion::new(
+        p.quaternion[0],
+        p.quaternion[1],
+        p.quaternion[2],
+        p.quaternion[3],
+    );
+    if q.norm() < 1e-9 {
+        return None;
+    }
+    let iso = Isometry3::from_parts(
+        Translation3::new(p.position_m[0], p.position_m[1], p.position_m[2]),
+        UnitQuaternion::from_quaternion(q),
+    );
+    let _ = lbr;
+    Some(project_planar(&iso))
+}
+
+struct RtLoop {
+    socket: UdpSocket,
+    shared: Arc<Mutex<Shared>>,
+    shutdown: Arc<AtomicBool>,
+    handler: PacketHandler,
+    robot_addr: SocketAddr,
+    window: usize,
+}
+
+impl RtLoop {
+    fn new(
+        cfg: FriConfig,
+        socket: UdpSocket,
+        shared: Arc<Mutex<Shared>>,
+        shutdown: Arc<AtomicBool>,
+        window: usize,
+    ) -> Self {
+        Self {
+            socket,
+            shared,
+            shutdown,
+            handler: PacketHandler::new(cfg),
+            robot_addr: cfg.robot_addr,
+            window,
+        }
+    }
+
+    fn run(&mut self) {
+        let mut buf = vec![0u8; 65536];
+        let mut last_rx: Option<Instant> = None;
+        while !self.shutdown.load(Ordering::Relaxed) {
+            let (n, src) = match self.socket.recv_from(&mut buf) {
+                Ok(x) => x,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock
+                            | std::io::ErrorKind::TimedOut
+                            | std::io::ErrorKind::Interrupted
+                    ) =>
+                {
+                    continue
+                }
+                Err(e) => {
+                    lock(&self.shared).error = Some(e.to_string());
+                    return;
+                }
+            };
+            let t_rx = Instant::now();
+            let mut s = lock(&self.shared);
+            if src != self.robot_addr {
+                s.telemetry.foreign += 1;
+                continue;
+            }
+            match self.handler.handle_with(&buf[..n], &mut s) {
+                Handled::Malformed => {
+                    s.telemetry.malformed += 1;
+                    continue;
+                }
+                Handled::WrongId => {
+                    s.telemetry.wrong_id += 1;
+                    continue;
+                }
+                Handled::NoReply => {}
+                Handled::Reply => {
+                    drop(s);
+                    let sent = self.socket.send_to(self.handler.reply(), self.robot_addr);
+                    let t_tx = Instant::now();
+                    s = lock(&self.shared);
+                    match sent {
+                        Ok(_) => s.telemetry.replies_sent += 1,
+                        Err(e) => s.error = Some(e.to_string()),
+                    }
+                    let lat = (t_tx - t_rx).as_secs_f64() * 1e6;
+                    if s.latencies_us.len() < self.window {
+                        s.latencies_us.push(lat as f32);
+                    } else {
+                        let i = s.latency_next;
+                        s.latencies_us[i] = lat as f32;
+                        s.latency_next = (i + 1) % self.window;
+                    }
+                    if lat > s.telemetry.latency_max_us {
+                        s.telemetry.latency_max_us = lat;
+                    }
+                }
+            }
+            // Jitter against the send period (valid monitoring messages only).
+            let period_us = s.period_us;
+            if let Some(prev) = last_rx {
+                let dev = ((t_rx - prev).as_secs_f64() * 1e6 - period_us).abs();
+                s.jitter_sum_us += dev;
+                s.jitter_n += 1;
+                if dev > s.telemetry.jitter_max_us {
+                    s.telemetry.jitter_max_us = dev;
+                }
+            }
+            last_rx = Some(t_rx);
+        }
+    }
+}
