@@ -11,3 +11,5 @@ pub use nti_policy as policy;
 pub use nti_seg as seg;
 pub use nti_sim as sim;
 pub use nti_teleop as teleop;
+
+pub mod safety_layer;
