@@ -1,0 +1,483 @@
+//! Crash-safe writing: [`DatasetWriter`] and [`EpisodeWriter`].
+//!
+//! An episode is written into `.tmp/` under the dataset root while it is
+//! recorded (frames as they arrive, so memory stays flat), and on
+//! [`EpisodeWriter::finish`] its numeric arrays and `meta.json` are written,
+//! every file and directory is fsynced, and the directory is renamed into
+//! `episodes/` — an atomic step on POSIX file systems. A process killed at
+//! any moment therefore leaves every finished episode intact and at most
+//! one abandoned directory in `.tmp/`, which loaders ignore and the next
+//! [`DatasetWriter::open`] removes.
+
+use crate::episode::{EpisodeSource, Outcome, StepValues};
+use crate::format::{features, DatasetInfo, EpisodeMeta};
+use crate::DataError;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use image::{ImageEncoder, RgbImage};
+use nti_core::Stamped;
+use safetensors::tensor::{Dtype, TensorView};
+use serde::{Deserialize, Serialize};
+use std::fs::{self, File};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// Name of the dataset description file.
+pub const INFO_FILE: &str = "info.json";
+/// Directory of finished episodes.
+pub const EPISODES_DIR: &str = "episodes";
+/// Directory of episodes being written.
+pub const TMP_DIR: &str = ".tmp";
+/// Per-episode metadata file.
+pub const META_FILE: &str = "meta.json";
+/// Per-episode numeric arrays.
+pub const DATA_FILE: &str = "data.safetensors";
+/// Per-episode frame directory.
+pub const CAM1_DIR: &str = "cam1";
+
+/// The directory name of episode `index`.
+pub fn episode_dir_name(index: usize) -> String {
+    format!("episode_{index:06}")
+}
+
+/// The file name of frame `step` in an episode's `cam1/`.
+pub fn frame_file_name(step: usize) -> String {
+    format!("frame_{step:06}.png")
+}
+
+/// How hard PNG frames are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum PngCompression {
+    /// The fastest deflate with the `Up` filter (default: recording must
+    /// keep pace with the control loop).
+    #[default]
+    Fast,
+    /// Balanced deflate with adaptive filtering (smaller, slower).
+    Balanced,
+    /// Stored without compression (largest, fastest to write and read).
+    Uncompressed,
+}
+
+/// Whether finished episodes are fsynced before being renamed into place.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Durability {
+    /// fsync every file and directory (default: survives power loss).
+    #[default]
+    Fsync,
+    /// Rely on the rename only (survives a killed process, not a power
+    /// cut; for benchmarks and scratch data).
+    RenameOnly,
+}
+
+/// Options of a [`DatasetWriter`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct WriterConfig {
+    /// PNG compression of frames.
+    pub png: PngCompression,
+    /// fsync policy.
+    pub durability: Durability,
+}
+
+/// Writes episodes into a dataset directory, one at a time.
+#[derive(Debug)]
+pub struct DatasetWriter {
+    root: PathBuf,
+    info: DatasetInfo,
+    config: WriterConfig,
+    next_index: usize,
+}
+
+fn write_file_atomically(
+    path: &Path,
+    bytes: &[u8],
+    durability: Durability,
+) -> Result<(), DataError> {
+    let tmp = path.with_extension("json.tmp");
+    {
+        let mut f = File::create(&tmp).map_err(DataError::io(&tmp))?;
+        f.write_all(bytes).map_err(DataError::io(&tmp))?;
+        if durability == Durability::Fsync {
+            f.sync_all().map_err(DataError::io(&tmp))?;
+        }
+    }
+    fs::rename(&tmp, path).map_err(DataError::io(path))
+}
+
+fn sync_dir(path: &Path, durability: Durability) -> Result<(), DataError> {
+    if durability == Durability::Fsync {
+        // Directories can be opened and fsynced on Unix; elsewhere this is a
+        // no-op that may fail, which is not an error for the data.
+        if let Ok(d) = File::open(path) {
+            #[cfg(unix)]
+            d.sync_all().map_err(DataError::io(path))?;
+            #[cfg(not(unix))]
+            drop(d);
+        }
+    }
+    Ok(())
+}
+
+impl DatasetWriter {
+    /// Create a dataset at `root` (a new or empty directory), writing its
+    /// `info.json`.
+    pub fn create(root: impl AsRef<Path>, info: DatasetInfo) -> Result<Self, DataError> {
+        Self::create_with(root, info, WriterConfig::default())
+    }
+
+    /// [`DatasetWriter::create`] with explicit options.
+    pub fn create_with(
+        root: impl AsRef<Path>,
+        info: DatasetInfo,
+        config: WriterConfig,
+    ) -> Result<Self, DataError> {
+        let root = root.as_ref().to_path_buf();
+        info.validate()?;
+        fs::create_dir_all(&root).map_err(DataError::io(&root))?;
+        let not_empty = fs::read_dir(&root)
+            .map_err(DataError::io(&root))?
+            .next()
+            .is_some();
+        if not_empty {
+            return Err(DataError::Invalid {
+                path: root,
+                message: "cannot create a dataset in a non-empty directory (use DatasetWriter::open to add episodes)".into(),
+            });
+        }
+        for d in [EPISODES_DIR, TMP_DIR] {
+            let p = root.join(d);
+            fs::create_dir_all(&p).map_err(DataError::io(&p))?;
+        }
+        let json = serde_json::to_vec_pretty(&info).map_err(|e| DataError::Json {
+            path: root.join(INFO_FILE),
+            message: e.to_string(),
+        })?;
+        write_file_atomically(&root.join(INFO_FILE), &json, config.durability)?;
+        sync_dir(&root, config.durability)?;
+        Ok(Self {
+            root,
+            info,
+            config,
+            next_index: 0,
+        })
+    }
+
+    /// Open an existing dataset to add episodes: its `info.json` is
+    /// validated, numbering continues after the last finished episode, and
+    /// episodes abandoned in `.tmp/` by a crashed recorder are removed.
+    pub fn open(root: impl AsRef<Path>, config: WriterConfig) -> Result<Self, DataError> {
+        let root = root.as_ref().to_path_buf();
+        let info = crate::reader::read_info(&root)?;
+        let indices = crate::reader::episode_indices(&root)?;
+        let tmp = root.join(TMP_DIR);
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).map_err(DataError::io(&tmp))?;
+        }
+        fs::create_dir_all(&tmp).map_err(DataError::io(&tmp))?;
+        Ok(Self {
+            root,
+            info,
+            config,
+            next_index: indices.last().map_or(0, |(i, _)| i + 1),
+        })
+    }
+
+    /// The dataset's description.
+    pub fn info(&self) -> &DatasetInfo {
+        &self.info
+    }
+
+    /// The dataset's root directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The index the next finished episode will get.
+    pub fn next_index(&self) -> usize {
+        self.next_index
+    }
+
+    /// Start an episode in a fresh temporary directory.
+    pub fn begin_episode(&mut self, source: EpisodeSource) -> Result<EpisodeWriter<'_>, DataError> {
+        let index = self.next_index;
+        let nonce = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        let tmp_dir = self.root.join(TMP_DIR).join(format!(
+            "{}.{}.{nonce}",
+            episode_dir_name(index),
+            std::process::id()
+        ));
+        let cam = tmp_dir.join(CAM1_DIR);
+        fs::create_dir_all(&cam).map_err(DataError::io(&cam))?;
+        let (width_px, height_px) = self.info.frame_size()?;
+        Ok(EpisodeWriter {
+            dataset: self,
+            index,
+            tmp_dir,
+            source,
+            values: Vec::new(),
+            width_px,
+            height_px,
+        })
+    }
+}
+
+/// An episode being written; see the module docs for the crash-safety
+/// protocol. Dropping it without [`EpisodeWriter::finish`] leaves the
+/// temporary directory behind, exactly as a crash would.
+#[derive(Debug)]
+pub struct EpisodeWriter<'a> {
+    dataset: &'a mut DatasetWriter,
+    index: usize,
+    tmp_dir: PathBuf,
+    source: EpisodeSource,
+    values: Vec<StepValues>,
+    width_px: u32,
+    height_px: u32,
+}
+
+fn check_step(step: usize, v: &StepValues, previous: Option<&StepValues>) -> Result<(), DataError> {
+    let bad = |message: String| Err(DataError::InvalidStep { step, message });
+    let finite = |xs: &[f64]| xs.iter().all(|x| x.is_finite());
+    if !v.time_s.is_finite() {
+        return bad(format!("time {} s is not finite", v.time_s));
+    }
+    if let Some(p) = previous {
+        if v.time_s <= p.time_s {
+            return bad(format!(
+                "time {} s does not follow the previous step's {} s",
+                v.time_s, p.time_s
+            ));
+        }
+        if v.pose6.is_some() != p.pose6.is_some() {
+            return bad(
+                "observation.pose6d must be given for every step of an episode or for none".into(),
+            );
+        }
+    }
+    for (name, ok) in [
+        (features::STATE, finite(&v.pose.to_array())),
+        (features::EE_FORCE, finite(&v.ee_force.to_array())),
+        (features::ACTION, finite(&v.action.to_array())),
+        (features::PROSTHESIS, finite(&v.prosthesis.forces_n)),
+        (
+            features::POSE6D,
+            v.pose6.is_none_or(|p| finite(&p.to_array())),
+        ),
+    ] {
+        if !ok {
+            return bad(format!("{name} has a non-finite value"));
+        }
+    }
+    Ok(())
+}
+
+/// Encode `frame` as PNG into `path`.
+pub(crate) fn write_png(
+    path: &Path,
+    frame: &RgbImage,
+    png: PngCompression,
+    durability: Durability,
+) -> Result<(), DataError> {
+    let (compression, filter) = match png {
+        PngCompression::Fast => (CompressionType::Fast, FilterType::Up),
+        PngCompression::Balanced => (CompressionType::Default, FilterType::Adaptive),
+        PngCompression::Uncompressed => (CompressionType::Uncompressed, FilterType::NoFilter),
+    };
+    let file = File::create(path).map_err(DataError::io(path))?;
+    let mut w = BufWriter::with_capacity(1 << 16, file);
+    PngEncoder::new_with_quality(&mut w, compression, filter)
+        .write_image(
+            frame.as_raw(),
+            frame.width(),
+            frame.height(),
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| DataError::Image {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+    let file = w.into_inner().map_err(|e| DataError::Io {
+        path: path.to_path_buf(),
+        source: e.into_error(),
+    })?;
+    if durability == Durability::Fsync {
+        file.sync_all().map_err(DataError::io(path))?;
+    }
+    Ok(())
+}
+
+fn f64_bytes<const N: usize>(rows: impl Iterator<Item = [f64; N]>) -> Vec<u8> {
+    rows.flat_map(|r| r.into_iter().flat_map(f64::to_le_bytes))
+        .collect()
+}
+
+impl EpisodeWriter<'_> {
+    /// The index this episode will have once finished.
+    pub fn index(&self) -> usize {
+        self.index
+    }
+
+    /// The dataset's recording rate, steps per second.
+    pub fn fps(&self) -> f64 {
+        self.dataset.info.fps
+    }
+
+    /// Steps written so far.
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Whether no step has been written.
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    /// The temporary directory being written.
+    pub fn temp_dir(&self) -> &Path {
+        &self.tmp_dir
+    }
+
+    /// Append a step: checks its values (finite, times increasing, 6-D pose
+    /// for all steps or none) and the frame size, and writes the frame.
+    pub fn push(&mut self, values: StepValues, frame: &RgbImage) -> Result<(), DataError> {
+        let step = self.values.len();
+        check_step(step, &values, self.values.last())?;
+        if frame.dimensions() != (self.width_px, self.height_px) {
+            return Err(DataError::FrameSize {
+                path: PathBuf::from(format!("<step {step} frame>")),
+                expected_w: self.width_px,
+                expected_h: self.height_px,
+                found_w: frame.width(),
+                found_h: frame.height(),
+            });
+        }
+        let path = self.tmp_dir.join(CAM1_DIR).join(frame_file_name(step));
+        let c = self.dataset.config;
+        write_png(&path, frame, c.png, c.durability)?;
+        self.values.push(values);
+        Ok(())
+    }
+
+    /// Finish with `outcome`: assess the prosthesis forces with the paper's
+    /// defaults, write the arrays and `meta.json`, fsync, and rename the
+    /// episode into the dataset. Returns the episode's metadata.
+    pub fn finish(self, outcome: Outcome) -> Result<EpisodeMeta, DataError> {
+        if self.values.is_empty() {
+            return Err(DataError::InvalidStep {
+                step: 0,
+                message: "an episode needs at least one step".into(),
+            });
+        }
+        let v = &self.values;
+        let t = v.len();
+        let has_pose6d = v[0].pose6.is_some();
+        let samples: Vec<_> = v
+            .iter()
+            .map(|s| Stamped::new(s.time_s, s.prosthesis))
+            .collect();
+        let (metrics, assessment) = match nti_forces::assess_samples(
+            &samples,
+            &nti_forces::MetricsConfig::default(),
+            &nti_forces::SafetyThresholds::default(),
+        ) {
+            Ok((m, a)) => (Some(m), Some(a)),
+            Err(_) => (None, None),
+        };
+        let meta = EpisodeMeta {
+            episode_index: self.index,
+            source: self.source.clone(),
+            outcome,
+            length: t,
+            has_pose6d,
+            metrics,
+            assessment,
+        };
+
+        let mut arrays: Vec<(&str, Vec<usize>, Vec<u8>)> = vec![
+            (
+                features::TIMESTAMP,
+                vec![t],
+                f64_bytes(v.iter().map(|s| [s.time_s])),
+            ),
+            (
+                features::STATE,
+                vec![t, 3],
+                f64_bytes(v.iter().map(|s| s.pose.to_array())),
+            ),
+            (
+                features::EE_FORCE,
+                vec![t, 3],
+                f64_bytes(v.iter().map(|s| s.ee_force.to_array())),
+            ),
+            (
+                features::ACTION,
+                vec![t, 3],
+                f64_bytes(v.iter().map(|s| s.action.to_array())),
+            ),
+            (
+                features::PROSTHESIS,
+                vec![t, 5],
+                f64_bytes(v.iter().map(|s| s.prosthesis.forces_n)),
+            ),
+        ];
+        if has_pose6d {
+            arrays.push((
+                features::POSE6D,
+                vec![t, 6],
+                f64_bytes(v.iter().map(|s| s.pose6.unwrap_or_default().to_array())),
+            ));
+        }
+        let data_path = self.tmp_dir.join(crate::writer::DATA_FILE);
+        let st_err = |e: safetensors::SafeTensorError| DataError::Safetensors {
+            path: data_path.clone(),
+            message: e.to_string(),
+        };
+        let mut views = Vec::with_capacity(arrays.len());
+        for (name, shape, bytes) in &arrays {
+            views.push((
+                *name,
+                TensorView::new(Dtype::F64, shape.clone(), bytes).map_err(st_err)?,
+            ));
+        }
+        let bytes = safetensors::serialize(views, None).map_err(st_err)?;
+        let durability = self.dataset.config.durability;
+        {
+            let mut f = File::create(&data_path).map_err(DataError::io(&data_path))?;
+            f.write_all(&bytes).map_err(DataError::io(&data_path))?;
+            if durability == Durability::Fsync {
+                f.sync_all().map_err(DataError::io(&data_path))?;
+            }
+        }
+        let meta_path = self.tmp_dir.join(META_FILE);
+        let json = serde_json::to_vec_pretty(&meta).map_err(|e| DataError::Json {
+            path: meta_path.clone(),
+            message: e.to_string(),
+        })?;
+        {
+            let mut f = File::create(&meta_path).map_err(DataError::io(&meta_path))?;
+            f.write_all(&json).map_err(DataError::io(&meta_path))?;
+            if durability == Durability::Fsync {
+                f.sync_all().map_err(DataError::io(&meta_path))?;
+            }
+        }
+        sync_dir(&self.tmp_dir.join(CAM1_DIR), durability)?;
+        sync_dir(&self.tmp_dir, durability)?;
+        let episodes = self.dataset.root.join(EPISODES_DIR);
+        let final_dir = episodes.join(episode_dir_name(self.index));
+        if final_dir.exists() {
+            return Err(DataError::Invalid {
+                path: final_dir,
+                message: "an episode with this index already exists (is another writer open on this dataset?)".into(),
+            });
+        }
+        fs::rename(&self.tmp_dir, &final_dir).map_err(DataError::io(&final_dir))?;
+        sync_dir(&episodes, durability)?;
+        self.dataset.next_index = self.index + 1;
+        Ok(meta)
+    }
+
+    /// Give up on this episode and delete its temporary directory.
+    pub fn abandon(self) -> Result<(), DataError> {
+        fs::remove_dir_all(&self.tmp_dir).map_err(DataError::io(&self.tmp_dir))
+    }
+}

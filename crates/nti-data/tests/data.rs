@@ -1,0 +1,1032 @@
+//! Behaviour of nti-data end to end: round trips, crash safety, every
+//! corruption's error, force filtering, the recorder, statistics and
+//! training samples.
+
+use image::{Rgb, RgbImage};
+use nti_core::{Force3, PlanarPose, PoseIncrement, ProsthesisSample, Stamped};
+use nti_data::*;
+use std::fs;
+use std::path::Path;
+
+const W: u32 = 32;
+const H: u32 = 24;
+
+/// A frame that encodes the episode and step in its pixels, so a mix-up of
+/// frames cannot pass a round trip.
+fn frame(episode: usize, step: usize) -> RgbImage {
+    RgbImage::from_fn(W, H, |x, y| {
+        Rgb([
+            (x * 7 + step as u32) as u8,
+            (y * 5 + episode as u32 * 31) as u8,
+            ((x + y) as u8).wrapping_mul(3),
+        ])
+    })
+}
+
+fn values(step: usize, prosthesis: [f64; 5]) -> StepValues {
+    let k = step as f64;
+    StepValues {
+        time_s: 0.1 * k,
+        pose: PlanarPose::new(0.5 + 0.002 * k, 0.3 - 0.001 * k, 0.01 * k),
+        pose6: None,
+        ee_force: Force3::new(0.1 * k, -0.2, 0.05),
+        action: PoseIncrement::new(0.002, -0.001, 0.01 + 0.001 * k),
+        prosthesis: ProsthesisSample::new(prosthesis),
+    }
+}
+
+fn write_episode(w: &mut DatasetWriter, index: usize, steps: usize) -> EpisodeMeta {
+    let mut e = w
+        .begin_episode(EpisodeSource {
+            operator: format!("op{index}"),
+            seed: Some(index as u64),
+        })
+        .unwrap();
+    for k in 0..steps {
+        e.push(
+            values(k, [0.1 * k as f64, 0.0, 0.2, 0.0, 0.3]),
+            &frame(index, k),
+        )
+        .unwrap();
+    }
+    e.finish(Outcome::Success).unwrap()
+}
+
+fn dataset(dir: &Path, episodes: usize, steps: usize) {
+    let mut w = DatasetWriter::create(dir, DatasetInfo::new(10.0, W, H, "test")).unwrap();
+    for i in 0..episodes {
+        write_episode(&mut w, i, steps);
+    }
+}
+
+fn ep_dir(root: &Path, i: usize) -> std::path::PathBuf {
+    root.join(format!("episodes/episode_{i:06}"))
+}
+
+mod round_trip {
+    use super::*;
+
+    #[test]
+    fn every_value_and_frame_comes_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "rt")).unwrap();
+        write_episode(&mut w, 0, 4);
+        // Episode 1 carries the 6-D pose.
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        for k in 0..3 {
+            let mut v = values(k, [1.0, 2.0, 3.0, 4.0, 5.0]);
+            v.pose6 = Some(Pose6 {
+                position_m: [0.1, 0.2, k as f64],
+                rotation_vector_rad: [0.0, 0.5, -0.25],
+            });
+            e.push(v, &frame(1, k)).unwrap();
+        }
+        e.finish(Outcome::Failure).unwrap();
+
+        let d = Dataset::open(dir.path()).unwrap();
+        assert_eq!(d.len(), 2);
+        assert_eq!(d.info(), &DatasetInfo::new(10.0, W, H, "rt"));
+        let e0 = d.load_episode(0).unwrap();
+        assert_eq!(e0.source.operator, "op0");
+        assert_eq!(e0.source.seed, Some(0));
+        assert_eq!(e0.outcome, Outcome::Success);
+        for (k, s) in e0.steps.iter().enumerate() {
+            assert_eq!(s.values, values(k, [0.1 * k as f64, 0.0, 0.2, 0.0, 0.3]));
+            assert_eq!(s.frame, frame(0, k));
+        }
+        let e1 = d.episode(1).unwrap();
+        assert!(e1.meta.has_pose6d);
+        assert_eq!(e1.meta.outcome, Outcome::Failure);
+        assert_eq!(e1.values[2].pose6.unwrap().position_m, [0.1, 0.2, 2.0]);
+        assert_eq!(d.read_frame(1, 2).unwrap(), frame(1, 2));
+    }
+
+    #[test]
+    fn info_json_names_lerobot_features_with_shapes_and_units() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 0, 0);
+        let text = fs::read_to_string(dir.path().join("info.json")).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(v["schema_version"], 1);
+        assert_eq!(v["fps"], 10.0);
+        assert_eq!(
+            v["features"]["observation.state"]["shape"],
+            serde_json::json!([3])
+        );
+        assert_eq!(v["features"]["observation.ee_force"]["unit"], "N");
+        assert_eq!(
+            v["features"]["observation.images.cam1"]["shape"],
+            serde_json::json!([24, 32, 3])
+        );
+        assert_eq!(
+            v["features"]["action"]["names"],
+            serde_json::json!(["dx", "dz", "dtheta"])
+        );
+    }
+
+    #[test]
+    fn meta_json_carries_the_recording_time_assessment() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let meta = write_episode(&mut w, 0, 5);
+        let a = meta.assessment.unwrap();
+        assert!(a.passes_safety && a.passes_filter);
+        let m = meta.metrics.unwrap();
+        assert!((m.duration_s - 0.4).abs() < 1e-12);
+        let stored = Dataset::open(dir.path())
+            .unwrap()
+            .episode(0)
+            .unwrap()
+            .meta
+            .clone();
+        assert_eq!(
+            stored,
+            EpisodeMeta {
+                assessment: Some(a),
+                metrics: Some(m),
+                ..meta
+            }
+        );
+    }
+}
+
+mod crash_safety {
+    use super::*;
+
+    #[test]
+    fn a_recorder_killed_mid_episode_leaves_every_finished_episode_loadable() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().to_path_buf();
+        // A recording process: two finished episodes, then it dies while
+        // writing the third (a panic unwinds without finishing, leaving the
+        // files exactly as a killed process would).
+        let r = root.clone();
+        let died = std::thread::spawn(move || {
+            let mut w = DatasetWriter::create(&r, DatasetInfo::new(10.0, W, H, "")).unwrap();
+            write_episode(&mut w, 0, 3);
+            write_episode(&mut w, 1, 4);
+            let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+            for k in 0..5 {
+                e.push(values(k, [0.0; 5]), &frame(2, k)).unwrap();
+            }
+            panic!("recorder killed");
+        })
+        .join();
+        assert!(died.is_err());
+
+        let d = Dataset::open(&root).unwrap();
+        assert_eq!(d.len(), 2);
+        assert_eq!(d.episode(0).unwrap().values.len(), 3);
+        assert_eq!(d.episode(1).unwrap().values.len(), 4);
+        assert_eq!(d.load_episode(1).unwrap().steps[3].frame, frame(1, 3));
+        assert_eq!(d.abandoned().len(), 1);
+
+        // The next recording session cleans up and numbers on.
+        let mut w = DatasetWriter::open(&root, WriterConfig::default()).unwrap();
+        assert_eq!(w.next_index(), 2);
+        write_episode(&mut w, 2, 2);
+        let d = Dataset::open(&root).unwrap();
+        assert_eq!(d.len(), 3);
+        assert!(d.abandoned().is_empty());
+        assert_eq!(d.episode(2).unwrap().meta.episode_index, 2);
+    }
+
+    #[test]
+    fn an_abandoned_episode_leaves_nothing_behind() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        e.push(values(0, [0.0; 5]), &frame(0, 0)).unwrap();
+        e.abandon().unwrap();
+        write_episode(&mut w, 0, 2);
+        let d = Dataset::open(dir.path()).unwrap();
+        assert_eq!(d.len(), 1);
+        assert_eq!(d.episode(0).unwrap().meta.episode_index, 0);
+        assert!(d.abandoned().is_empty());
+    }
+
+    #[test]
+    fn creating_over_an_existing_dataset_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 1, 2);
+        let e = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap_err();
+        assert!(e.to_string().contains("non-empty"));
+    }
+}
+
+mod writer_checks {
+    use super::*;
+
+    fn writer(dir: &Path) -> DatasetWriter {
+        DatasetWriter::create(dir, DatasetInfo::new(10.0, W, H, "")).unwrap()
+    }
+
+    #[test]
+    fn non_finite_values_are_refused_with_the_feature_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = writer(dir.path());
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        let mut v = values(0, [0.0; 5]);
+        v.prosthesis.forces_n[3] = f64::NAN;
+        let err = e.push(v, &frame(0, 0)).unwrap_err();
+        assert!(err.to_string().contains("prosthesis.forces"), "{err}");
+    }
+
+    #[test]
+    fn times_must_increase() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = writer(dir.path());
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        e.push(values(1, [0.0; 5]), &frame(0, 0)).unwrap();
+        let err = e.push(values(1, [0.0; 5]), &frame(0, 1)).unwrap_err();
+        assert!(
+            matches!(err, DataError::InvalidStep { step: 1, .. }),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn frames_of_the_wrong_size_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = writer(dir.path());
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        let err = e
+            .push(values(0, [0.0; 5]), &RgbImage::new(W + 1, H))
+            .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                DataError::FrameSize {
+                    found_w: 33,
+                    expected_w: 32,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn the_six_d_pose_is_for_every_step_or_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = writer(dir.path());
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        e.push(values(0, [0.0; 5]), &frame(0, 0)).unwrap();
+        let mut v = values(1, [0.0; 5]);
+        v.pose6 = Some(Pose6::default());
+        let err = e.push(v, &frame(0, 1)).unwrap_err();
+        assert!(err.to_string().contains("pose6d"), "{err}");
+    }
+
+    #[test]
+    fn an_empty_episode_cannot_be_finished() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = writer(dir.path());
+        let e = w.begin_episode(EpisodeSource::default()).unwrap();
+        assert!(e.finish(Outcome::Success).is_err());
+    }
+}
+
+mod corruption {
+    use super::*;
+    use safetensors::tensor::{Dtype, TensorView};
+
+    fn fresh() -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 2, 3);
+        dir
+    }
+
+    /// Rewrite episode 1's arrays with `edit` applied to the named tensor's
+    /// (shape, bytes).
+    fn rewrite(root: &Path, edit: impl Fn(&str, &mut Vec<usize>, &mut Vec<u8>) -> bool) {
+        let path = ep_dir(root, 1).join("data.safetensors");
+        let bytes = fs::read(&path).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut arrays = Vec::new();
+        for (name, t) in st.tensors() {
+            let mut shape = t.shape().to_vec();
+            let mut data = t.data().to_vec();
+            if edit(&name, &mut shape, &mut data) {
+                arrays.push((name, shape, data));
+            }
+        }
+        let views: Vec<_> = arrays
+            .iter()
+            .map(|(n, s, d)| {
+                (
+                    n.clone(),
+                    TensorView::new(Dtype::F64, s.clone(), d).unwrap(),
+                )
+            })
+            .collect();
+        fs::write(&path, safetensors::serialize(views, None).unwrap()).unwrap();
+    }
+
+    #[test]
+    fn a_missing_info_json_is_named() {
+        let dir = fresh();
+        fs::remove_file(dir.path().join("info.json")).unwrap();
+        match Dataset::open(dir.path()).unwrap_err() {
+            DataError::MissingFile { path } => assert!(path.ends_with("info.json")),
+            e => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn an_unknown_schema_version_is_reported_as_such() {
+        let dir = fresh();
+        let p = dir.path().join("info.json");
+        let text = fs::read_to_string(&p)
+            .unwrap()
+            .replace("\"schema_version\": 1", "\"schema_version\": 7");
+        fs::write(&p, text).unwrap();
+        match Dataset::open(dir.path()).unwrap_err() {
+            DataError::UnknownSchemaVersion {
+                found: 7,
+                supported: 1,
+            } => {}
+            e => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn a_missing_feature_in_info_json_is_a_schema_error() {
+        let dir = fresh();
+        let p = dir.path().join("info.json");
+        let mut v: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(&p).unwrap()).unwrap();
+        v["features"].as_object_mut().unwrap().remove("action");
+        fs::write(&p, v.to_string()).unwrap();
+        let e = Dataset::open(dir.path()).unwrap_err();
+        assert!(
+            matches!(&e, DataError::Schema(m) if m.contains("'action'")),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_missing_array_file_is_named() {
+        let dir = fresh();
+        fs::remove_file(ep_dir(dir.path(), 1).join("data.safetensors")).unwrap();
+        match Dataset::open(dir.path()).unwrap_err() {
+            DataError::MissingFile { path } => {
+                assert!(path.ends_with("episode_000001/data.safetensors"))
+            }
+            e => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn a_missing_frame_is_named() {
+        let dir = fresh();
+        fs::remove_file(ep_dir(dir.path(), 0).join("cam1/frame_000002.png")).unwrap();
+        match Dataset::open(dir.path()).unwrap_err() {
+            DataError::MissingFile { path } => {
+                assert!(path.ends_with("episode_000000/cam1/frame_000002.png"))
+            }
+            e => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn an_extra_frame_is_a_length_mismatch() {
+        let dir = fresh();
+        let cam = ep_dir(dir.path(), 0).join("cam1");
+        fs::copy(cam.join("frame_000000.png"), cam.join("frame_000003.png")).unwrap();
+        match Dataset::open(dir.path()).unwrap_err() {
+            DataError::LengthMismatch {
+                feature,
+                expected: 3,
+                found: 4,
+                ..
+            } => {
+                assert_eq!(feature, "observation.images.cam1")
+            }
+            e => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn arrays_of_disagreeing_length_are_a_length_mismatch() {
+        let dir = fresh();
+        rewrite(dir.path(), |name, shape, data| {
+            if name == "action" {
+                shape[0] = 2;
+                data.truncate(2 * 3 * 8);
+            }
+            true
+        });
+        match Dataset::open(dir.path()).unwrap_err() {
+            DataError::LengthMismatch {
+                feature,
+                expected: 3,
+                found: 2,
+                path,
+            } => {
+                assert_eq!(feature, "action");
+                assert!(path.ends_with("episode_000001"));
+            }
+            e => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn an_array_of_the_wrong_width_is_a_wrong_shape() {
+        let dir = fresh();
+        rewrite(dir.path(), |name, shape, data| {
+            if name == "observation.ee_force" {
+                *shape = vec![3, 2];
+                data.truncate(3 * 2 * 8);
+            }
+            true
+        });
+        match Dataset::open(dir.path()).unwrap_err() {
+            DataError::WrongShape { feature, found, .. } => {
+                assert_eq!(feature, "observation.ee_force");
+                assert!(found.contains("[3, 2]"), "{found}");
+            }
+            e => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn a_missing_array_is_named() {
+        let dir = fresh();
+        rewrite(dir.path(), |name, _, _| name != "prosthesis.forces");
+        let e = Dataset::open(dir.path()).unwrap_err();
+        assert!(
+            matches!(&e, DataError::MissingFile { path } if path.to_string_lossy().contains("prosthesis.forces")),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_truncated_array_file_is_a_safetensors_error() {
+        let dir = fresh();
+        let p = ep_dir(dir.path(), 1).join("data.safetensors");
+        let bytes = fs::read(&p).unwrap();
+        fs::write(&p, &bytes[..bytes.len() - 10]).unwrap();
+        let e = Dataset::open(dir.path()).unwrap_err();
+        assert!(
+            matches!(&e, DataError::Safetensors { path, .. } if path == &p),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_meta_length_that_disagrees_with_the_arrays_is_a_length_mismatch() {
+        let dir = fresh();
+        let p = ep_dir(dir.path(), 0).join("meta.json");
+        let text = fs::read_to_string(&p)
+            .unwrap()
+            .replace("\"length\": 3", "\"length\": 4");
+        fs::write(&p, text).unwrap();
+        let e = Dataset::open(dir.path()).unwrap_err();
+        assert!(
+            matches!(&e, DataError::LengthMismatch { feature, expected: 4, found: 3, .. } if feature == "timestamp"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn malformed_meta_json_is_named() {
+        let dir = fresh();
+        let p = ep_dir(dir.path(), 0).join("meta.json");
+        fs::write(&p, "{\"episode_index\": 0").unwrap();
+        let e = Dataset::open(dir.path()).unwrap_err();
+        assert!(
+            matches!(&e, DataError::Json { path, .. } if path == &p),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_corrupt_png_is_an_image_error() {
+        let dir = fresh();
+        let p = ep_dir(dir.path(), 1).join("cam1/frame_000001.png");
+        fs::write(&p, b"not a png at all").unwrap();
+        let e = Dataset::open(dir.path()).unwrap_err();
+        assert!(
+            matches!(&e, DataError::Image { path, .. } if path == &p),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_frame_of_the_wrong_size_is_named() {
+        let dir = fresh();
+        let p = ep_dir(dir.path(), 1).join("cam1/frame_000000.png");
+        RgbImage::new(16, 16).save(&p).unwrap();
+        match Dataset::open(dir.path()).unwrap_err() {
+            DataError::FrameSize {
+                path,
+                found_w: 16,
+                found_h: 16,
+                expected_w: W,
+                expected_h: H,
+            } => assert_eq!(path, p),
+            e => panic!("{e}"),
+        }
+    }
+
+    #[test]
+    fn a_non_finite_stored_value_is_located() {
+        let dir = fresh();
+        rewrite(dir.path(), |name, _, data| {
+            if name == "observation.state" {
+                // Step 2, component 1.
+                data[(2 * 3 + 1) * 8..(2 * 3 + 2) * 8].copy_from_slice(&f64::NAN.to_le_bytes());
+            }
+            true
+        });
+        let e = Dataset::open(dir.path()).unwrap_err();
+        assert!(e.to_string().contains("step 2 component 1"), "{e}");
+    }
+}
+
+mod filtering {
+    use super::*;
+
+    /// An episode of `steps` steps at 10 Hz whose prosthesis channel
+    /// `channel` follows `f(t)`, the others zero.
+    fn force_episode(
+        w: &mut DatasetWriter,
+        steps: usize,
+        channel: usize,
+        outcome: Outcome,
+        f: impl Fn(f64) -> f64,
+    ) {
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        for k in 0..steps {
+            let mut p = [0.0; 5];
+            p[channel] = f(0.1 * k as f64);
+            e.push(values(k, p), &frame(0, k)).unwrap();
+        }
+        e.finish(outcome).unwrap();
+    }
+
+    #[test]
+    fn exactly_the_episodes_below_seventy_percent_are_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        // 0: quiet, 5 s: kept.
+        force_episode(&mut w, 51, 0, Outcome::Success, |_| 0.5);
+        // 1: F2 holds 3.6 N (>= 3.5 N, 70 % of 5 N) for one sample: rejected on peak.
+        force_episode(&mut w, 51, 4, Outcome::Success, |t| {
+            if (t - 2.0).abs() < 1e-9 {
+                3.6
+            } else {
+                0.0
+            }
+        });
+        // 2: F1 holds 3.4 N at the samples 0.1..=4.9 s: peak fine. Impulse
+        //    above 1.5 N: the plateau 1.9 N * 4.8 s, plus two linear ramps
+        //    (0 <-> 3.4 N in 0.1 s) that spend 0.1 * 1.9 / 3.4 s above the
+        //    threshold, triangles of area 0.5 * 1.9 * that:
+        //    9.12 + 1.9^2 * 0.1 / 3.4 = 9.2262 N s; ln(1 + I) = 2.33 >= 0.7:
+        //    rejected on log-impulse only.
+        force_episode(&mut w, 51, 3, Outcome::Success, |t| {
+            if t > 0.05 && t < 4.95 {
+                3.4
+            } else {
+                0.0
+            }
+        });
+        // 3: quiet but 15 s long (>= 14 s): rejected on time.
+        force_episode(&mut w, 151, 1, Outcome::Success, |_| 0.2);
+        // 4: quiet but failed: rejected on outcome.
+        force_episode(&mut w, 20, 1, Outcome::Failure, |_| 0.2);
+        // 5: Fx at 1.7 N at the samples 1.1..=1.5 s: impulse 0.2 * 0.4
+        //    + 0.2^2 * 0.1 / 1.7 = 0.08235 N s, ln(1 + I) = 0.079 < 0.7,
+        //    peak 1.7 < 3.5: kept.
+        force_episode(&mut w, 51, 0, Outcome::Success, |t| {
+            if t > 1.05 && t < 1.55 {
+                1.7
+            } else {
+                0.0
+            }
+        });
+
+        let d = Dataset::open(dir.path()).unwrap();
+        let report = filter_dataset(&d, &FilterConfig::default());
+        assert_eq!(report.kept_positions(), vec![0, 5]);
+        let v = &report.verdicts;
+        use nti_forces::Rule;
+        let rules = |i: usize| {
+            v[i].failures
+                .iter()
+                .map(|f| (f.rule, f.channel))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(rules(1), vec![(Rule::Peak, Some(nti_core::Channel::F2))]);
+        assert_eq!(
+            rules(2),
+            vec![(Rule::LogImpulse, Some(nti_core::Channel::F1))]
+        );
+        let f1 = v[2]
+            .metrics
+            .as_ref()
+            .unwrap()
+            .channel(nti_core::Channel::F1);
+        assert!(
+            (f1.impulse_ns - (9.12 + 1.9 * 1.9 * 0.1 / 3.4)).abs() < 1e-9,
+            "{}",
+            f1.impulse_ns
+        );
+        assert_eq!(rules(3), vec![(Rule::Time, None)]);
+        assert!(v[4].failures.is_empty());
+        assert_eq!(
+            v[4].reasons,
+            vec!["outcome Failure is not Success".to_string()]
+        );
+        let fx = v[5]
+            .metrics
+            .as_ref()
+            .unwrap()
+            .channel(nti_core::Channel::Fx);
+        assert!(
+            (fx.impulse_ns - (0.08 + 0.2 * 0.2 * 0.1 / 1.7)).abs() < 1e-9,
+            "{}",
+            fx.impulse_ns
+        );
+        let text = report.to_string();
+        assert!(text.starts_with("kept 2 of 6 episodes"), "{text}");
+        assert!(
+            text.contains("F2 peak 3.600 N is not below 3.500 N"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn failed_attempts_pass_when_success_is_not_required() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        force_episode(&mut w, 10, 0, Outcome::Failure, |_| 0.0);
+        let d = Dataset::open(dir.path()).unwrap();
+        let cfg = FilterConfig {
+            require_success: false,
+            ..FilterConfig::default()
+        };
+        assert_eq!(filter_dataset(&d, &cfg).kept_positions(), vec![0]);
+    }
+}
+
+mod recording {
+    use super::*;
+
+    /// A rig whose arm integrates increments exactly and whose camera draws
+    /// the arm's x position into the frame.
+    struct Rig {
+        pose: PlanarPose,
+        sent: Vec<PoseIncrement>,
+        fail_read_at: Option<usize>,
+        reads: usize,
+    }
+
+    impl RobotLink for Rig {
+        fn read(&mut self) -> SourceResult<RobotReading> {
+            self.reads += 1;
+            if Some(self.reads - 1) == self.fail_read_at {
+                return Err("FRI connection lost".into());
+            }
+            Ok(RobotReading {
+                pose: self.pose,
+                pose6: None,
+                ee_force: Force3::new(0.0, 0.0, -1.0),
+            })
+        }
+        fn send(&mut self, a: PoseIncrement) -> SourceResult<()> {
+            self.pose = self.pose.compose(&a);
+            self.sent.push(a);
+            Ok(())
+        }
+    }
+
+    struct Ramp(usize);
+    impl nti_forces::ForceSource for Ramp {
+        fn read_sample(
+            &mut self,
+        ) -> Result<Option<Stamped<ProsthesisSample>>, nti_forces::ForceError> {
+            self.0 += 1;
+            Ok(Some(Stamped::new(
+                0.0,
+                ProsthesisSample::new([0.01 * self.0 as f64, 0.0, 0.0, 0.0, 0.0]),
+            )))
+        }
+    }
+
+    fn rig() -> Rig {
+        Rig {
+            pose: PlanarPose::new(0.5, 0.3, 0.0),
+            sent: Vec::new(),
+            fail_read_at: None,
+            reads: 0,
+        }
+    }
+
+    fn free(max_steps: usize) -> Recorder {
+        Recorder::new(RecorderConfig {
+            max_steps,
+            pacing: Pacing::Free,
+        })
+    }
+
+    #[test]
+    fn records_observation_and_action_of_each_tick_until_the_operator_finishes() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let mut robot = rig();
+        let mut camera = || -> SourceResult<Option<RgbImage>> { Ok(Some(frame(0, 0))) };
+        let mut operator = |o: &Observation<'_>| -> SourceResult<Command> {
+            Ok(if o.robot.pose.x_m >= 0.5099 {
+                Command::Finish(Outcome::Success)
+            } else {
+                Command::Move(PoseIncrement::new(0.002, 0.0, 0.0))
+            })
+        };
+        let episode = w
+            .begin_episode(EpisodeSource {
+                operator: "scripted".into(),
+                seed: None,
+            })
+            .unwrap();
+        let meta = free(100)
+            .record(
+                episode,
+                &mut robot,
+                &mut camera,
+                &mut Ramp(0),
+                &mut operator,
+            )
+            .unwrap();
+        // x goes 0.500, 0.502, ..., 0.508 (5 moves), then 0.510 finishes.
+        assert_eq!(meta.length, 5);
+        assert_eq!(meta.outcome, Outcome::Success);
+        assert_eq!(robot.sent.len(), 5);
+        let d = Dataset::open(dir.path()).unwrap();
+        let v = &d.episode(0).unwrap().values;
+        for (k, s) in v.iter().enumerate() {
+            assert!((s.time_s - 0.1 * k as f64).abs() < 1e-12);
+            assert!((s.pose.x_m - (0.5 + 0.002 * k as f64)).abs() < 1e-12);
+            assert_eq!(s.action, PoseIncrement::new(0.002, 0.0, 0.0));
+            assert_eq!(s.ee_force, Force3::new(0.0, 0.0, -1.0));
+            assert!((s.prosthesis.forces_n[0] - 0.01 * (k + 1) as f64).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn the_step_limit_ends_an_episode_as_a_failure() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let mut camera = || -> SourceResult<Option<RgbImage>> { Ok(Some(frame(0, 0))) };
+        let mut hold = |_: &Observation<'_>| -> SourceResult<Command> {
+            Ok(Command::Move(PoseIncrement::ZERO))
+        };
+        let episode = w.begin_episode(EpisodeSource::default()).unwrap();
+        let meta = free(7)
+            .record(episode, &mut rig(), &mut camera, &mut Ramp(0), &mut hold)
+            .unwrap();
+        assert_eq!((meta.length, meta.outcome), (7, Outcome::Failure));
+    }
+
+    #[test]
+    fn an_exhausted_camera_ends_an_episode_as_aborted() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let mut n = 0;
+        let mut camera = || -> SourceResult<Option<RgbImage>> {
+            n += 1;
+            Ok((n <= 3).then(|| frame(0, n)))
+        };
+        let mut hold = |_: &Observation<'_>| -> SourceResult<Command> {
+            Ok(Command::Move(PoseIncrement::ZERO))
+        };
+        let episode = w.begin_episode(EpisodeSource::default()).unwrap();
+        let meta = free(50)
+            .record(episode, &mut rig(), &mut camera, &mut Ramp(0), &mut hold)
+            .unwrap();
+        assert_eq!((meta.length, meta.outcome), (3, Outcome::Aborted));
+    }
+
+    #[test]
+    fn a_source_error_stops_the_robot_drops_the_episode_and_is_returned() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let mut robot = Rig {
+            fail_read_at: Some(4),
+            ..rig()
+        };
+        let mut camera = || -> SourceResult<Option<RgbImage>> { Ok(Some(frame(0, 0))) };
+        let mut forward = |_: &Observation<'_>| -> SourceResult<Command> {
+            Ok(Command::Move(PoseIncrement::new(0.001, 0.0, 0.0)))
+        };
+        let episode = w.begin_episode(EpisodeSource::default()).unwrap();
+        let err = free(50)
+            .record(episode, &mut robot, &mut camera, &mut Ramp(0), &mut forward)
+            .unwrap_err();
+        match err {
+            DataError::Source {
+                source_name: "robot",
+                step: 4,
+                message,
+            } => assert!(message.contains("FRI")),
+            e => panic!("{e}"),
+        }
+        assert_eq!(robot.sent.last(), Some(&PoseIncrement::ZERO));
+        let d = Dataset::open(dir.path()).unwrap();
+        assert!(d.is_empty());
+        assert!(d.abandoned().is_empty());
+    }
+
+    #[test]
+    fn real_time_pacing_keeps_the_rate() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(50.0, W, H, "")).unwrap();
+        let mut camera = || -> SourceResult<Option<RgbImage>> { Ok(Some(frame(0, 0))) };
+        let mut hold = |_: &Observation<'_>| -> SourceResult<Command> {
+            Ok(Command::Move(PoseIncrement::ZERO))
+        };
+        let episode = w.begin_episode(EpisodeSource::default()).unwrap();
+        let rec = Recorder::new(RecorderConfig {
+            max_steps: 6,
+            pacing: Pacing::RealTime,
+        });
+        rec.record(episode, &mut rig(), &mut camera, &mut Ramp(0), &mut hold)
+            .unwrap();
+        let d = Dataset::open(dir.path()).unwrap();
+        let v = &d.episode(0).unwrap().values;
+        // Tick k is never early: t_k >= k / 50 s.
+        for (k, s) in v.iter().enumerate() {
+            assert!(
+                s.time_s >= 0.02 * k as f64 - 1e-9,
+                "step {k} at {} s",
+                s.time_s
+            );
+        }
+        assert!(v[5].time_s < 1.0);
+    }
+}
+
+mod training {
+    use super::*;
+
+    #[test]
+    fn stats_match_the_closed_form_of_the_ramps() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 2, 5);
+        let d = Dataset::open(dir.path()).unwrap();
+        let s = DatasetStats::compute(&d, &[0, 1]).unwrap();
+        let st = s.get("observation.state").unwrap();
+        // x = 0.5 + 0.002 k, k = 0..5 twice: mean 0.504, population std 0.002 * sqrt(2).
+        assert!((st.mean[0] - 0.504).abs() < 1e-12);
+        assert!((st.std[0] - 0.002 * 2f64.sqrt()).abs() < 1e-12);
+        assert_eq!(st.min[0], 0.5);
+        assert!((st.max[0] - 0.508).abs() < 1e-12);
+        assert!(s.get("observation.ee_force").unwrap().std[1] < 1e-15);
+        assert_eq!(s.get("action").unwrap().count, 10);
+        assert!(s.get("observation.pose6d").is_err());
+    }
+
+    fn raw_config(k: usize) -> TrainingConfig {
+        TrainingConfig {
+            chunk_size: k,
+            image_width_px: W,
+            image_height_px: H,
+            normalize: false,
+            ..TrainingConfig::default()
+        }
+    }
+
+    #[test]
+    fn a_sample_holds_the_observation_at_t_and_the_padded_chunk_t_to_t_plus_k() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 2, 5);
+        let d = Dataset::open(dir.path()).unwrap();
+        let set = TrainingSet::build(&d, &[1], raw_config(4)).unwrap();
+        assert_eq!(set.len(), 5);
+        let s = set.sample(3).unwrap();
+        assert_eq!((s.episode_position, s.step), (1, 3));
+        let v = values(3, [0.0; 5]);
+        assert_eq!(s.state, v.pose.to_array().map(|x| x as f32).to_vec());
+        assert_eq!(s.ee_force, v.ee_force.to_array().map(|x| x as f32).to_vec());
+        // Actions 3 and 4 exist; rows 2 and 3 of the chunk are padding.
+        assert_eq!(s.action_is_pad, vec![false, false, true, true]);
+        assert_eq!(
+            &s.actions[0..3],
+            &values(3, [0.0; 5]).action.to_array().map(|x| x as f32)
+        );
+        assert_eq!(
+            &s.actions[3..6],
+            &values(4, [0.0; 5]).action.to_array().map(|x| x as f32)
+        );
+        assert_eq!(&s.actions[6..12], &[0.0; 6]);
+        // The image is the frame, channel-first, in [0, 1].
+        let f = frame(1, 3);
+        let (x, y) = (5usize, 7usize);
+        let p = f.get_pixel(x as u32, y as u32);
+        let hw = (W * H) as usize;
+        let at = y * W as usize + x;
+        assert_eq!(s.image[at], f32::from(p[0]) / 255.0);
+        assert_eq!(s.image[hw + at], f32::from(p[1]) / 255.0);
+        assert_eq!(s.image[2 * hw + at], f32::from(p[2]) / 255.0);
+    }
+
+    #[test]
+    fn frames_are_downsampled_to_the_training_resolution() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        // Left half red, right half blue.
+        let img = RgbImage::from_fn(W, H, |x, _| {
+            if x < W / 2 {
+                Rgb([255, 0, 0])
+            } else {
+                Rgb([0, 0, 255])
+            }
+        });
+        e.push(values(0, [0.0; 5]), &img).unwrap();
+        e.finish(Outcome::Success).unwrap();
+        let d = Dataset::open(dir.path()).unwrap();
+        let cfg = TrainingConfig {
+            image_width_px: 8,
+            image_height_px: 6,
+            ..raw_config(2)
+        };
+        let set = TrainingSet::build(&d, &[0], cfg).unwrap();
+        assert_eq!(set.image_shape(), [3, 6, 8]);
+        let s = set.sample(0).unwrap();
+        assert_eq!(s.image.len(), 3 * 6 * 8);
+        // Far from the edge the colours are pure.
+        assert_eq!(s.image[0], 1.0); // red at (0, 0)
+        assert_eq!(s.image[2 * 48 + 7], 1.0); // blue at (7, 0)
+        assert_eq!(s.image[7], 0.0); // no red at (7, 0)
+    }
+
+    #[test]
+    fn normalised_samples_use_the_set_statistics() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 1, 5);
+        let d = Dataset::open(dir.path()).unwrap();
+        let set = TrainingSet::build(
+            &d,
+            &[0],
+            TrainingConfig {
+                normalize: true,
+                ..raw_config(2)
+            },
+        )
+        .unwrap();
+        // x = 0.5 + 0.002 k: mean at k = 2, std 0.002 * sqrt(2).
+        let s = set.sample(4).unwrap();
+        assert!(
+            (s.state[0] - 2.0 / 2f32.sqrt()).abs() < 1e-4,
+            "{}",
+            s.state[0]
+        );
+        assert!((set.sample(2).unwrap().state[0]).abs() < 1e-4);
+    }
+
+    #[test]
+    fn a_batch_stacks_samples_in_order() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 2, 3);
+        let d = Dataset::open(dir.path()).unwrap();
+        let set = TrainingSet::build(&d, &[0, 1], raw_config(2)).unwrap();
+        assert_eq!(set.len(), 6);
+        let b = set.batch(&[5, 0]).unwrap();
+        let img = 3 * (W * H) as usize;
+        assert_eq!(b.images.len(), 2 * img);
+        assert_eq!(b.actions.len(), 2 * 2 * 3);
+        assert_eq!(b.action_is_pad, vec![0, 1, 0, 0]);
+        let s5 = set.sample(5).unwrap();
+        assert_eq!(&b.images[..img], &s5.image[..]);
+        assert_eq!(&b.state[..3], &s5.state[..]);
+        assert!(set.batch(&[6]).is_err());
+    }
+
+    #[test]
+    fn the_disk_cache_is_reused_and_invalidated_when_a_frame_changes() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 2, 3);
+        let cache = dir.path().join("cache");
+        let cfg = TrainingConfig {
+            cache_dir: Some(cache.clone()),
+            ..raw_config(2)
+        };
+        let d = Dataset::open(dir.path()).unwrap();
+        let first = TrainingSet::build(&d, &[0, 1], cfg.clone()).unwrap();
+        assert_eq!(first.cache_hits(), 0);
+        let second = TrainingSet::build(&d, &[0, 1], cfg.clone()).unwrap();
+        assert_eq!(second.cache_hits(), 2);
+        assert_eq!(second.sample(4).unwrap(), first.sample(4).unwrap());
+        // Replace one frame of episode 1 with a different picture.
+        let p = ep_dir(dir.path(), 1).join("cam1/frame_000001.png");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        RgbImage::from_pixel(W, H, Rgb([9, 9, 9])).save(&p).unwrap();
+        let d = Dataset::open(dir.path()).unwrap();
+        let third = TrainingSet::build(&d, &[0, 1], cfg).unwrap();
+        assert_eq!(third.cache_hits(), 1);
+        assert_eq!(third.sample(4).unwrap().image[0], 9.0 / 255.0);
+    }
+}
