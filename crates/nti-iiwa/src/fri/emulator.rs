@@ -246,6 +246,14 @@ impl Drop for Emulator {
     }
 }
 
+/// One expected reply.
+#[derive(Debug, Clone, Copy)]
+struct Slot {
+    first_seq: u32,
+    ok: bool,
+    synced: bool,
+}
+
 struct Robot {
     cfg: EmulatorConfig,
     socket: UdpSocket,
@@ -264,9 +272,9 @@ struct Robot {
     sync_streak: u32,
     missed_in_row: u32,
     /// Sequence counters of the current slot.
-    slot_first_seq: u32,
-    slot_ok: bool,
-    slot_synced: bool,
+    /// Reply slots still open (a slot closes one period after its last
+    /// message's period ended, a grace for the scheduling of both sides).
+    slots: VecDeque<Slot>,
     slot_count: u32,
 }
 
@@ -295,9 +303,7 @@ impl Robot {
             streak: 0,
             sync_streak: 0,
             missed_in_row: 0,
-            slot_first_seq: 1,
-            slot_ok: false,
-            slot_synced: false,
+            slots: VecDeque::new(),
             slot_count: 0,
         }
     }
@@ -336,9 +342,17 @@ impl Robot {
             for msg in &replies {
                 self.accept_reply(msg, faults.reply_loss_probability);
             }
-            // A slot ends every `receive_multiplier` messages.
+            // A slot holds `receive_multiplier` messages and closes one
+            // period after the last one's period ended.
+            while let Some(first) = self.slots.front().map(|s| s.first_seq) {
+                if self.seq.wrapping_sub(first) < self.cfg.receive_multiplier {
+                    break;
+                }
+                if let Some(slot) = self.slots.pop_front() {
+                    self.close_slot(slot, request);
+                }
+            }
             if self.slot_count == self.cfg.receive_multiplier {
-                self.close_slot(request);
                 self.slot_count = 0;
             }
             if self.state == SessionState::CommandingActive {
@@ -346,9 +360,11 @@ impl Robot {
             }
             self.seq = self.seq.wrapping_add(1);
             if self.slot_count == 0 {
-                self.slot_first_seq = self.seq;
-                self.slot_ok = false;
-                self.slot_synced = false;
+                self.slots.push_back(Slot {
+                    first_seq: self.seq,
+                    ok: false,
+                    synced: false,
+                });
             }
             self.slot_count += 1;
             let msg = self.monitoring(force, faults.wrong_id_probability);
@@ -402,15 +418,16 @@ impl Robot {
             return;
         }
         let r = msg.header.reflected_sequence_counter;
-        let offset = r.wrapping_sub(self.slot_first_seq);
-        if offset >= self.cfg.receive_multiplier
-            || offset > self.seq.wrapping_sub(self.slot_first_seq)
-        {
+        let (m, seq) = (self.cfg.receive_multiplier, self.seq);
+        let Some(slot) = self.slots.iter_mut().find(|s| {
+            let offset = r.wrapping_sub(s.first_seq);
+            offset < m && offset <= seq.wrapping_sub(s.first_seq)
+        }) else {
             lock(&self.shared).stats.replies_late += 1;
             return;
-        }
+        };
+        slot.ok = true;
         self.last_client_seq = msg.header.sequence_counter;
-        self.slot_ok = true;
         lock(&self.shared).stats.replies_received += 1;
         let cmd = msg
             .command_data
@@ -418,7 +435,7 @@ impl Robot {
             .and_then(|c| joints7(&c.joint_position));
         match (self.state, cmd) {
             (SessionState::CommandingWait, Some(q)) => {
-                self.slot_synced = q
+                slot.synced = q
                     .iter()
                     .zip(self.joints.iter())
                     .all(|(a, b)| (a - b).abs() < 1e-3);
@@ -440,8 +457,8 @@ impl Robot {
         }
     }
 
-    fn close_slot(&mut self, request: bool) {
-        let ok = self.slot_ok;
+    fn close_slot(&mut self, slot: Slot, request: bool) {
+        let ok = slot.ok;
         self.window.push_back(ok);
         while self.window.len() > self.cfg.quality_window {
             self.window.pop_front();
@@ -493,11 +510,7 @@ impl Robot {
             }
             CommandingWait if !request => MonitoringReady,
             CommandingWait => {
-                self.sync_streak = if self.slot_synced {
-                    self.sync_streak + 1
-                } else {
-                    0
-                };
+                self.sync_streak = if slot.synced { self.sync_streak + 1 } else { 0 };
                 if self.sync_streak >= self.cfg.ready_slots {
                     CommandingActive
                 } else {
