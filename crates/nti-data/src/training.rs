@@ -182,6 +182,33 @@ fn write_cache(path: &Path, fp: &str, frames: &[u8], shape: Vec<usize>) -> Resul
     fs::rename(&tmp, path).map_err(DataError::io(path))
 }
 
+/// Area-average downsampling by the integer factors `src / (w, h)`: every
+/// output pixel is the rounded mean of its block (exact anti-aliasing, and
+/// several times faster than a general resampling filter).
+fn box_downsample(src: &image::RgbImage, w: u32, h: u32, dst: &mut [u8]) {
+    let (fx, fy) = ((src.width() / w) as usize, (src.height() / h) as usize);
+    let (w, h, sw) = (w as usize, h as usize, src.width() as usize);
+    let raw = src.as_raw();
+    let n = (fx * fy) as u32;
+    let mut row = vec![0u32; 3 * w];
+    for oy in 0..h {
+        row.fill(0);
+        for sy in oy * fy..(oy + 1) * fy {
+            let line = &raw[3 * sw * sy..3 * sw * (sy + 1)];
+            for (ox, acc) in row.chunks_exact_mut(3).enumerate() {
+                for px in line[3 * fx * ox..3 * fx * (ox + 1)].chunks_exact(3) {
+                    acc[0] += u32::from(px[0]);
+                    acc[1] += u32::from(px[1]);
+                    acc[2] += u32::from(px[2]);
+                }
+            }
+        }
+        for (o, acc) in dst[3 * w * oy..3 * w * (oy + 1)].iter_mut().zip(&row) {
+            *o = ((acc + n / 2) / n) as u8;
+        }
+    }
+}
+
 /// Decode and downsample every frame of one episode, on `threads` threads.
 fn decode_episode(
     dataset: &Dataset,
@@ -202,8 +229,11 @@ fn decode_episode(
                 scope.spawn(move || -> Result<(), DataError> {
                     for (j, dst) in buf.chunks_mut(frame_bytes).enumerate() {
                         let img = dataset.read_frame(position, chunk * per + j)?;
-                        if img.dimensions() == (w, h) {
+                        let (sw, sh) = img.dimensions();
+                        if (sw, sh) == (w, h) {
                             dst.copy_from_slice(img.as_raw());
+                        } else if sw % w == 0 && sh % h == 0 {
+                            box_downsample(&img, w, h, dst);
                         } else {
                             let small = image::imageops::resize(&img, w, h, FilterType::Triangle);
                             dst.copy_from_slice(small.as_raw());

@@ -276,7 +276,6 @@ pub(crate) fn write_png(
     path: &Path,
     frame: &RgbImage,
     png: PngCompression,
-    durability: Durability,
 ) -> Result<(), DataError> {
     let (compression, filter) = match png {
         PngCompression::Fast => (CompressionType::Fast, FilterType::Up),
@@ -296,12 +295,31 @@ pub(crate) fn write_png(
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-    let file = w.into_inner().map_err(|e| DataError::Io {
+    w.into_inner().map_err(|e| DataError::Io {
         path: path.to_path_buf(),
         source: e.into_error(),
     })?;
-    if durability == Durability::Fsync {
-        file.sync_all().map_err(DataError::io(path))?;
+    Ok(())
+}
+
+/// Make the `count` frames in `cam_dir` durable: one `syncfs` of their file
+/// system on Linux, an fsync per frame elsewhere (or if `syncfs` fails).
+fn sync_frames(cam_dir: &Path, count: usize) -> Result<(), DataError> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        let dir = File::open(cam_dir).map_err(DataError::io(cam_dir))?;
+        // SAFETY: `dir` is an open descriptor for the whole call; syncfs
+        // only reads it.
+        if unsafe { libc::syncfs(dir.as_raw_fd()) } == 0 {
+            return Ok(());
+        }
+    }
+    for k in 0..count {
+        let p = cam_dir.join(frame_file_name(k));
+        File::open(&p)
+            .and_then(|f| f.sync_all())
+            .map_err(DataError::io(&p))?;
     }
     Ok(())
 }
@@ -352,8 +370,9 @@ impl EpisodeWriter<'_> {
             });
         }
         let path = self.tmp_dir.join(CAM1_DIR).join(frame_file_name(step));
-        let c = self.dataset.config;
-        write_png(&path, frame, c.png, c.durability)?;
+        // Frames are made durable together in `finish` (one syncfs instead
+        // of an fsync per frame).
+        write_png(&path, frame, self.dataset.config.png)?;
         self.values.push(values);
         Ok(())
     }
@@ -441,6 +460,9 @@ impl EpisodeWriter<'_> {
         }
         let bytes = safetensors::serialize(views, None).map_err(st_err)?;
         let durability = self.dataset.config.durability;
+        if durability == Durability::Fsync {
+            sync_frames(&self.tmp_dir.join(CAM1_DIR), t)?;
+        }
         {
             let mut f = File::create(&data_path).map_err(DataError::io(&data_path))?;
             f.write_all(&bytes).map_err(DataError::io(&data_path))?;

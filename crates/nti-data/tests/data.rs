@@ -964,6 +964,29 @@ mod training {
     }
 
     #[test]
+    fn integer_factor_downsampling_averages_each_block() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        // A 2x2 checker of 0 and 100 in red: every 4x4 block averages to 50.
+        let img = RgbImage::from_fn(W, H, |x, y| {
+            Rgb([if (x + y) % 2 == 0 { 100 } else { 0 }, 7, 255])
+        });
+        e.push(values(0, [0.0; 5]), &img).unwrap();
+        e.finish(Outcome::Success).unwrap();
+        let d = Dataset::open(dir.path()).unwrap();
+        let cfg = TrainingConfig {
+            image_width_px: W / 4,
+            image_height_px: H / 4,
+            ..raw_config(1)
+        };
+        let set = TrainingSet::build(&d, &[0], cfg).unwrap();
+        let f = set.frame_u8(0).unwrap();
+        assert_eq!(f.len(), 8 * 6 * 3);
+        assert!(f.chunks_exact(3).all(|p| p == [50, 7, 255]));
+    }
+
+    #[test]
     fn normalised_samples_use_the_set_statistics() {
         let dir = tempfile::tempdir().unwrap();
         dataset(dir.path(), 1, 5);
