@@ -12,4 +12,5 @@ pub use nti_seg as seg;
 pub use nti_sim as sim;
 pub use nti_teleop as teleop;
 
+pub mod perception;
 pub mod safety_layer;

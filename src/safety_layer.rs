@@ -97,16 +97,30 @@ impl fmt::Display for HaltReason {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             HaltReason::EeForce { force_n, limit_n } => {
-                write!(f, "end-effector force {force_n:.2} N reached the {limit_n:.2} N limit")
+                write!(
+                    f,
+                    "end-effector force {force_n:.2} N reached the {limit_n:.2} N limit"
+                )
             }
-            HaltReason::EeForceFault => write!(f, "end-effector force sensor returned a non-finite value"),
-            HaltReason::ConfidenceCollapse { confidence, floor, steps } => write!(
+            HaltReason::EeForceFault => {
+                write!(f, "end-effector force sensor returned a non-finite value")
+            }
+            HaltReason::ConfidenceCollapse {
+                confidence,
+                floor,
+                steps,
+            } => write!(
                 f,
                 "policy confidence collapsed: {confidence:.3} below {floor:.3} for {steps} steps"
             ),
-            HaltReason::TubeLost { steps } => write!(f, "camera found no tube for {steps} consecutive frames"),
+            HaltReason::TubeLost { steps } => {
+                write!(f, "camera found no tube for {steps} consecutive frames")
+            }
             HaltReason::StalledLink { age_s, limit_s } => {
-                write!(f, "robot link stalled: state is {age_s:.3} s old (limit {limit_s:.3} s)")
+                write!(
+                    f,
+                    "robot link stalled: state is {age_s:.3} s old (limit {limit_s:.3} s)"
+                )
             }
         }
     }
@@ -144,7 +158,12 @@ pub struct SafetyLayer {
 impl SafetyLayer {
     /// A layer with no history.
     pub fn new(config: SafetyLayerConfig) -> Self {
-        Self { config, low_confidence_steps: 0, lost_tube_steps: 0, halted: None }
+        Self {
+            config,
+            low_confidence_steps: 0,
+            lost_tube_steps: 0,
+            halted: None,
+        }
     }
 
     /// The configuration.
@@ -175,22 +194,38 @@ impl SafetyLayer {
     fn evaluate(&mut self, step: &StepObservation) -> Option<HaltReason> {
         let c = &self.config;
         if step.state_age_s.is_nan() || step.state_age_s > c.max_state_age_s {
-            return Some(HaltReason::StalledLink { age_s: step.state_age_s, limit_s: c.max_state_age_s });
+            return Some(HaltReason::StalledLink {
+                age_s: step.state_age_s,
+                limit_s: c.max_state_age_s,
+            });
         }
         if !step.ee_force.is_finite() {
             return Some(HaltReason::EeForceFault);
         }
         let force_n = step.ee_force.norm_n();
         if force_n >= c.max_ee_force_n {
-            return Some(HaltReason::EeForce { force_n, limit_n: c.max_ee_force_n });
+            return Some(HaltReason::EeForce {
+                force_n,
+                limit_n: c.max_ee_force_n,
+            });
         }
-        self.lost_tube_steps = if step.tube_found { 0 } else { self.lost_tube_steps + 1 };
+        self.lost_tube_steps = if step.tube_found {
+            0
+        } else {
+            self.lost_tube_steps + 1
+        };
         if self.lost_tube_steps >= c.lost_tube_patience_steps.max(1) {
-            return Some(HaltReason::TubeLost { steps: self.lost_tube_steps });
+            return Some(HaltReason::TubeLost {
+                steps: self.lost_tube_steps,
+            });
         }
         if let Some(conf) = step.confidence {
             let low = conf.is_nan() || conf < c.min_confidence;
-            self.low_confidence_steps = if low { self.low_confidence_steps + 1 } else { 0 };
+            self.low_confidence_steps = if low {
+                self.low_confidence_steps + 1
+            } else {
+                0
+            };
             if self.low_confidence_steps >= c.confidence_patience_steps.max(1) {
                 return Some(HaltReason::ConfidenceCollapse {
                     confidence: conf,
@@ -228,7 +263,12 @@ pub struct Retractor {
 impl Retractor {
     /// A retractor that undoes up to `distance_m` of path.
     pub fn new(distance_m: f64, limits: IncrementLimits) -> Self {
-        Self { history: VecDeque::new(), distance_m, remaining_m: distance_m, limits }
+        Self {
+            history: VecDeque::new(),
+            distance_m,
+            remaining_m: distance_m,
+            limits,
+        }
     }
 
     /// Record an executed increment.
@@ -272,17 +312,31 @@ mod tests {
     use super::*;
 
     fn ok_step() -> StepObservation {
-        StepObservation { ee_force: Force3::new(0.3, 0.0, 0.1), confidence: Some(0.9), tube_found: true, state_age_s: 0.01 }
+        StepObservation {
+            ee_force: Force3::new(0.3, 0.0, 0.1),
+            confidence: Some(0.9),
+            tube_found: true,
+            state_age_s: 0.01,
+        }
     }
 
     #[test]
     fn injected_force_spike_halts_immediately() {
         let mut l = SafetyLayer::new(SafetyLayerConfig::default());
         assert_eq!(l.check(&ok_step()), Decision::Continue);
-        let spike = StepObservation { ee_force: Force3::new(0.0, 0.0, -6.5), ..ok_step() };
-        assert!(matches!(l.check(&spike), Decision::Halt(HaltReason::EeForce { .. })));
+        let spike = StepObservation {
+            ee_force: Force3::new(0.0, 0.0, -6.5),
+            ..ok_step()
+        };
+        assert!(matches!(
+            l.check(&spike),
+            Decision::Halt(HaltReason::EeForce { .. })
+        ));
         // Latched.
-        assert!(matches!(l.check(&ok_step()), Decision::Halt(HaltReason::EeForce { .. })));
+        assert!(matches!(
+            l.check(&ok_step()),
+            Decision::Halt(HaltReason::EeForce { .. })
+        ));
         l.reset();
         assert_eq!(l.check(&ok_step()), Decision::Continue);
     }
@@ -290,46 +344,79 @@ mod tests {
     #[test]
     fn nan_force_is_a_fault() {
         let mut l = SafetyLayer::new(SafetyLayerConfig::default());
-        let bad = StepObservation { ee_force: Force3::new(f64::NAN, 0.0, 0.0), ..ok_step() };
+        let bad = StepObservation {
+            ee_force: Force3::new(f64::NAN, 0.0, 0.0),
+            ..ok_step()
+        };
         assert_eq!(l.check(&bad), Decision::Halt(HaltReason::EeForceFault));
     }
 
     #[test]
     fn confidence_collapse_halts_after_the_patience() {
-        let cfg = SafetyLayerConfig { confidence_patience_steps: 3, ..Default::default() };
+        let cfg = SafetyLayerConfig {
+            confidence_patience_steps: 3,
+            ..Default::default()
+        };
         let mut l = SafetyLayer::new(cfg);
-        let low = StepObservation { confidence: Some(0.05), ..ok_step() };
+        let low = StepObservation {
+            confidence: Some(0.05),
+            ..ok_step()
+        };
         assert_eq!(l.check(&low), Decision::Continue);
         assert_eq!(l.check(&low), Decision::Continue);
         // A confident step resets the count.
         assert_eq!(l.check(&ok_step()), Decision::Continue);
         assert_eq!(l.check(&low), Decision::Continue);
         assert_eq!(l.check(&low), Decision::Continue);
-        assert!(matches!(l.check(&low), Decision::Halt(HaltReason::ConfidenceCollapse { steps: 3, .. })));
+        assert!(matches!(
+            l.check(&low),
+            Decision::Halt(HaltReason::ConfidenceCollapse { steps: 3, .. })
+        ));
     }
 
     #[test]
     fn policies_without_confidence_never_collapse() {
         let mut l = SafetyLayer::new(SafetyLayerConfig::default());
         for _ in 0..100 {
-            assert_eq!(l.check(&StepObservation { confidence: None, ..ok_step() }), Decision::Continue);
+            assert_eq!(
+                l.check(&StepObservation {
+                    confidence: None,
+                    ..ok_step()
+                }),
+                Decision::Continue
+            );
         }
     }
 
     #[test]
     fn camera_without_tube_halts_after_the_patience() {
-        let cfg = SafetyLayerConfig { lost_tube_patience_steps: 2, ..Default::default() };
+        let cfg = SafetyLayerConfig {
+            lost_tube_patience_steps: 2,
+            ..Default::default()
+        };
         let mut l = SafetyLayer::new(cfg);
-        let lost = StepObservation { tube_found: false, ..ok_step() };
+        let lost = StepObservation {
+            tube_found: false,
+            ..ok_step()
+        };
         assert_eq!(l.check(&lost), Decision::Continue);
-        assert_eq!(l.check(&lost), Decision::Halt(HaltReason::TubeLost { steps: 2 }));
+        assert_eq!(
+            l.check(&lost),
+            Decision::Halt(HaltReason::TubeLost { steps: 2 })
+        );
     }
 
     #[test]
     fn stalled_link_halts() {
         let mut l = SafetyLayer::new(SafetyLayerConfig::default());
-        let stale = StepObservation { state_age_s: 2.0, ..ok_step() };
-        assert!(matches!(l.check(&stale), Decision::Halt(HaltReason::StalledLink { .. })));
+        let stale = StepObservation {
+            state_age_s: 2.0,
+            ..ok_step()
+        };
+        assert!(matches!(
+            l.check(&stale),
+            Decision::Halt(HaltReason::StalledLink { .. })
+        ));
     }
 
     #[test]

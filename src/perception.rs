@@ -1,0 +1,203 @@
+//! From a Camera-1 frame and the arm's state to the policy's observation:
+//! coarse segmentation, the tube tracker's five steps, the selected tube's
+//! mask downsampled to the model's resolution, and the state vector
+//! (end-effector pose, then end-effector 3-D force).
+//!
+//! The same function builds the observations of training and of autonomous
+//! control, so the model sees at run time exactly what it was trained on.
+
+use image::RgbImage;
+use nti_core::{Force3, PlanarPose};
+use nti_seg::{BinaryMask, CoarseSegmenter, TrackerConfig, TubeObservation, TubeTracker};
+use serde::{Deserialize, Serialize};
+
+/// Resolution of the model's image and the tracker's settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PerceptionConfig {
+    /// The tube tracker's configuration.
+    pub tracker: TrackerConfig,
+    /// Width of the model image, pixels.
+    pub image_width: usize,
+    /// Height of the model image, pixels.
+    pub image_height: usize,
+}
+
+impl Default for PerceptionConfig {
+    fn default() -> Self {
+        Self {
+            tracker: TrackerConfig::default(),
+            image_width: 64,
+            image_height: 48,
+        }
+    }
+}
+
+/// What perception made of one frame.
+#[derive(Debug, Clone)]
+pub struct Perceived {
+    /// The model image, (1, H, W) row-major, values in [0, 1]: the fraction
+    /// of each cell covered by the selected tube (or, when no tube passed
+    /// the filters, by the cleaned coarse mask).
+    pub image: Vec<f32>,
+    /// The tracked tube, when one was selected.
+    pub tube: Option<TubeObservation>,
+    /// Why no tube was selected, when none was.
+    pub failure: Option<String>,
+}
+
+impl Perceived {
+    /// Whether a tube was found.
+    pub fn tube_found(&self) -> bool {
+        self.tube.is_some()
+    }
+}
+
+/// Frame-to-observation perception with a tube tracker.
+#[derive(Debug, Clone)]
+pub struct Perception<S: CoarseSegmenter = nti_seg::HsvSegmenter> {
+    tracker: TubeTracker<S>,
+    config: PerceptionConfig,
+}
+
+impl Perception {
+    /// Perception with the default classical segmenter.
+    pub fn new(config: PerceptionConfig) -> Self {
+        Self {
+            tracker: TubeTracker::new(config.tracker.clone()),
+            config,
+        }
+    }
+}
+
+impl<S: CoarseSegmenter> Perception<S> {
+    /// Perception with another coarse segmenter.
+    pub fn with_segmenter(config: PerceptionConfig, segmenter: S) -> Self {
+        Self {
+            tracker: TubeTracker::with_segmenter(config.tracker.clone(), segmenter),
+            config,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &PerceptionConfig {
+        &self.config
+    }
+
+    /// The model image's shape `[C, H, W]`.
+    pub fn image_shape(&self) -> [usize; 3] {
+        [1, self.config.image_height, self.config.image_width]
+    }
+
+    /// Segment and track one frame. Never fails: a frame the segmenter
+    /// cannot handle gives an empty image and the reason.
+    pub fn perceive(&self, frame: &RgbImage) -> Perceived {
+        let (w, h) = (self.config.image_width, self.config.image_height);
+        let coarse = match self.tracker.segmenter().segment(frame) {
+            Ok(m) => m,
+            Err(e) => {
+                return Perceived {
+                    image: vec![0.0; w * h],
+                    tube: None,
+                    failure: Some(e.to_string()),
+                }
+            }
+        };
+        let (stages, result) = self.tracker.track_mask_staged(&coarse);
+        match (result, stages.selected) {
+            (Ok(tube), Some(selected)) => Perceived {
+                image: downsample_mask(&selected, w, h),
+                tube: Some(tube),
+                failure: None,
+            },
+            (Ok(tube), None) => Perceived {
+                image: downsample_mask(&stages.cleaned, w, h),
+                tube: Some(tube),
+                failure: None,
+            },
+            (Err(e), _) => Perceived {
+                image: downsample_mask(&stages.cleaned, w, h),
+                tube: None,
+                failure: Some(e.to_string()),
+            },
+        }
+    }
+}
+
+/// The policy's state vector: `[x_m, z_m, theta_rad, fx_n, fy_n, fz_n]`.
+pub fn state_vector(pose: &PlanarPose, ee_force: &Force3) -> Vec<f32> {
+    let mut v: Vec<f32> = pose.to_array().iter().map(|&x| x as f32).collect();
+    v.extend(ee_force.to_array().iter().map(|&x| x as f32));
+    v
+}
+
+/// Area-average a mask to `width × height`: each output cell is the
+/// fraction of its source pixels that are set (exact box filter, so a
+/// 640×480 mask to 64×48 averages 10×10 blocks).
+pub fn downsample_mask(mask: &BinaryMask, width: usize, height: usize) -> Vec<f32> {
+    let (sw, sh) = (mask.width() as usize, mask.height() as usize);
+    let mut out = vec![0.0f32; width * height];
+    if sw == 0 || sh == 0 || width == 0 || height == 0 {
+        return out;
+    }
+    let raw = mask.as_raw();
+    for oy in 0..height {
+        let y0 = oy * sh / height;
+        let y1 = ((oy + 1) * sh / height).max(y0 + 1).min(sh);
+        for ox in 0..width {
+            let x0 = ox * sw / width;
+            let x1 = ((ox + 1) * sw / width).max(x0 + 1).min(sw);
+            let mut on = 0usize;
+            for y in y0..y1 {
+                on += raw[y * sw + x0..y * sw + x1]
+                    .iter()
+                    .filter(|&&p| p != 0)
+                    .count();
+            }
+            out[oy * width + ox] = on as f32 / ((y1 - y0) * (x1 - x0)) as f32;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn downsample_is_the_exact_block_average() {
+        // 4x4 mask, left column set: 2x2 output, left cells 0.5, right 0.
+        let mask = BinaryMask::from_fn(4, 4, |x, _| x == 0).unwrap();
+        assert_eq!(downsample_mask(&mask, 2, 2), vec![0.5, 0.0, 0.5, 0.0]);
+        let full = BinaryMask::from_fn(640, 480, |_, _| true).unwrap();
+        assert!(downsample_mask(&full, 64, 48).iter().all(|&v| v == 1.0));
+    }
+
+    #[test]
+    fn upsampling_a_mask_keeps_its_pixels() {
+        let mask = BinaryMask::from_fn(2, 1, |x, _| x == 1).unwrap();
+        assert_eq!(
+            downsample_mask(&mask, 4, 2),
+            vec![0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0]
+        );
+    }
+
+    #[test]
+    fn state_vector_is_pose_then_force() {
+        let v = state_vector(
+            &PlanarPose::new(0.5, 0.25, 0.125),
+            &Force3::new(1.0, 2.0, 3.0),
+        );
+        assert_eq!(v, vec![0.5, 0.25, 0.125, 1.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn a_frame_without_a_tube_says_why_and_gives_an_image_of_the_right_size() {
+        let p = Perception::new(PerceptionConfig::default());
+        let frame = RgbImage::from_pixel(160, 120, image::Rgb([20, 20, 20]));
+        let out = p.perceive(&frame);
+        assert!(!out.tube_found());
+        assert!(out.failure.is_some());
+        assert_eq!(out.image.len(), 64 * 48);
+    }
+}
