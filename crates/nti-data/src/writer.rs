@@ -77,7 +77,9 @@ pub struct WriterConfig {
     pub durability: Durability,
 }
 
-/// Writes episodes into a dataset directory, one at a time.
+/// Writes episodes into a dataset directory, one at a time. One writer per
+/// dataset: [`DatasetWriter::open`] deletes what another writer would have
+/// in progress.
 #[derive(Debug)]
 pub struct DatasetWriter {
     root: PathBuf,

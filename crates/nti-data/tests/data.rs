@@ -153,26 +153,57 @@ mod round_trip {
 mod crash_safety {
     use super::*;
 
+    /// The recording process of the test below: two finished episodes,
+    /// then a third in progress when it announces itself and waits to be
+    /// killed. Does nothing unless started by that test.
     #[test]
-    fn a_recorder_killed_mid_episode_leaves_every_finished_episode_loadable() {
+    #[ignore = "helper process of a_killed_recorder_process_leaves_every_finished_episode_loadable"]
+    fn recorder_process_to_be_killed() {
+        let Ok(root) = std::env::var("NTI_DATA_KILL_DIR") else {
+            return;
+        };
+        let mut w = DatasetWriter::create(&root, DatasetInfo::new(10.0, W, H, "")).unwrap();
+        write_episode(&mut w, 0, 3);
+        write_episode(&mut w, 1, 4);
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        for k in 0..5 {
+            e.push(values(k, [0.0; 5]), &frame(2, k)).unwrap();
+        }
+        use std::io::Write;
+        println!("NTI_DATA_RECORDING");
+        std::io::stdout().flush().unwrap();
+        loop {
+            std::thread::sleep(std::time::Duration::from_secs(1));
+        }
+    }
+
+    #[test]
+    fn a_killed_recorder_process_leaves_every_finished_episode_loadable() {
+        use std::io::BufRead;
+        use std::process::{Command, Stdio};
         let dir = tempfile::tempdir().unwrap();
-        let root = dir.path().to_path_buf();
-        // A recording process: two finished episodes, then it dies while
-        // writing the third (a panic unwinds without finishing, leaving the
-        // files exactly as a killed process would).
-        let r = root.clone();
-        let died = std::thread::spawn(move || {
-            let mut w = DatasetWriter::create(&r, DatasetInfo::new(10.0, W, H, "")).unwrap();
-            write_episode(&mut w, 0, 3);
-            write_episode(&mut w, 1, 4);
-            let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
-            for k in 0..5 {
-                e.push(values(k, [0.0; 5]), &frame(2, k)).unwrap();
-            }
-            panic!("recorder killed");
-        })
-        .join();
-        assert!(died.is_err());
+        let root = dir.path().join("ds");
+        let mut child = Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--ignored",
+                "--exact",
+                "crash_safety::recorder_process_to_be_killed",
+                "--nocapture",
+                "--test-threads=1",
+            ])
+            .env("NTI_DATA_KILL_DIR", &root)
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let recording = std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+            .any(|l| l.contains("NTI_DATA_RECORDING"));
+        assert!(recording, "the recorder process ended before recording");
+        // SIGKILL mid-episode: no destructor, no flush, no finish.
+        child.kill().unwrap();
+        child.wait().unwrap();
 
         let d = Dataset::open(&root).unwrap();
         assert_eq!(d.len(), 2);
