@@ -1,0 +1,229 @@
+//! Scripted operators: `experienced`, `doctor` and `novice`.
+//!
+//! An operator watches privileged state as the paper's human operators
+//! watched the force monitors: how much tube is past the nostril, the five
+//! prosthesis channels, and where the tip is. It feeds the tube along the
+//! *feed trajectory* ([`Phantom::feed_pose`]: the gripper pose that keeps
+//! the tube outside the nose in its unloaded shape while it slides in along
+//! the nasal axis), keeping a lead of commanded over actual insertion, and
+//! backs off when a force passes its comfort level. Human-like variability
+//! is seeded: noise on the feed speed, hesitations, a slow drift of the
+//! wrist angle and of the height, and (novice) a delayed reaction to forces.
+
+use crate::phantom::Phantom;
+use nti_core::{PlanarPose, PoseIncrement};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::str::FromStr;
+
+/// Which scripted operator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum OperatorKind {
+    /// Careful, about 8–14 s: the source of training demonstrations.
+    Experienced,
+    /// Fast and low-force.
+    Doctor,
+    /// Delayed reactions, overshoot, noisy velocity.
+    Novice,
+}
+
+impl OperatorKind {
+    /// All three, in the order above.
+    pub const ALL: [OperatorKind; 3] = [
+        OperatorKind::Experienced,
+        OperatorKind::Doctor,
+        OperatorKind::Novice,
+    ];
+
+    /// The operator's name (`experienced`, `doctor`, `novice`).
+    pub fn name(self) -> &'static str {
+        match self {
+            OperatorKind::Experienced => "experienced",
+            OperatorKind::Doctor => "doctor",
+            OperatorKind::Novice => "novice",
+        }
+    }
+
+    /// The calibrated behaviour of this operator.
+    pub fn profile(self) -> OperatorProfile {
+        match self {
+            OperatorKind::Experienced => OperatorProfile {
+                feed_speed_m_s: 0.021,
+                speed_noise_frac: 0.25,
+                max_lead_m: 0.012,
+                comfort_force_n: 3.3,
+                back_off_m: 0.004,
+                reaction_delay_steps: 1,
+                hesitation_per_s: 0.15,
+                hesitation_s: [0.2, 0.6],
+                wrist_drift_rad: 0.8_f64.to_radians(),
+                height_drift_m: 0.0008,
+            },
+            OperatorKind::Doctor => OperatorProfile {
+                feed_speed_m_s: 0.027,
+                speed_noise_frac: 0.15,
+                max_lead_m: 0.010,
+                comfort_force_n: 3.0,
+                back_off_m: 0.003,
+                reaction_delay_steps: 0,
+                hesitation_per_s: 0.05,
+                hesitation_s: [0.1, 0.3],
+                wrist_drift_rad: 0.5_f64.to_radians(),
+                height_drift_m: 0.0005,
+            },
+            OperatorKind::Novice => OperatorProfile {
+                feed_speed_m_s: 0.024,
+                speed_noise_frac: 0.7,
+                max_lead_m: 0.030,
+                comfort_force_n: 5.0,
+                back_off_m: 0.008,
+                reaction_delay_steps: 5,
+                hesitation_per_s: 0.4,
+                hesitation_s: [0.3, 1.5],
+                wrist_drift_rad: 4.0_f64.to_radians(),
+                height_drift_m: 0.004,
+            },
+        }
+    }
+}
+
+impl FromStr for OperatorKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        OperatorKind::ALL
+            .into_iter()
+            .find(|k| k.name().eq_ignore_ascii_case(s.trim()))
+            .ok_or_else(|| {
+                format!("unknown operator '{s}': expected experienced, doctor or novice")
+            })
+    }
+}
+
+/// The behaviour of a scripted operator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OperatorProfile {
+    /// Mean feed speed of the tube, m/s.
+    pub feed_speed_m_s: f64,
+    /// Relative noise of the feed speed (per step, multiplicative).
+    pub speed_noise_frac: f64,
+    /// Most commanded insertion ahead of the actual one (how hard the
+    /// operator pushes a stuck tube), metres.
+    pub max_lead_m: f64,
+    /// Force on any channel above which the operator backs off, newtons.
+    pub comfort_force_n: f64,
+    /// How far the operator pulls back on discomfort, metres.
+    pub back_off_m: f64,
+    /// Control steps between a force and the operator's reaction.
+    pub reaction_delay_steps: usize,
+    /// Rate of hesitations (pauses), per second.
+    pub hesitation_per_s: f64,
+    /// Range of a hesitation's length, seconds.
+    pub hesitation_s: [f64; 2],
+    /// Spread of the slow drift of the wrist angle, radians.
+    pub wrist_drift_rad: f64,
+    /// Spread of the slow drift of the gripper height, metres.
+    pub height_drift_m: f64,
+}
+
+/// Anything that chooses the next increment from the phantom's state: the
+/// scripted operators, or a policy wrapper written by a user.
+pub trait Controller {
+    /// The increment for the next control step.
+    fn act(&mut self, phantom: &Phantom) -> PoseIncrement;
+}
+
+/// A scripted operator with its seeded variability.
+#[derive(Debug, Clone)]
+pub struct ScriptedOperator {
+    kind: OperatorKind,
+    profile: OperatorProfile,
+    rng: ChaCha8Rng,
+    commanded_insertion_m: Option<f64>,
+    pause_s: f64,
+    wrist_offset_rad: f64,
+    height_offset_m: f64,
+    felt: VecDeque<f64>,
+}
+
+impl ScriptedOperator {
+    /// Operator `kind` with variability seeded by `seed`.
+    pub fn new(kind: OperatorKind, seed: u64) -> Self {
+        Self::with_profile(kind, kind.profile(), seed)
+    }
+
+    /// An operator with a custom profile.
+    pub fn with_profile(kind: OperatorKind, profile: OperatorProfile, seed: u64) -> Self {
+        Self {
+            kind,
+            profile,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0be7_a70e_0000_0001),
+            commanded_insertion_m: None,
+            pause_s: 0.0,
+            wrist_offset_rad: 0.0,
+            height_offset_m: 0.0,
+            felt: VecDeque::new(),
+        }
+    }
+
+    /// Which operator this is.
+    pub fn kind(&self) -> OperatorKind {
+        self.kind
+    }
+
+    /// The target pose for the next step.
+    fn target(&mut self, phantom: &Phantom) -> PlanarPose {
+        let p = self.profile;
+        let dt = phantom.control_period_s();
+        let actual = phantom.inserted_length_m();
+        let mut ell = self.commanded_insertion_m.unwrap_or(actual);
+        // What the operator feels now is what the monitors showed a few steps ago.
+        self.felt
+            .push_back(phantom.last_prosthesis().value.max_abs_n());
+        let felt = if self.felt.len() > p.reaction_delay_steps {
+            self.felt.pop_front().unwrap_or(0.0)
+        } else {
+            0.0
+        };
+        if felt > p.comfort_force_n {
+            ell = ell.min(actual) - p.back_off_m;
+            self.pause_s = self.pause_s.max(0.2);
+        } else if self.pause_s > 0.0 {
+            self.pause_s -= dt;
+        } else {
+            if self
+                .rng
+                .random_bool((p.hesitation_per_s * dt).clamp(0.0, 1.0))
+            {
+                self.pause_s = self.rng.random_range(p.hesitation_s[0]..=p.hesitation_s[1]);
+            }
+            let noise = 1.0 + p.speed_noise_frac * self.rng.random_range(-1.0..=1.0);
+            ell += p.feed_speed_m_s * dt * noise.max(0.0);
+        }
+        ell = ell.min(actual + p.max_lead_m);
+        self.commanded_insertion_m = Some(ell);
+        // Slow drifts (first-order random walks towards a random level).
+        let a = (-dt / 1.5).exp();
+        let w: f64 = self.rng.random_range(-1.0..=1.0);
+        self.wrist_offset_rad =
+            a * self.wrist_offset_rad + (1.0 - a * a).sqrt() * p.wrist_drift_rad * w * 1.7;
+        let h: f64 = self.rng.random_range(-1.0..=1.0);
+        self.height_offset_m =
+            a * self.height_offset_m + (1.0 - a * a).sqrt() * p.height_drift_m * h * 1.7;
+        let mut target = phantom.feed_pose(ell);
+        target.theta_rad += self.wrist_offset_rad;
+        target.z_m += self.height_offset_m;
+        target
+    }
+}
+
+impl Controller for ScriptedOperator {
+    fn act(&mut self, phantom: &Phantom) -> PoseIncrement {
+        let target = self.target(phantom);
+        phantom
+            .commanded_pose()
+            .increment_to(&target)
+            .clamped(&phantom.config().control.limits)
+    }
+}
