@@ -46,7 +46,10 @@ fn a_monitoring_message_round_trips_through_protobuf() {
     let m = monitoring(7, SessionState::MonitoringReady, 1);
     let back = FriMonitoringMessage::decode(m.encode_to_vec().as_slice()).unwrap();
     assert_eq!(back, m);
-    assert_eq!(joints7(&back.monitor_data.unwrap().measured_joint_position), Some(Q));
+    assert_eq!(
+        joints7(&back.monitor_data.unwrap().measured_joint_position),
+        Some(Q)
+    );
 }
 
 #[test]
@@ -68,12 +71,17 @@ fn length_crc_framing_round_trips_and_detects_corruption() {
     let mut framed = Vec::new();
     Framing::LengthCrc32.encode_into(&payload, &mut framed);
     assert_eq!(framed.len(), payload.len() + 8);
-    assert_eq!(Framing::LengthCrc32.decode(&framed).unwrap(), payload.as_slice());
+    assert_eq!(
+        Framing::LengthCrc32.decode(&framed).unwrap(),
+        payload.as_slice()
+    );
     let mut flipped = framed.clone();
     flipped[10] ^= 0x01;
     let e = Framing::LengthCrc32.decode(&flipped).unwrap_err();
     assert!(e.to_string().contains("CRC-32"), "{e}");
-    let e = Framing::LengthCrc32.decode(&framed[..framed.len() - 1]).unwrap_err();
+    let e = Framing::LengthCrc32
+        .decode(&framed[..framed.len() - 1])
+        .unwrap_err();
     assert!(e.to_string().contains("announces"), "{e}");
     assert!(Framing::LengthCrc32.decode(&framed[..3]).is_err());
 }
