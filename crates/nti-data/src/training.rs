@@ -382,6 +382,23 @@ impl TrainingSet {
         ]
     }
 
+    /// The sample indices of each episode, in the order of the positions
+    /// the set was built from. Samples of one episode are contiguous and in
+    /// step order, so `range.start + t` is step `t`: consecutive indices
+    /// inside one range form the windows of consecutive steps a recurrent
+    /// decoder is unrolled over.
+    pub fn episode_ranges(&self) -> Vec<std::ops::Range<usize>> {
+        let mut start = 0;
+        self.episodes
+            .iter()
+            .map(|e| {
+                let r = start..start + e.len;
+                start += e.len;
+                r
+            })
+            .collect()
+    }
+
     /// The cached frame of sample `i` as `[H, W, 3]` u8.
     pub fn frame_u8(&self, i: usize) -> Result<&[u8], DataError> {
         let (slot, t) = *self.index.get(i).ok_or(DataError::NoSuchEpisode(i))?;

@@ -1060,6 +1060,20 @@ mod training {
     }
 
     #[test]
+    fn episode_ranges_cover_each_episode_in_step_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        write_episode(&mut w, 0, 2);
+        write_episode(&mut w, 1, 4);
+        write_episode(&mut w, 2, 3);
+        let d = Dataset::open(dir.path()).unwrap();
+        let set = TrainingSet::build(&d, &[2, 0], raw_config(1)).unwrap();
+        assert_eq!(set.episode_ranges(), vec![0..3, 3..5]);
+        let s = set.sample(3 + 1).unwrap();
+        assert_eq!((s.episode_position, s.step), (0, 1));
+    }
+
+    #[test]
     fn the_disk_cache_is_reused_and_invalidated_when_a_frame_changes() {
         let dir = tempfile::tempdir().unwrap();
         dataset(dir.path(), 2, 3);

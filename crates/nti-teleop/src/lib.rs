@@ -5,8 +5,8 @@
 //!
 //! - [`TeleopDevice`] is the one trait every handle implements: poll it for
 //!   its current axes (each in `[-1, 1]`) and buttons.
-//! - Devices: [`ScriptedDevice`] (tests, replays of recorded operator
-//!   input), [`keyboard`] (a terminal in raw mode, no system library),
+//! - Devices: [`ScriptedDevice`] (tests, replays of operator input kept by
+//!   [`RecordingDevice`]), [`keyboard`] (a terminal in raw mode, no system library),
 //!   and behind off-by-default cargo features `gamepad` (gilrs; needs
 //!   libudev on Linux) and `spacemouse` (3Dconnexion over Linux hidraw, pure
 //!   Rust). The SpaceMouse report parser is always available.
@@ -43,6 +43,7 @@ pub mod device;
 pub mod gamepad;
 pub mod keyboard;
 pub mod mapper;
+pub mod recording;
 pub mod scripted;
 pub mod spacemouse;
 
@@ -51,6 +52,7 @@ pub use keyboard::{KeyBinding, KeyboardConfig, KeyboardState};
 pub use mapper::{
     IncrementMapper, MapStatus, MappedInput, MapperConfig, RotationAxis, TranslationAxis,
 };
+pub use recording::RecordingDevice;
 pub use scripted::ScriptedDevice;
 
 /// Errors of nti-teleop.
