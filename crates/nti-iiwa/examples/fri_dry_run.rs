@@ -3,7 +3,8 @@
 //! planar circle, then a JSON report.
 //!
 //! ```text
-//! cargo run --release --example fri_dry_run -- [--period-ms 1] [--seconds 10] [--json] [--framing bare|crc]
+//! cargo run --release --example fri_dry_run -- [--period-ms 1] [--seconds 10] [--json]
+//!     [--framing bare|crc] [--rt-priority 1..99]
 //! ```
 
 use nti_core::PlanarPose;
@@ -16,6 +17,7 @@ struct Args {
     seconds: f64,
     json: bool,
     framing: Framing,
+    rt_priority: Option<i32>,
 }
 
 fn parse() -> Result<Args, String> {
@@ -24,6 +26,7 @@ fn parse() -> Result<Args, String> {
         seconds: 10.0,
         json: false,
         framing: Framing::Bare,
+        rt_priority: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -54,6 +57,13 @@ fn parse() -> Result<Args, String> {
                     other => return Err(format!("--framing: '{other}', expected bare or crc")),
                 }
             }
+            "--rt-priority" => {
+                let v = value("--rt-priority")?;
+                let p: i32 = v
+                    .parse()
+                    .map_err(|_| format!("--rt-priority: '{v}' is not a number"))?;
+                a.rt_priority = Some(p);
+            }
             "--json" => a.json = true,
             "--help" | "-h" => return Err(
                 "usage: fri_dry_run [--period-ms 1] [--seconds 10] [--json] [--framing bare|crc]"
@@ -73,15 +83,21 @@ fn run(a: &Args) -> Result<serde_json::Value, IiwaError> {
     let emu = EmulatorConfig {
         period_s: a.period_ms as f64 * 1e-3,
         framing: a.framing,
+        realtime_priority: a.rt_priority,
         ..EmulatorConfig::default()
     };
-    let (emulator, mut arm) = loopback_pair(emu, |c| c)?;
+    let rt = a.rt_priority;
+    let (emulator, mut arm) = loopback_pair(emu, |mut c| {
+        c.realtime_priority = rt;
+        c
+    })?;
     arm.wait_for_state(SessionState::CommandingActive, Duration::from_secs(5))?;
     let start = arm.state()?.pose;
     // A 1 cm radius circle in the x-z plane every 4 s, commanded at 20 Hz.
     let (radius_m, lap_s, caller_s) = (0.01, 4.0, 0.05);
     let t0 = Instant::now();
     let mut next = t0;
+    let mut aborted = None;
     let (mut track_sq, mut track_max, mut target_max, mut n) = (0.0f64, 0.0f64, 0.0f64, 0u64);
     while t0.elapsed().as_secs_f64() < a.seconds {
         let t = t0.elapsed().as_secs_f64();
@@ -91,7 +107,11 @@ fn run(a: &Args) -> Result<serde_json::Value, IiwaError> {
             start.z_m + radius_m * (1.0 - w.cos()),
             start.theta_rad,
         );
-        arm.command(target)?;
+        if let Err(e) = arm.command(target) {
+            // The robot dropped commanding (poor connection): report it.
+            aborted = Some(e.to_string());
+            break;
+        }
         let s = arm.state()?;
         let e = dist_mm(&s.pose, &s.commanded_pose);
         track_sq += e * e;
@@ -127,6 +147,8 @@ fn run(a: &Args) -> Result<serde_json::Value, IiwaError> {
             "max_vs_guard_setpoint": track_max,
             "max_vs_caller_target": target_max,
         },
+        "client_realtime_thread": t.realtime,
+        "commanding_aborted": aborted,
         "final_session_state": format!("{:?}", e.session_state),
         "final_quality": format!("{:?}", e.quality),
     }))

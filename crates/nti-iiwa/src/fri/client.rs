@@ -35,6 +35,10 @@ pub struct FriConfig {
     pub force_damping: f64,
     /// Latency samples kept for the percentiles.
     pub latency_window: usize,
+    /// Run the real-time thread under `SCHED_FIFO` with this priority
+    /// (Linux, needs `CAP_SYS_NICE`); `None` keeps the default scheduler.
+    /// [`Telemetry::realtime`] says whether it took effect.
+    pub realtime_priority: Option<i32>,
 }
 
 impl FriConfig {
@@ -48,6 +52,7 @@ impl FriConfig {
             guard: GuardConfig::default(),
             force_damping: 0.01,
             latency_window: 1 << 16,
+            realtime_priority: None,
         }
     }
 }
@@ -82,6 +87,8 @@ pub struct Telemetry {
     pub quality: Option<ConnectionQuality>,
     /// Last session state the robot reported.
     pub session_state: Option<SessionState>,
+    /// Whether the real-time thread runs under `SCHED_FIFO`.
+    pub realtime: bool,
 }
 
 /// The latest measurements.
@@ -561,6 +568,10 @@ impl RtLoop {
     }
 
     fn run(&mut self) {
+        if let Some(p) = self.handler.cfg.realtime_priority {
+            let ok = super::set_realtime_priority(p).is_ok();
+            lock(&self.shared).telemetry.realtime = ok;
+        }
         let mut buf = vec![0u8; 65536];
         let mut last_rx: Option<Instant> = None;
         while !self.shutdown.load(Ordering::Relaxed) {

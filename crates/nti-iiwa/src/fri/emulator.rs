@@ -81,6 +81,9 @@ pub struct EmulatorConfig {
     pub send_cartesian_pose: bool,
     /// Seed of the fault injection.
     pub seed: u64,
+    /// `SCHED_FIFO` priority of the sending thread (Linux, needs
+    /// `CAP_SYS_NICE`); `None` keeps the default scheduler.
+    pub realtime_priority: Option<i32>,
 }
 
 impl Default for EmulatorConfig {
@@ -99,6 +102,7 @@ impl Default for EmulatorConfig {
             idle_after_slots: 100,
             send_cartesian_pose: false,
             seed: 1,
+            realtime_priority: None,
         }
     }
 }
@@ -309,6 +313,10 @@ impl Robot {
     }
 
     fn run(&mut self) {
+        if let Some(p) = self.cfg.realtime_priority {
+            // Best effort: a dry run without the capability still runs.
+            let _ = super::set_realtime_priority(p);
+        }
         let period = Duration::from_secs_f64(self.cfg.period_s);
         let inbox: Arc<Mutex<VecDeque<FriCommandMessage>>> = Arc::default();
         let receiver = match self.socket.try_clone() {
@@ -316,9 +324,15 @@ impl Robot {
                 let (inbox, shared, shutdown) =
                     (inbox.clone(), self.shared.clone(), self.shutdown.clone());
                 let (client, framing) = (self.client, self.cfg.framing);
+                let priority = self.cfg.realtime_priority;
                 std::thread::Builder::new()
                     .name("nti-fri-emulator-rx".into())
-                    .spawn(move || receive(sock, client, framing, inbox, shared, shutdown))
+                    .spawn(move || {
+                        if let Some(p) = priority {
+                            let _ = super::set_realtime_priority(p);
+                        }
+                        receive(sock, client, framing, inbox, shared, shutdown)
+                    })
                     .ok()
             }
             Err(_) => None,

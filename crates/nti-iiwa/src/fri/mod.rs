@@ -46,3 +46,34 @@ pub fn loopback_pair(
     let emulator = Emulator::start(socket, arm.local_addr(), emu)?;
     Ok((emulator, arm))
 }
+
+/// Runs the calling thread under `SCHED_FIFO` with `priority` (1..=99).
+/// Linux only; needs `CAP_SYS_NICE` (or root). Returns why it could not.
+pub fn set_realtime_priority(priority: i32) -> Result<(), String> {
+    #[cfg(target_os = "linux")]
+    {
+        if !(1..=99).contains(&priority) {
+            return Err(format!("real-time priority must be 1..=99, got {priority}"));
+        }
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: pthread_self() is the calling thread; `param` outlives the call.
+        let rc =
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            Ok(())
+        } else {
+            Err(format!(
+                "pthread_setschedparam(SCHED_FIFO, {priority}) failed: {}",
+                std::io::Error::from_raw_os_error(rc)
+            ))
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        Err(format!(
+            "real-time priority {priority} is only supported on Linux"
+        ))
+    }
+}
