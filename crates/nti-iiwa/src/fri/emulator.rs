@@ -1,11 +1,14 @@
 //! An FRI robot emulator: the robot side of the protocol, on any UDP
 //! address (loopback for tests and dry runs).
 //!
-//! Every `period_s` it sends a monitoring message to the client, then
-//! collects the client's replies until the next period. Each expected reply
-//! slot (one per `receive_multiplier` messages) is *on time* when a valid
-//! command message reflecting one of the slot's sequence counters arrived
-//! before the slot ended, *missed* otherwise. The connection quality is the
+//! One thread, one non-blocking socket: every `period_s` it reads the
+//! replies queued since the last period, updates the session, and sends a
+//! monitoring message. Each expected reply slot (one per
+//! `receive_multiplier` messages) is *on time* when a valid command message
+//! reflecting one of the slot's sequence counters reached the socket before
+//! the slot closed — one period after its last message's period, a grace
+//! for the scheduling of both sides — and *missed* otherwise (a reply that
+//! comes later counts as late). The connection quality is the
 //! share of missed slots in the last `quality_window` slots: 0 →
 //! EXCELLENT, ≤ 2 % → GOOD, ≤ 10 % → FAIR, else POOR.
 //!
@@ -178,8 +181,7 @@ impl Emulator {
             });
         }
         let addr = socket.local_addr()?;
-        socket.set_nonblocking(false)?;
-        socket.set_read_timeout(Some(Duration::from_millis(20)))?;
+        socket.set_nonblocking(true)?;
         let shared = Arc::new(Mutex::new(EmuShared {
             faults: Faults::default(),
             stats: EmulatorStats {
@@ -318,44 +320,19 @@ impl Robot {
             let _ = super::set_realtime_priority(p);
         }
         let period = Duration::from_secs_f64(self.cfg.period_s);
-        let inbox: Arc<Mutex<VecDeque<FriCommandMessage>>> = Arc::default();
-        let receiver = match self.socket.try_clone() {
-            Ok(sock) => {
-                let (inbox, shared, shutdown) =
-                    (inbox.clone(), self.shared.clone(), self.shutdown.clone());
-                let (client, framing) = (self.client, self.cfg.framing);
-                let priority = self.cfg.realtime_priority;
-                std::thread::Builder::new()
-                    .name("nti-fri-emulator-rx".into())
-                    .spawn(move || {
-                        if let Some(p) = priority {
-                            let _ = super::set_realtime_priority(p);
-                        }
-                        receive(sock, client, framing, inbox, shared, shutdown)
-                    })
-                    .ok()
-            }
-            Err(_) => None,
-        };
-        if receiver.is_none() {
-            return;
-        }
         let mut next = Instant::now();
         let mut payload = Vec::with_capacity(2048);
         let mut out = Vec::with_capacity(2048);
-        let mut replies = Vec::new();
+        let mut buf = vec![0u8; 65536];
         while !self.shutdown.load(Ordering::Relaxed) {
             let (faults, request, force) = {
                 let s = lock(&self.shared);
                 (s.faults, s.request_commanding, s.external_force_n)
             };
-            // Replies that arrived during the last period belong to the slot
-            // that is still open.
-            replies.clear();
-            replies.extend(inbox.lock().unwrap_or_else(|e| e.into_inner()).drain(..));
-            for msg in &replies {
-                self.accept_reply(msg, faults.reply_loss_probability);
-            }
+            // Replies queued in the socket since the last tick belong to the
+            // slots still open. Draining here, in this thread, judges them by
+            // when they reached the socket, not by when a thread woke up.
+            self.drain_replies(&mut buf, faults.reply_loss_probability);
             // A slot holds `receive_multiplier` messages and closes one
             // period after the last one's period ended.
             while let Some(first) = self.slots.front().map(|s| s.first_seq) {
@@ -420,8 +397,25 @@ impl Robot {
                 next = now; // fell behind (delay fault): no burst
             }
         }
-        if let Some(r) = receiver {
-            let _ = r.join();
+    }
+
+    /// Reads every datagram queued on the (non-blocking) socket.
+    fn drain_replies(&mut self, buf: &mut [u8], loss: f64) {
+        while let Ok((n, src)) = self.socket.recv_from(buf) {
+            if src != self.client {
+                continue;
+            }
+            let msg = self
+                .cfg
+                .framing
+                .decode(&buf[..n])
+                .ok()
+                .and_then(|p| FriCommandMessage::decode(p).ok())
+                .filter(|m| m.header.message_identifier == COMMAND_MESSAGE_ID);
+            match msg {
+                Some(m) => self.accept_reply(&m, loss),
+                None => lock(&self.shared).stats.malformed_received += 1,
+            }
         }
     }
 
@@ -594,37 +588,6 @@ impl Robot {
                 tracking_performance: Some(1.0),
             }),
             end_of_message_data: None,
-        }
-    }
-}
-
-/// The emulator's receiving thread: decodes replies from the client into
-/// `inbox`; everything else is counted as malformed.
-fn receive(
-    socket: UdpSocket,
-    client: SocketAddr,
-    framing: Framing,
-    inbox: Arc<Mutex<VecDeque<FriCommandMessage>>>,
-    shared: Arc<Mutex<EmuShared>>,
-    shutdown: Arc<AtomicBool>,
-) {
-    let mut buf = vec![0u8; 65536];
-    while !shutdown.load(Ordering::Relaxed) {
-        let (n, src) = match socket.recv_from(&mut buf) {
-            Ok(x) => x,
-            Err(_) => continue,
-        };
-        if src != client {
-            continue;
-        }
-        let msg = framing
-            .decode(&buf[..n])
-            .ok()
-            .and_then(|p| FriCommandMessage::decode(p).ok())
-            .filter(|m| m.header.message_identifier == COMMAND_MESSAGE_ID);
-        match msg {
-            Some(m) => inbox.lock().unwrap_or_else(|e| e.into_inner()).push_back(m),
-            None => lock(&shared).stats.malformed_received += 1,
         }
     }
 }
