@@ -121,6 +121,14 @@ pub enum DataError {
         /// What was found.
         found: usize,
     },
+    /// An array the format requires is not in `data.safetensors`.
+    #[error("{path}: no array '{feature}'")]
+    MissingArray {
+        /// The safetensors file.
+        path: PathBuf,
+        /// The feature whose array is missing.
+        feature: String,
+    },
     /// A stored array has the wrong shape or type.
     #[error("{path}: feature '{feature}' is {found}, expected {expected}")]
     WrongShape {
@@ -185,6 +193,14 @@ pub enum DataError {
     /// There is no episode with this position in the dataset.
     #[error("episode {0} is not in the dataset")]
     NoSuchEpisode(usize),
+    /// There is no training sample with this index.
+    #[error("sample {index} is out of range (the training set has {len})")]
+    NoSuchSample {
+        /// The index asked for.
+        index: usize,
+        /// The number of samples.
+        len: usize,
+    },
     /// A configuration value is unusable.
     #[error("invalid configuration: {0}")]
     Config(String),

@@ -110,8 +110,9 @@ fn read_f64_rows(
     length: usize,
     width: usize,
 ) -> Result<Vec<f64>, DataError> {
-    let view = st.tensor(name).map_err(|_| DataError::MissingFile {
-        path: path.join(format!("[tensor '{name}']")),
+    let view = st.tensor(name).map_err(|_| DataError::MissingArray {
+        path: path.to_path_buf(),
+        feature: name.into(),
     })?;
     let want_shape: Vec<usize> = if width == 0 {
         vec![length]

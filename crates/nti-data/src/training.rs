@@ -401,7 +401,10 @@ impl TrainingSet {
 
     /// The cached frame of sample `i` as `[H, W, 3]` u8.
     pub fn frame_u8(&self, i: usize) -> Result<&[u8], DataError> {
-        let (slot, t) = *self.index.get(i).ok_or(DataError::NoSuchEpisode(i))?;
+        let (slot, t) = *self.index.get(i).ok_or(DataError::NoSuchSample {
+            index: i,
+            len: self.index.len(),
+        })?;
         let fb = self.image_shape().iter().product::<usize>();
         Ok(&self.episodes[slot].frames[t * fb..(t + 1) * fb])
     }
@@ -415,11 +418,9 @@ impl TrainingSet {
         actions: &mut [f32],
         pad: &mut [u8],
     ) -> Result<(usize, usize), DataError> {
-        let (slot, t) = *self.index.get(i).ok_or_else(|| {
-            DataError::Config(format!(
-                "sample {i} is out of range (the set has {})",
-                self.index.len()
-            ))
+        let (slot, t) = *self.index.get(i).ok_or(DataError::NoSuchSample {
+            index: i,
+            len: self.index.len(),
         })?;
         let e = &self.episodes[slot];
         let [_, h, w] = self.image_shape();

@@ -487,7 +487,8 @@ mod corruption {
         rewrite(dir.path(), |name, _, _| name != "prosthesis.forces");
         let e = Dataset::open(dir.path()).unwrap_err();
         assert!(
-            matches!(&e, DataError::MissingFile { path } if path.to_string_lossy().contains("prosthesis.forces")),
+            matches!(&e, DataError::MissingArray { path, feature }
+                if feature == "prosthesis.forces" && path.ends_with("episode_000001/data.safetensors")),
             "{e}"
         );
     }
@@ -1056,7 +1057,10 @@ mod training {
         let s5 = set.sample(5).unwrap();
         assert_eq!(&b.images[..img], &s5.image[..]);
         assert_eq!(&b.state[..3], &s5.state[..]);
-        assert!(set.batch(&[6]).is_err());
+        assert!(matches!(
+            set.batch(&[6]),
+            Err(DataError::NoSuchSample { index: 6, len: 6 })
+        ));
     }
 
     #[test]
