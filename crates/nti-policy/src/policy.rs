@@ -1,9 +1,10 @@
 //! The [`Policy`] trait and [`ChunkingPolicy`], the model with its normalisation, its
 //! recurrent state and its temporal ensemble, run one control step at a time.
 
+use std::collections::HashMap;
 use std::path::Path;
 
-use candle_core::{Device, Tensor};
+use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
 
 use crate::checkpoint;
@@ -211,6 +212,79 @@ impl ChunkingPolicy {
             actions,
             confidence,
         })
+    }
+}
+
+impl ChunkingPolicy {
+    /// Batch inference on named tensors (raw values): `inputs[cfg.image_key]`
+    /// (B, C, H, W) and `inputs[cfg.state_key]` (B, state_dim), both F32. Returns
+    /// `cfg.action_key` (B, k, action_dim) and, for the confidence variants,
+    /// `confidence` (B, k). Errors name the missing or malformed tensor.
+    pub fn predict_tensors(
+        &self,
+        inputs: &HashMap<String, Tensor>,
+    ) -> Result<HashMap<String, Tensor>, PolicyError> {
+        let cfg = self.model.config();
+        let get = |key: &str, rank: usize| -> Result<&Tensor, PolicyError> {
+            let t = inputs.get(key).ok_or_else(|| {
+                let mut present: Vec<&String> = inputs.keys().collect();
+                present.sort();
+                PolicyError::Input {
+                    name: key.to_string(),
+                    reason: format!("tensor is missing (present: {present:?})"),
+                }
+            })?;
+            if t.dtype() != DType::F32 {
+                return Err(PolicyError::Input {
+                    name: key.to_string(),
+                    reason: format!("dtype {:?}, expected F32", t.dtype()),
+                });
+            }
+            if t.rank() != rank {
+                return Err(PolicyError::Input {
+                    name: key.to_string(),
+                    reason: format!(
+                        "shape {:?} has rank {}, expected {rank}",
+                        t.dims(),
+                        t.rank()
+                    ),
+                });
+            }
+            Ok(t)
+        };
+        let image = get(&cfg.image_key, 4)?;
+        let state = get(&cfg.state_key, 2)?;
+        let batch = image.dim(0)?;
+        if state.dims() != [batch, cfg.state_dim] {
+            return Err(PolicyError::Input {
+                name: cfg.state_key.clone(),
+                reason: format!(
+                    "shape {:?}, expected [{batch}, {}] (batch of `{}`)",
+                    state.dims(),
+                    cfg.state_dim,
+                    cfg.image_key
+                ),
+            });
+        }
+        let pred = self.predict_chunks(
+            &image.flatten_all()?.to_vec1::<f32>()?,
+            &image.dims()[1..],
+            &state.flatten_all()?.to_vec1::<f32>()?,
+            batch,
+        )?;
+        let dev = Device::Cpu;
+        let mut out = HashMap::new();
+        out.insert(
+            cfg.action_key.clone(),
+            Tensor::from_vec(pred.actions, (batch, cfg.chunk_size, cfg.action_dim), &dev)?,
+        );
+        if let Some(c) = pred.confidence {
+            out.insert(
+                "confidence".to_string(),
+                Tensor::from_vec(c, (batch, cfg.chunk_size), &dev)?,
+            );
+        }
+        Ok(out)
     }
 }
 
