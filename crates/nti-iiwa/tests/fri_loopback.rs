@@ -233,3 +233,31 @@ fn commands_are_refused_before_commanding() {
     assert!(arm.state().is_err(), "no message yet");
     assert!(arm.command(PlanarPose::new(0.5, 0.4, 1.0)).is_err());
 }
+
+#[test]
+fn the_pose_comes_from_the_message_when_the_robot_sends_one() {
+    // The robot knows a 0.2 m tool the client's kinematics lack: the reported
+    // pose must be the robot's, not the client's own FK.
+    let tool = nti_iiwa::TcpOffset::straight(0.2);
+    let cfg = EmulatorConfig {
+        lbr: nti_iiwa::Lbr::iiwa7().with_tcp(tool),
+        send_cartesian_pose: true,
+        ..emu(0.002)
+    };
+    let (_emulator, mut arm) = loopback_pair(cfg, |mut c| {
+        c.lbr = nti_iiwa::Lbr::iiwa7();
+        c
+    })
+    .unwrap();
+    let t0 = Instant::now();
+    while arm.state().is_err() {
+        assert!(t0.elapsed() < UP_TO);
+        sleep(Duration::from_millis(2));
+    }
+    let s = arm.state().unwrap();
+    let q = s.joint_positions_rad.unwrap();
+    let robot = nti_iiwa::Lbr::iiwa7().with_tcp(tool).fk_planar(&q);
+    let own = nti_iiwa::Lbr::iiwa7().fk_planar(&q);
+    assert!((s.pose.x_m - robot.x_m).abs() < 1e-9 && (s.pose.z_m - robot.z_m).abs() < 1e-9);
+    assert!((s.pose.x_m - own.x_m).abs() > 0.1);
+}
