@@ -26,7 +26,8 @@
 //! Each tick reads, in order: the robot, the camera, the force source;
 //! asks the command source for the action given that observation; sends the
 //! action to the robot; and records the step (observation at t, action at
-//! t). A source error stops the robot (a zero increment is sent, best
+//! t). The force source is read once per tick, so a live monitor should
+//! hand out its latest sample (the phantom's sensors do). A source error stops the robot (a zero increment is sent, best
 //! effort), deletes the unfinished episode and is returned.
 
 use crate::episode::{Outcome, Pose6, StepValues};

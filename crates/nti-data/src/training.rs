@@ -12,7 +12,7 @@
 
 use crate::format::features;
 use crate::reader::Dataset;
-use crate::stats::DatasetStats;
+use crate::stats::{DatasetStats, FeatureStats};
 use crate::writer::DATA_FILE;
 use crate::DataError;
 use image::imageops::FilterType;
@@ -380,6 +380,43 @@ impl TrainingSet {
             self.config.image_height_px as usize,
             self.config.image_width_px as usize,
         ]
+    }
+
+    /// Per-channel statistics (R, G, B) of the cached training frames, in
+    /// the `[0, 1]` scale of [`TrainingSample::image`] (LeRobot keeps the
+    /// same for its image features). Computed on each call.
+    pub fn image_stats(&self) -> FeatureStats {
+        let mut sum = [0u64; 3];
+        let mut sum_sq = [0u64; 3];
+        let mut min = [u8::MAX; 3];
+        let mut max = [0u8; 3];
+        let mut n = 0u64;
+        for e in &self.episodes {
+            for px in e.frames.chunks_exact(3) {
+                for c in 0..3 {
+                    let v = px[c];
+                    sum[c] += u64::from(v);
+                    sum_sq[c] += u64::from(v) * u64::from(v);
+                    min[c] = min[c].min(v);
+                    max[c] = max[c].max(v);
+                }
+            }
+            n += (e.frames.len() / 3) as u64;
+        }
+        let nf = n.max(1) as f64;
+        // Integer sums are exact, so the one-pass variance has no
+        // cancellation beyond the final division.
+        let mean: Vec<f64> = sum.iter().map(|s| *s as f64 / nf).collect();
+        let std = (0..3)
+            .map(|c| ((sum_sq[c] as f64 / nf - mean[c] * mean[c]).max(0.0)).sqrt() / 255.0)
+            .collect();
+        FeatureStats {
+            mean: mean.iter().map(|m| m / 255.0).collect(),
+            std,
+            min: min.iter().map(|v| f64::from(*v) / 255.0).collect(),
+            max: max.iter().map(|v| f64::from(*v) / 255.0).collect(),
+            count: n as usize,
+        }
     }
 
     /// The sample indices of each episode, in the order of the positions

@@ -1019,6 +1019,34 @@ mod training {
     }
 
     #[test]
+    fn image_stats_are_per_channel_over_every_cached_pixel() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        // Red 0 in one frame and 255 in the other; green constant 51; blue 255.
+        e.push(
+            values(0, [0.0; 5]),
+            &RgbImage::from_pixel(W, H, Rgb([0, 51, 255])),
+        )
+        .unwrap();
+        e.push(
+            values(1, [0.0; 5]),
+            &RgbImage::from_pixel(W, H, Rgb([255, 51, 255])),
+        )
+        .unwrap();
+        e.finish(Outcome::Success).unwrap();
+        let d = Dataset::open(dir.path()).unwrap();
+        let s = TrainingSet::build(&d, &[0], raw_config(1))
+            .unwrap()
+            .image_stats();
+        assert_eq!(s.count, 2 * (W * H) as usize);
+        assert_eq!(s.mean, vec![0.5, 0.2, 1.0]);
+        assert_eq!(s.std, vec![0.5, 0.0, 0.0]);
+        assert_eq!(s.min, vec![0.0, 0.2, 1.0]);
+        assert_eq!(s.max, vec![1.0, 0.2, 1.0]);
+    }
+
+    #[test]
     fn normalised_samples_use_the_set_statistics() {
         let dir = tempfile::tempdir().unwrap();
         dataset(dir.path(), 1, 5);

@@ -71,7 +71,10 @@ pub struct KeyboardConfig {
     /// The key that toggles the dead-man button (bit 0).
     pub dead_man_toggle: Key,
     /// How long a single press counts as held, seconds (covers the
-    /// auto-repeat delay, typically 0.25–0.6 s).
+    /// auto-repeat delay, typically 0.25–0.6 s). A single tap therefore
+    /// moves for this long; lower it (at the price of a stutter before
+    /// auto-repeat starts) where taps must be short, or use a terminal
+    /// with the kitty protocol, which reports releases.
     pub initial_hold_s: f64,
     /// How long a key counts as held after an auto-repeat, seconds
     /// (auto-repeat comes every 30–50 ms).
