@@ -261,3 +261,40 @@ fn the_pose_comes_from_the_message_when_the_robot_sends_one() {
     assert!((s.pose.x_m - robot.x_m).abs() < 1e-9 && (s.pose.z_m - robot.z_m).abs() < 1e-9);
     assert!((s.pose.x_m - own.x_m).abs() > 0.1);
 }
+
+#[test]
+fn the_robot_ends_the_session_when_the_client_goes_silent() {
+    let cfg = EmulatorConfig {
+        idle_after_slots: 50,
+        ..emu(0.002)
+    };
+    let (emulator, mut arm) = loopback_pair(cfg, |c| c).unwrap();
+    arm.wait_for_state(SessionState::CommandingActive, UP_TO)
+        .unwrap();
+    arm.shutdown();
+    let t0 = Instant::now();
+    while emulator.stats().session_state != SessionState::Idle {
+        assert!(t0.elapsed() < UP_TO, "{:?}", emulator.stats());
+        sleep(Duration::from_millis(5));
+    }
+    let s = emulator.stats();
+    assert!(
+        s.replies_missed >= 50 && s.quality == ConnectionQuality::Poor,
+        "{s:?}"
+    );
+}
+
+#[test]
+fn a_stopped_arm_refuses_targets_until_restarted() {
+    let (_emulator, mut arm) = loopback_pair(emu(0.002), |c| c).unwrap();
+    arm.wait_for_state(SessionState::CommandingActive, UP_TO)
+        .unwrap();
+    let pose = arm.state().unwrap().pose;
+    arm.stop().unwrap();
+    assert!(matches!(
+        arm.command(pose),
+        Err(nti_iiwa::IiwaError::Stopped)
+    ));
+    arm.restart();
+    arm.command(pose).unwrap();
+}

@@ -323,3 +323,24 @@ fn guarded_arm_sends_the_inner_arm_only_guarded_setpoints() {
     let state = arm.state().unwrap();
     assert_eq!(Some(&state.commanded_pose), arm.inner().received.last());
 }
+
+#[test]
+fn guarded_arm_state_reads_run_the_watchdog_when_commands_stop() {
+    let mock = MockArm {
+        time_s: 0.0,
+        pose: start_pose(),
+        received: vec![],
+    };
+    let mut arm = GuardedArm::new(mock, Lbr::iiwa7(), GuardConfig::default()).unwrap();
+    let p0 = start_pose();
+    arm.inner_mut().time_s = 0.1;
+    arm.command(PlanarPose::new(p0.x_m + 0.003, p0.z_m, p0.theta_rad))
+        .unwrap();
+    assert!(!arm.guard().last_output().flags.watchdog_hold);
+    // Only reads from now on: after the 0.5 s timeout the guard holds.
+    for k in 2..=10 {
+        arm.inner_mut().time_s = 0.1 * k as f64;
+        arm.state().unwrap();
+    }
+    assert!(arm.guard().last_output().flags.watchdog_hold);
+}

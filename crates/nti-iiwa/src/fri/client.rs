@@ -407,7 +407,7 @@ impl PacketHandler {
         let external_torque = monitor.and_then(|m| joints7(&m.external_torque));
         let pose_from_message = monitor
             .and_then(|m| m.measured_cartesian_pose.as_ref())
-            .and_then(|p| pose_of(p, &self.cfg.lbr));
+            .and_then(pose_of);
 
         // Commanding: sync the guard when commanding starts, then stream it.
         let commanding = matches!(
@@ -433,6 +433,9 @@ impl PacketHandler {
                     g.stop();
                     shared.stop_request = false;
                     shared.stopped = true;
+                }
+                if !shared.stopped && g.is_stopped() {
+                    g.restart(now_s); // FriArm::restart
                 }
                 if shared.hold_request {
                     g.hold();
@@ -512,7 +515,8 @@ impl PacketHandler {
     }
 }
 
-fn pose_of(p: &CartesianPose, lbr: &Lbr) -> Option<PlanarPose> {
+/// The planar projection of the nti-extension pose, if it is well formed.
+fn pose_of(p: &CartesianPose) -> Option<PlanarPose> {
     if p.position_m.len() != 3 || p.quaternion.len() != 4 {
         return None;
     }
@@ -536,7 +540,6 @@ fn pose_of(p: &CartesianPose, lbr: &Lbr) -> Option<PlanarPose> {
         Translation3::new(p.position_m[0], p.position_m[1], p.position_m[2]),
         UnitQuaternion::from_quaternion(q),
     );
-    let _ = lbr;
     Some(project_planar(&iso))
 }
 
