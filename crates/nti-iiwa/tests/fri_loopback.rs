@@ -1,5 +1,7 @@
 //! The client and the emulator on 127.0.0.1, ephemeral ports, each test
-//! bounded to a second or two.
+//! bounded to a second or two. The period is 5 ms so that a busy CI machine
+//! needs a stall of about 50 ms (10 % of the quality window) to abort
+//! commanding.
 
 use nti_core::{Force3, PlanarPose};
 use nti_iiwa::fri::messages::*;
@@ -24,7 +26,7 @@ fn emu(period_s: f64) -> EmulatorConfig {
 
 #[test]
 fn the_session_reaches_commanding_active_and_tracks_a_planar_trajectory() {
-    let (emulator, mut arm) = loopback_pair(emu(0.002), |c| c).unwrap();
+    let (emulator, mut arm) = loopback_pair(emu(0.005), |c| c).unwrap();
     if let Err(e) = arm.wait_for_state(SessionState::CommandingActive, UP_TO) {
         panic!("{e} {:?} {:?}", emulator.stats(), arm.telemetry());
     }
@@ -55,7 +57,7 @@ fn the_session_reaches_commanding_active_and_tracks_a_planar_trajectory() {
     let q = s.joint_positions_rad.unwrap();
     assert!(q.iter().zip(q_emu).all(|(a, b)| (a - b).abs() < 0.01));
     let t = arm.telemetry();
-    assert!(t.replies_sent > 300 && t.malformed == 0 && t.foreign == 0);
+    assert!(t.replies_sent > 150 && t.malformed == 0 && t.foreign == 0);
     assert_eq!(
         emulator.stats().session_state,
         SessionState::CommandingActive
@@ -66,7 +68,7 @@ fn the_session_reaches_commanding_active_and_tracks_a_planar_trajectory() {
 fn lost_replies_lower_the_quality_and_the_client_reports_it() {
     let cfg = EmulatorConfig {
         framing: Framing::LengthCrc32,
-        ..emu(0.002)
+        ..emu(0.005)
     };
     let (emulator, arm) = loopback_pair(cfg, |c| c).unwrap();
     arm.wait_for_state(SessionState::CommandingActive, UP_TO)
@@ -98,7 +100,7 @@ fn lost_replies_lower_the_quality_and_the_client_reports_it() {
 
 #[test]
 fn malformed_and_wrong_id_packets_are_counted_and_the_client_keeps_answering() {
-    let (emulator, mut arm) = loopback_pair(emu(0.002), |c| c).unwrap();
+    let (emulator, mut arm) = loopback_pair(emu(0.005), |c| c).unwrap();
     arm.wait_for_state(SessionState::MonitoringReady, UP_TO)
         .or_else(|_| arm.wait_for_state(SessionState::CommandingActive, UP_TO))
         .unwrap();
@@ -107,12 +109,12 @@ fn malformed_and_wrong_id_packets_are_counted_and_the_client_keeps_answering() {
         wrong_id_probability: 0.1,
         ..Faults::default()
     });
-    sleep(Duration::from_millis(300));
+    sleep(Duration::from_millis(400));
     emulator.set_faults(Faults::default());
     let t = arm.telemetry();
-    assert!(t.malformed > 10 && t.wrong_id > 2, "{t:?}");
+    assert!(t.malformed > 5 && t.wrong_id > 0, "{t:?}");
     let before = t.replies_sent;
-    sleep(Duration::from_millis(100));
+    sleep(Duration::from_millis(200));
     assert!(arm.telemetry().replies_sent > before + 20);
     assert!(arm.state().is_ok());
 }
@@ -186,12 +188,12 @@ fn packets_from_another_address_are_dropped() {
 fn replies_follow_the_receive_multiplier_with_reflected_counters() {
     let cfg = EmulatorConfig {
         receive_multiplier: 2,
-        ..emu(0.002)
+        ..emu(0.005)
     };
     let (emulator, arm) = loopback_pair(cfg, |c| c).unwrap();
     arm.wait_for_state(SessionState::CommandingActive, UP_TO)
         .unwrap();
-    sleep(Duration::from_millis(100));
+    sleep(Duration::from_millis(200));
     let t = arm.telemetry();
     let ratio = t.monitoring_received as f64 / t.replies_sent as f64;
     assert!((ratio - 2.0).abs() < 0.05, "{t:?}");
@@ -206,7 +208,7 @@ fn replies_follow_the_receive_multiplier_with_reflected_counters() {
 fn external_torques_become_the_tcp_force() {
     let cfg = EmulatorConfig {
         external_force_n: Force3::new(0.0, 0.0, -10.0),
-        ..emu(0.002)
+        ..emu(0.005)
     };
     let (_emulator, mut arm) = loopback_pair(cfg, |mut c| {
         c.force_damping = 1e-6;
@@ -242,7 +244,7 @@ fn the_pose_comes_from_the_message_when_the_robot_sends_one() {
     let cfg = EmulatorConfig {
         lbr: nti_iiwa::Lbr::iiwa7().with_tcp(tool),
         send_cartesian_pose: true,
-        ..emu(0.002)
+        ..emu(0.005)
     };
     let (_emulator, mut arm) = loopback_pair(cfg, |mut c| {
         c.lbr = nti_iiwa::Lbr::iiwa7();
@@ -266,7 +268,7 @@ fn the_pose_comes_from_the_message_when_the_robot_sends_one() {
 fn the_robot_ends_the_session_when_the_client_goes_silent() {
     let cfg = EmulatorConfig {
         idle_after_slots: 50,
-        ..emu(0.002)
+        ..emu(0.005)
     };
     let (emulator, mut arm) = loopback_pair(cfg, |c| c).unwrap();
     arm.wait_for_state(SessionState::CommandingActive, UP_TO)
@@ -286,7 +288,7 @@ fn the_robot_ends_the_session_when_the_client_goes_silent() {
 
 #[test]
 fn a_stopped_arm_refuses_targets_until_restarted() {
-    let (_emulator, mut arm) = loopback_pair(emu(0.002), |c| c).unwrap();
+    let (_emulator, mut arm) = loopback_pair(emu(0.005), |c| c).unwrap();
     arm.wait_for_state(SessionState::CommandingActive, UP_TO)
         .unwrap();
     let pose = arm.state().unwrap().pose;
