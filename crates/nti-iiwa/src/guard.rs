@@ -575,6 +575,9 @@ impl<A: Arm> Arm for GuardedArm<A> {
         self.sync(1).map(|_| ())
     }
 
+    /// Holds the guard's current setpoint (it settles there smoothly, so
+    /// the arm stops within the interpolation's lag of where it is), and the
+    /// inner arm.
     fn hold(&mut self) -> Result<(), IiwaError> {
         self.guard.hold();
         self.inner.hold()
