@@ -88,7 +88,7 @@ impl Default for AirwayConfig {
             nostril_start_m: -0.005,
             nostril_end_m: 0.010,
             nostril_half_width_m: 0.0042,
-            nasal_half_width_m: 0.006,
+            nasal_half_width_m: 0.0065,
             nasal_end_m: 0.070,
             bend_radius_m: 0.040,
             bend_half_width_m: 0.0115,
@@ -681,7 +681,7 @@ mod tests {
         let a = airway();
         let mut hits = [None; 3];
         // 1 mm above the nasal roof.
-        a.query([0.03, 0.007], &mut hits);
+        a.query([0.03, a.config.nasal_half_width_m + 0.001], &mut hits);
         let h = hits[0].expect("roof within reach");
         assert!((h.distance_m + 0.001).abs() < 1e-9, "{h:?}");
     }

@@ -50,28 +50,30 @@ impl OperatorKind {
     pub fn profile(self) -> OperatorProfile {
         match self {
             OperatorKind::Experienced => OperatorProfile {
-                feed_speed_m_s: 0.021,
+                feed_speed_m_s: 0.027,
                 speed_noise_frac: 0.25,
-                max_lead_m: 0.012,
-                comfort_force_n: 3.3,
+                max_lead_m: 0.006,
+                comfort_force_n: 2.8,
                 back_off_m: 0.004,
                 reaction_delay_steps: 1,
                 hesitation_per_s: 0.15,
                 hesitation_s: [0.2, 0.6],
                 wrist_drift_rad: 0.8_f64.to_radians(),
                 height_drift_m: 0.0008,
+                wiggle_rad: 4.0_f64.to_radians(),
             },
             OperatorKind::Doctor => OperatorProfile {
                 feed_speed_m_s: 0.027,
                 speed_noise_frac: 0.15,
-                max_lead_m: 0.010,
-                comfort_force_n: 3.0,
+                max_lead_m: 0.005,
+                comfort_force_n: 2.5,
                 back_off_m: 0.003,
                 reaction_delay_steps: 0,
                 hesitation_per_s: 0.05,
                 hesitation_s: [0.1, 0.3],
                 wrist_drift_rad: 0.5_f64.to_radians(),
                 height_drift_m: 0.0005,
+                wiggle_rad: 3.0_f64.to_radians(),
             },
             OperatorKind::Novice => OperatorProfile {
                 feed_speed_m_s: 0.024,
@@ -84,6 +86,7 @@ impl OperatorKind {
                 hesitation_s: [0.3, 1.5],
                 wrist_drift_rad: 4.0_f64.to_radians(),
                 height_drift_m: 0.004,
+                wiggle_rad: 6.0_f64.to_radians(),
             },
         }
     }
@@ -125,6 +128,8 @@ pub struct OperatorProfile {
     pub wrist_drift_rad: f64,
     /// Spread of the slow drift of the gripper height, metres.
     pub height_drift_m: f64,
+    /// Amplitude of the wrist rocking used to free a stuck tube, radians.
+    pub wiggle_rad: f64,
 }
 
 /// Anything that chooses the next increment from the phantom's state: the
@@ -145,6 +150,8 @@ pub struct ScriptedOperator {
     wrist_offset_rad: f64,
     height_offset_m: f64,
     felt: VecDeque<f64>,
+    best_insertion_m: f64,
+    stuck_s: f64,
 }
 
 impl ScriptedOperator {
@@ -164,6 +171,8 @@ impl ScriptedOperator {
             wrist_offset_rad: 0.0,
             height_offset_m: 0.0,
             felt: VecDeque::new(),
+            best_insertion_m: f64::NEG_INFINITY,
+            stuck_s: 0.0,
         }
     }
 
@@ -186,7 +195,16 @@ impl ScriptedOperator {
         } else {
             0.0
         };
-        if felt > p.comfort_force_n {
+        // A tube that stops advancing makes the operator push a little harder
+        // and work the wrist to free the tip.
+        if actual > self.best_insertion_m + 0.002 {
+            self.best_insertion_m = actual;
+            self.stuck_s = 0.0;
+        } else {
+            self.stuck_s += dt;
+        }
+        let comfort = p.comfort_force_n * (1.0 + 0.12 * self.stuck_s.min(3.0));
+        if felt > comfort {
             ell = ell.min(actual) - p.back_off_m;
             self.pause_s = self.pause_s.max(0.2);
         } else if self.pause_s > 0.0 {
@@ -199,7 +217,9 @@ impl ScriptedOperator {
                 self.pause_s = self.rng.random_range(p.hesitation_s[0]..=p.hesitation_s[1]);
             }
             let noise = 1.0 + p.speed_noise_frac * self.rng.random_range(-1.0..=1.0);
-            ell += p.feed_speed_m_s * dt * noise.max(0.0);
+            // Slow down while a monitor shows more than half the comfort level.
+            let care = if felt > 0.5 * comfort { 0.4 } else { 1.0 };
+            ell += p.feed_speed_m_s * dt * noise.max(0.0) * care;
         }
         ell = ell.min(actual + p.max_lead_m);
         self.commanded_insertion_m = Some(ell);
@@ -212,7 +232,12 @@ impl ScriptedOperator {
         self.height_offset_m =
             a * self.height_offset_m + (1.0 - a * a).sqrt() * p.height_drift_m * h * 1.7;
         let mut target = phantom.feed_pose(ell);
-        target.theta_rad += self.wrist_offset_rad;
+        let wiggle = if self.stuck_s > 0.8 {
+            p.wiggle_rad * (std::f64::consts::PI * (self.stuck_s - 0.8)).sin()
+        } else {
+            0.0
+        };
+        target.theta_rad += self.wrist_offset_rad + wiggle;
         target.z_m += self.height_offset_m;
         target
     }

@@ -596,7 +596,11 @@ impl Phantom {
 
     fn advance_drift(&mut self, dt: f64) {
         let s = self.config.sensors;
-        if !(s.ee_drift_time_s > 0.0) || !(s.ee_drift_n > 0.0) {
+        if s.ee_drift_time_s.is_nan()
+            || s.ee_drift_time_s <= 0.0
+            || s.ee_drift_n.is_nan()
+            || s.ee_drift_n <= 0.0
+        {
             return;
         }
         let a = (-dt / s.ee_drift_time_s).exp();

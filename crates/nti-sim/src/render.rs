@@ -64,6 +64,8 @@ pub struct Camera {
 
 const FACE_X_M: f64 = -0.005;
 
+type DiscFn<'a> = dyn FnMut(&mut RgbImage, [f64; 2], f64, [u8; 3]) + 'a;
+
 impl Camera {
     /// The camera for episode `seed` (its own random stream, so rendering
     /// never changes the physics).
@@ -318,4 +320,91 @@ fn clutter_colour(rng: &mut ChaCha8Rng) -> [f32; 3] {
             rng.random_range(60.0..110.0),
         ],
     }
+}
+
+/// A schematic picture of the airway (walls coloured by material: grey
+/// rigid, pink soft, orange F1, red F2) with tube shapes drawn over it
+/// (phantom-frame node lists, earliest lightest), for people to look at the
+/// physics. `size_px` is the image width; the height follows the airway.
+pub fn schematic(
+    airway: &crate::airway::Airway,
+    shapes: &[Vec<[f64; 2]>],
+    size_px: u32,
+) -> RgbImage {
+    use crate::airway::WallKind;
+    let (x0, x1, z0, z1) = (-0.26, 0.16, airway.config.bottom_z_m() - 0.005, 0.07);
+    let s = size_px.max(64) as f64 / (x1 - x0);
+    let h = ((z1 - z0) * s).ceil() as u32;
+    let mut img = RgbImage::from_pixel(size_px.max(64), h.max(64), Rgb([255, 255, 255]));
+    let to_px = |p: [f64; 2]| [(p[0] - x0) * s, (z1 - p[1]) * s];
+    let mut disc = |img: &mut RgbImage, c: [f64; 2], r: f64, col: [u8; 3]| {
+        let (w, hh) = img.dimensions();
+        for v in (c[1] - r).floor() as i64..=(c[1] + r).ceil() as i64 {
+            for u in (c[0] - r).floor() as i64..=(c[0] + r).ceil() as i64 {
+                if u >= 0 && v >= 0 && (u as u32) < w && (v as u32) < hh {
+                    let (du, dv) = (u as f64 - c[0], v as f64 - c[1]);
+                    if du * du + dv * dv <= r * r {
+                        img.put_pixel(u as u32, v as u32, Rgb(col));
+                    }
+                }
+            }
+        }
+    };
+    let line = |img: &mut RgbImage,
+                a: [f64; 2],
+                b: [f64; 2],
+                r: f64,
+                col: [u8; 3],
+                disc: &mut DiscFn<'_>| {
+        let (pa, pb) = (to_px(a), to_px(b));
+        let n = ((pb[0] - pa[0]).hypot(pb[1] - pa[1]) / (0.5 * r.max(0.5)))
+            .ceil()
+            .max(1.0) as usize;
+        for i in 0..=n {
+            let t = i as f64 / n as f64;
+            disc(
+                img,
+                [pa[0] + t * (pb[0] - pa[0]), pa[1] + t * (pb[1] - pa[1])],
+                r,
+                col,
+            );
+        }
+    };
+    for w in &airway.walls {
+        for seg in &w.segments {
+            let col = match seg.kind {
+                WallKind::Face => [150, 120, 100],
+                WallKind::Nostril | WallKind::Oesophagus => [230, 140, 170],
+                WallKind::Sphenoid => [240, 150, 20],
+                WallKind::PosteriorPharynx => [220, 30, 30],
+                WallKind::Rigid => [90, 90, 90],
+            };
+            line(&mut img, seg.a, seg.b, 1.5, col, &mut disc);
+        }
+    }
+    let n = shapes.len().max(1);
+    for (i, shape) in shapes.iter().enumerate() {
+        let k = 1.0 - 0.75 * (i as f64 + 1.0) / n as f64;
+        let col = [
+            (30.0 + 200.0 * k) as u8,
+            (90.0 + 150.0 * k) as u8,
+            (200.0 + 50.0 * k) as u8,
+        ];
+        let r = 0.0045 * s * 0.35;
+        for seg in shape.windows(2) {
+            line(&mut img, seg[0], seg[1], r, col, &mut disc);
+        }
+        if let Some(first) = shape.first() {
+            let p = to_px(*first);
+            for du in -6..=6 {
+                for dv in -6..=6 {
+                    let (u, v) = (p[0] as i64 + du, p[1] as i64 + dv);
+                    if u >= 0 && v >= 0 && (u as u32) < img.width() && (v as u32) < img.height() {
+                        img.put_pixel(u as u32, v as u32, Rgb([40, 40, 40]));
+                    }
+                }
+            }
+        }
+    }
+    img
 }

@@ -29,7 +29,7 @@
 //! search). If it does not reach the gradient tolerance it returns
 //! [`SimError::SolverDiverged`] rather than a shape out of equilibrium.
 
-use crate::airway::{Airway, WallHit, WallKind};
+use crate::airway::{Airway, WallKind};
 use crate::SimError;
 use serde::{Deserialize, Serialize};
 
@@ -134,7 +134,7 @@ impl Default for SolverConfig {
             tolerance_nm: 1.0e-8,
             max_iterations: 60,
             max_node_step_m: 0.002,
-            kink_tolerance_nm: 2.0e-3,
+            kink_tolerance_nm: 5.0e-3,
         }
     }
 }
@@ -207,7 +207,12 @@ impl Rod {
     /// in its unloaded (preformed) shape.
     pub fn new(tube: &TubeConfig, clamp: [f64; 2], clamp_angle_rad: f64) -> Result<Self, SimError> {
         let n = (tube.grip_from_tip_m / tube.segment_m).round() as usize;
-        if n < 2 || !(tube.bending_stiffness_nm2 > 0.0) || !(tube.segment_m > 0.0) {
+        if n < 2
+            || tube.bending_stiffness_nm2.is_nan()
+            || tube.bending_stiffness_nm2 <= 0.0
+            || tube.segment_m.is_nan()
+            || tube.segment_m <= 0.0
+        {
             return Err(SimError::Config(format!(
                 "tube needs at least 2 segments and EI > 0 (grip {} m, segment {} m, EI {} N·m²)",
                 tube.grip_from_tip_m, tube.segment_m, tube.bending_stiffness_nm2
@@ -670,7 +675,7 @@ fn cholesky_in_place(a: &mut [f64], n: usize) -> bool {
         for k in 0..j {
             d -= a[j * n + k] * a[j * n + k];
         }
-        if !(d > 0.0) {
+        if d.is_nan() || d <= 0.0 {
             return false;
         }
         let d = d.sqrt();

@@ -1,0 +1,220 @@
+//! The phantom's specification (PHANTOM.md, "What it must show").
+
+use nti_core::{Channel, PoseIncrement};
+use nti_seg::{CoarseSegmenter, HsvSegmenter};
+use nti_sim::{
+    run_episode, Camera, CameraConfig, Controller, EpisodeOptions, OperatorKind, Phantom,
+    PhantomConfig, Region, ScriptedOperator,
+};
+
+fn no_render() -> EpisodeOptions {
+    EpisodeOptions {
+        render: false,
+        ..EpisodeOptions::default()
+    }
+}
+
+/// A phantom driven by the experienced operator until `pred` holds.
+fn drive_until(seed: u64, mut pred: impl FnMut(&Phantom) -> bool) -> Phantom {
+    let mut p = Phantom::new(PhantomConfig::default(), seed).unwrap();
+    let mut op = ScriptedOperator::new(OperatorKind::Experienced, seed);
+    for _ in 0..250 {
+        if pred(&p) {
+            return p;
+        }
+        let inc = op.act(&p);
+        p.step(inc).unwrap();
+    }
+    panic!("condition not reached in 25 s");
+}
+
+#[test]
+fn free_tube_reads_zero_on_every_channel_to_noise() {
+    let mut p = Phantom::new(PhantomConfig::default(), 3).unwrap();
+    let noise = p.config().sensors.prosthesis_noise_n;
+    for _ in 0..10 {
+        p.step(PoseIncrement::ZERO).unwrap();
+    }
+    assert!(p.rod().contacts.is_empty(), "the tube starts in free space");
+    for s in p.drain_samples() {
+        for c in Channel::ALL {
+            assert!(
+                s.value[c].abs() < 6.0 * noise,
+                "{c} reads {} N on a free tube",
+                s.value[c]
+            );
+        }
+    }
+    let f = p.ee_force();
+    let s = p.config().sensors;
+    assert!(
+        f.norm_n() < 6.0 * (s.ee_noise_n + s.ee_drift_n),
+        "ee force {f:?} on a free tube"
+    );
+}
+
+#[test]
+fn gripper_force_balances_the_wall_forces_and_matches_virtual_work() {
+    // Tube well inside, touching nostril, roof and the bend.
+    let p = drive_until(2, |p| p.inserted_length_m() > 0.15);
+    let mut rod = p.rod().clone();
+    let air = p.airway().clone();
+    let contact = p.params().contact;
+    let solver = p.config().solver;
+    rod.clear_friction_history();
+    rod.solve(&air, &contact, &solver).unwrap();
+    assert!(rod.contacts.len() >= 3);
+    // The sum of the forces the tube puts on the walls.
+    let on_walls = rod.contacts.iter().fold([0.0; 2], |s, c| {
+        [s[0] - c.force_on_tube_n[0], s[1] - c.force_on_tube_n[1]]
+    });
+    let grip = rod.total_contact_force_n();
+    let norm = (on_walls[0].hypot(on_walls[1])).max(1e-9);
+    assert!(norm > 0.05, "a loaded tube ({norm} N)");
+    for k in 0..2 {
+        assert!((grip[k] + on_walls[k]).abs() < 0.01 * norm);
+    }
+    // Virtual work: the tube's force on the gripper is -dE*/dp_clamp.
+    let h = 2e-6;
+    for (k, g) in grip.iter().enumerate() {
+        let energy_at = |d: f64| {
+            let mut r = rod.clone();
+            r.clamp[k] += d;
+            r.clear_friction_history();
+            r.solve(&air, &contact, &solver).unwrap();
+            r.potential_energy_j(&air, &contact)
+        };
+        let de = (energy_at(h) - energy_at(-h)) / (2.0 * h);
+        assert!(
+            (-de - g).abs() < 0.01 * norm,
+            "axis {k}: -dE/dp = {} N, gripper force {g} N",
+            -de
+        );
+    }
+}
+
+#[test]
+fn f2_reads_only_once_the_tip_is_at_the_bend_or_beyond() {
+    let mut p = Phantom::new(PhantomConfig::default(), 5).unwrap();
+    let mut op = ScriptedOperator::new(OperatorKind::Experienced, 5);
+    let mut seen = 0.0_f64;
+    for _ in 0..200 {
+        let inc = op.act(&p);
+        p.step(inc).unwrap();
+        let st = p.privileged();
+        if st.forces.f2_n > 0.0 {
+            assert!(
+                !matches!(st.region, Region::Outside | Region::Nasal),
+                "F2 = {} N with the tip in {:?}",
+                st.forces.f2_n,
+                st.region
+            );
+        }
+        seen = seen.max(st.forces.f2_n);
+        if nti_sim::termination(&p).is_some() {
+            break;
+        }
+    }
+    assert!(
+        seen > 0.3,
+        "the tip does strike the posterior wall ({seen} N)"
+    );
+}
+
+#[test]
+fn same_seed_same_episode_bit_for_bit() {
+    let opts = EpisodeOptions {
+        render: true,
+        ..EpisodeOptions::default()
+    };
+    let cfg = PhantomConfig::default();
+    let run = || {
+        let mut op = ScriptedOperator::new(OperatorKind::Novice, 11);
+        let mut o = opts;
+        o.render = false;
+        run_episode(&cfg, 11, &mut op, &o).unwrap()
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(a.samples.len(), b.samples.len());
+    for (x, y) in a.samples.iter().zip(&b.samples) {
+        assert_eq!(x.time_s.to_bits(), y.time_s.to_bits());
+        for c in 0..5 {
+            assert_eq!(x.value.forces_n[c].to_bits(), y.value.forces_n[c].to_bits());
+        }
+    }
+    for (x, y) in a.steps.iter().zip(&b.steps) {
+        assert_eq!(x.action, y.action);
+        assert_eq!(x.ee_force, y.ee_force);
+    }
+    // Frames too.
+    let p = drive_until(11, |p| p.inserted_length_m() > 0.05);
+    let cam = Camera::new(CameraConfig::default(), 11);
+    let (f1, m1) = cam.render(&p);
+    let (f2, m2) = Camera::new(CameraConfig::default(), 11).render(&p);
+    assert_eq!(f1.as_raw(), f2.as_raw());
+    assert_eq!(m1.as_raw(), m2.as_raw());
+    // A different seed is a different episode.
+    let mut op = ScriptedOperator::new(OperatorKind::Novice, 12);
+    let c = run_episode(&cfg, 12, &mut op, &no_render()).unwrap();
+    assert_ne!(a.samples[50].value, c.samples[50].value);
+}
+
+fn success_rate(
+    kind: OperatorKind,
+    seeds: std::ops::Range<u64>,
+) -> (f64, Vec<nti_sim::EpisodeRecord>) {
+    let mut recs = Vec::new();
+    for seed in seeds {
+        let mut op = ScriptedOperator::new(kind, seed);
+        recs.push(run_episode(&PhantomConfig::default(), seed, &mut op, &no_render()).unwrap());
+    }
+    let ok = recs.iter().filter(|r| r.outcome.success).count();
+    (ok as f64 / recs.len() as f64, recs)
+}
+
+#[test]
+fn experienced_operator_succeeds_in_paper_ranges_on_a_few_seeds() {
+    let (rate, recs) = success_rate(OperatorKind::Experienced, 100..104);
+    assert!(rate >= 0.75, "success rate {rate}");
+    for r in recs.iter().filter(|r| r.outcome.success) {
+        let t = r.outcome.duration_s;
+        assert!((7.0..=17.0).contains(&t), "time {t} s");
+        let peak = Channel::ALL
+            .iter()
+            .map(|c| r.outcome.metrics.channel(*c).peak_n)
+            .fold(0.0, f64::max);
+        assert!((0.5..=8.0).contains(&peak), "peak {peak} N");
+    }
+}
+
+/// The full statistics of PHANTOM.md: 50 seeded episodes per operator
+/// (`cargo test -p nti-sim --release -- --ignored fifty`).
+#[test]
+#[ignore]
+fn fifty_episodes_experienced_succeeds_ninety_percent_and_novice_less() {
+    let (exp, _) = success_rate(OperatorKind::Experienced, 1..51);
+    let (nov, _) = success_rate(OperatorKind::Novice, 1..51);
+    assert!(exp >= 0.9, "experienced {exp}");
+    assert!(nov < exp - 0.1, "novice {nov} vs experienced {exp}");
+}
+
+#[test]
+fn classical_segmenter_reaches_iou_of_point_eight_on_rendered_frames() {
+    let seg = HsvSegmenter::default();
+    for seed in [1_u64, 7] {
+        let p = drive_until(seed, |p| p.inserted_length_m() > 0.04);
+        let cam = Camera::new(CameraConfig::default(), seed);
+        let (frame, truth) = cam.render(&p);
+        let mask = seg.segment(&frame).unwrap();
+        let (mut inter, mut union) = (0usize, 0usize);
+        for (x, y, t) in truth.enumerate_pixels() {
+            let a = t.0[0] > 0;
+            let b = mask.get(i64::from(x), i64::from(y));
+            inter += usize::from(a && b);
+            union += usize::from(a || b);
+        }
+        assert!(union > 500, "tube visible");
+        let iou = inter as f64 / union as f64;
+        assert!(iou >= 0.8, "seed {seed}: IoU {iou:.3}");
+    }
+}
