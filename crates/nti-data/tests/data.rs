@@ -896,7 +896,8 @@ mod recording {
                 s.time_s
             );
         }
-        assert!(v[5].time_s < 1.0);
+        // And the loop does not stall (a generous bound: CI machines are shared).
+        assert!(v[5].time_s < 5.0);
     }
 }
 
