@@ -19,7 +19,8 @@ pub struct AnalysisConfig {
     /// A branch from an end point to a junction is a spur, and is pruned,
     /// when its length is below `spur_length_factor × width_px` (thinning a
     /// tube of width w leaves forks and stubs about w long at its ends and
-    /// bumps). Default 1.0.
+    /// bumps; the skeleton branch also runs half a width inside the tube
+    /// before it leaves it). Default 1.5.
     pub spur_length_factor: f64,
     /// Spurs shorter than this are pruned whatever the width. Default 3 px.
     pub min_spur_length_px: f64,
@@ -31,7 +32,7 @@ pub struct AnalysisConfig {
 impl Default for AnalysisConfig {
     fn default() -> Self {
         Self {
-            spur_length_factor: 1.0,
+            spur_length_factor: 1.5,
             min_spur_length_px: 3.0,
             max_pruning_rounds: 4,
         }
@@ -51,12 +52,14 @@ pub struct SkeletonAnalysis {
     pub bbox: PixelBox,
     /// Skeleton pixels left after pruning, `(x, y)`, in raster order.
     pub skeleton: Vec<(u32, u32)>,
-    /// End points (crossing number 1), `(x, y)`.
+    /// End points (crossing number 1 and fewer than 4 neighbours), `(x, y)`.
     pub ends: Vec<(u32, u32)>,
-    /// Junctions: 8-adjacent junction pixels (crossing number ≥ 3) count once.
+    /// Junctions: junction pixels (crossing number ≥ 3, or ≥ 4 neighbours)
+    /// that touch (8-adjacency) count once.
     pub junctions: usize,
-    /// Branches: 8-connected pieces of the skeleton once junction pixels are
-    /// taken out (a simple curve or a loop has 1, a T has 3).
+    /// Branches: 8-connected pieces of the skeleton once every junction
+    /// pixel and its 8 neighbours are taken out (a simple curve or a loop
+    /// has 1, a T has 3; arms of one pixel are not counted).
     pub branches: usize,
     /// Spurs removed by pruning.
     pub pruned_spurs: usize,
@@ -212,7 +215,7 @@ impl FilterConfig {
             });
         }
         let elongation = analysis.length_px / w.max(1.0);
-        if !(elongation >= self.min_elongation) {
+        if elongation.is_nan() || elongation < self.min_elongation {
             out.push(Rejection::NotElongated {
                 elongation,
                 min_elongation: self.min_elongation,
@@ -308,6 +311,13 @@ pub fn distance_to_background(mask: &BinaryMask, x: u32, y: u32) -> Option<f64> 
     })
 }
 
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum PixelKind {
+    End,
+    Junction,
+    Curve,
+}
+
 /// A skeleton held on a small local grid (its bounding box plus a one-pixel
 /// background ring), so that neighbour look-ups need no bounds checks.
 struct LocalGrid {
@@ -372,6 +382,21 @@ impl LocalGrid {
     fn crossing_number(&self, i: usize, offs: &[isize; 8]) -> u32 {
         let n: [u8; 8] = std::array::from_fn(|k| self.cells[(i as isize + offs[k]) as usize]);
         (0..8).filter(|&k| n[k] == 0 && n[(k + 1) % 8] != 0).count() as u32
+    }
+
+    /// Classifies an on-pixel: an end (crossing number 1), a junction
+    /// (crossing number ≥ 3, or ≥ 4 neighbours: the pixels of a thick
+    /// crossing, which a simple curve never has) or neither.
+    fn kind(&self, i: usize, offs: &[isize; 8]) -> PixelKind {
+        let neighbours = offs
+            .iter()
+            .filter(|&&o| self.cells[(i as isize + o) as usize] != 0)
+            .count();
+        match self.crossing_number(i, offs) {
+            1 if neighbours < 4 => PixelKind::End,
+            c if c >= 3 || neighbours >= 4 => PixelKind::Junction,
+            _ => PixelKind::Curve,
+        }
     }
 }
 
@@ -473,7 +498,7 @@ pub fn ordered_path(pixels: &[(u32, u32)]) -> (Vec<(u32, u32)>, f64) {
     let start = on
         .iter()
         .copied()
-        .find(|&i| grid.crossing_number(i, &offs) == 1)
+        .find(|&i| grid.kind(i, &offs) == PixelKind::End)
         .unwrap_or(on[0]);
     let (a, _, _) = dijkstra(&grid, &offs, start);
     let (b, len, prev) = dijkstra(&grid, &offs, a);
@@ -599,10 +624,10 @@ pub fn analyze_skeleton(
         let mut is_junction = vec![false; grid.cells.len()];
         let mut ends = Vec::new();
         for &i in &on {
-            match grid.crossing_number(i, &offs) {
-                1 => ends.push(i),
-                c if c >= 3 => is_junction[i] = true,
-                _ => {}
+            match grid.kind(i, &offs) {
+                PixelKind::End => ends.push(i),
+                PixelKind::Junction => is_junction[i] = true,
+                PixelKind::Curve => {}
             }
         }
         let mut to_remove: Vec<usize> = Vec::new();
@@ -628,14 +653,24 @@ pub fn analyze_skeleton(
     let mut is_junction = vec![false; grid.cells.len()];
     let mut ends = Vec::new();
     for &i in &on {
-        match grid.crossing_number(i, &offs) {
-            1 => ends.push(grid.coords(i)),
-            c if c >= 3 => is_junction[i] = true,
-            _ => {}
+        match grid.kind(i, &offs) {
+            PixelKind::End => ends.push(grid.coords(i)),
+            PixelKind::Junction => is_junction[i] = true,
+            PixelKind::Curve => {}
         }
     }
     let junctions = count_groups(&grid, &offs, &on, |i| is_junction[i]);
-    let branches = count_groups(&grid, &offs, &on, |i| !is_junction[i]);
+    // Arms leaving a junction touch each other diagonally next to it, so a
+    // branch is what is left once each junction and its 8 neighbours go.
+    let mut near_junction = is_junction.clone();
+    for &i in &on {
+        if is_junction[i] {
+            for off in offs {
+                near_junction[(i as isize + off) as usize] = true;
+            }
+        }
+    }
+    let branches = count_groups(&grid, &offs, &on, |i| !near_junction[i]);
     let skeleton_pixels: Vec<(u32, u32)> = on.iter().map(|&i| grid.coords(i)).collect();
     let (path, length_px) = ordered_path(&skeleton_pixels);
     Ok(SkeletonAnalysis {

@@ -161,10 +161,11 @@ pub fn fit_quadratic(t: &[f64], v: &[f64]) -> Result<[f64; 3], SegError> {
                 distinct: sorted.len(),
             });
         }
-        for row in col + 1..3 {
-            let f = mat[row][col] / p;
-            for k in col..4 {
-                mat[row][k] -= f * mat[col][k];
+        let pivot_row = mat[col];
+        for row in mat.iter_mut().skip(col + 1) {
+            let f = row[col] / p;
+            for (x, &pv) in row.iter_mut().zip(&pivot_row).skip(col) {
+                *x -= f * pv;
             }
         }
     }

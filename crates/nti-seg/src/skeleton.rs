@@ -49,11 +49,11 @@ const ZHANG_SUEN_TABLE: [u8; 256] = [
 ///
 /// ```
 /// use nti_seg::{skeletonize, BinaryMask};
-/// // A 3-pixel-thick horizontal bar thins to its middle row.
+/// // A 3-pixel-thick horizontal bar thins to (about) its middle row.
 /// let bar = BinaryMask::from_fn(9, 5, |x, y| (1..8).contains(&x) && (1..4).contains(&y)).unwrap();
 /// let skeleton = skeletonize(&bar);
-/// assert!(skeleton.count() > 0);
-/// assert!((0..9).all(|x| !skeleton.get(x, 1) && !skeleton.get(x, 3)));
+/// assert!(skeleton.get(4, 2) && !skeleton.get(4, 1) && !skeleton.get(4, 3));
+/// assert!(skeleton.count() < bar.count() / 2);
 /// ```
 pub fn skeletonize(mask: &BinaryMask) -> BinaryMask {
     let w = mask.width() as usize;

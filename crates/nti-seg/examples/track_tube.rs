@@ -1,0 +1,147 @@
+//! Track a tube in one image.
+//!
+//! ```text
+//! cargo run --release --example track_tube -- INPUT.png [--mask] [--min-area N] [--dump DIR] [--json]
+//! ```
+//!
+//! INPUT is an RGB frame, or with `--mask` a binary mask (non-zero = tube)
+//! that skips coarse segmentation. `--min-area N` removes components of
+//! area <= N (0 disables removal). `--json` prints the `TubeObservation`;
+//! `--dump DIR` writes coarse.png, cleaned.png, skeleton.png, selected.png
+//! and overlay.png. Errors are one line on stderr with a non-zero exit.
+
+use nti_seg::source::read_rgb;
+use nti_seg::{
+    render_overlay, BinaryMask, CoarseSegmenter, OverlayStyle, TrackerConfig, TubeTracker,
+};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+struct Args {
+    input: PathBuf,
+    is_mask: bool,
+    min_area: Option<usize>,
+    dump: Option<PathBuf>,
+    json: bool,
+}
+
+const USAGE: &str = "usage: track_tube INPUT.png [--mask] [--min-area N] [--dump DIR] [--json]";
+
+fn parse_args() -> Result<Args, String> {
+    let mut input = None;
+    let mut is_mask = false;
+    let mut min_area = None;
+    let mut dump = None;
+    let mut json = false;
+    let mut it = std::env::args().skip(1);
+    while let Some(arg) = it.next() {
+        match arg.as_str() {
+            "--mask" => is_mask = true,
+            "--json" => json = true,
+            "--min-area" => {
+                let v = it.next().ok_or("--min-area needs a value")?;
+                min_area = Some(
+                    v.parse::<usize>()
+                        .map_err(|_| format!("--min-area: not a non-negative integer: {v}"))?,
+                );
+            }
+            "--dump" => dump = Some(PathBuf::from(it.next().ok_or("--dump needs a folder")?)),
+            "-h" | "--help" => return Err(USAGE.to_owned()),
+            s if s.starts_with("--") => return Err(format!("unknown option {s}; {USAGE}")),
+            s => {
+                if input.replace(PathBuf::from(s)).is_some() {
+                    return Err(format!("more than one INPUT given; {USAGE}"));
+                }
+            }
+        }
+    }
+    Ok(Args {
+        input: input.ok_or_else(|| format!("no INPUT given; {USAGE}"))?,
+        is_mask,
+        min_area,
+        dump,
+        json,
+    })
+}
+
+fn save(dir: &Path, name: &str, img: &image::GrayImage) -> Result<(), String> {
+    let path = dir.join(name);
+    img.save(&path)
+        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
+fn run() -> Result<(), String> {
+    let args = parse_args()?;
+    let mut config = TrackerConfig::default();
+    if let Some(n) = args.min_area {
+        config.max_small_area_px = n;
+    }
+    let tracker = TubeTracker::new(config);
+    let frame = read_rgb(&args.input).map_err(|e| e.to_string())?;
+    let coarse = if args.is_mask {
+        let gray = image::open(&args.input)
+            .map_err(|e| format!("cannot read image {}: {e}", args.input.display()))?
+            .to_luma8();
+        BinaryMask::from_gray(&gray).map_err(|e| e.to_string())?
+    } else {
+        tracker
+            .segmenter()
+            .segment(&frame)
+            .map_err(|e| e.to_string())?
+    };
+    let (stages, result) = tracker.track_mask_staged(&coarse);
+    if let Some(dir) = &args.dump {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        save(dir, "coarse.png", &coarse.to_gray())?;
+        save(dir, "cleaned.png", &stages.cleaned.to_gray())?;
+        save(dir, "skeleton.png", &stages.skeleton.to_gray())?;
+        let selected = match &stages.selected {
+            Some(m) => m.clone(),
+            None => BinaryMask::new(coarse.width(), coarse.height()).map_err(|e| e.to_string())?,
+        };
+        save(dir, "selected.png", &selected.to_gray())?;
+        let overlay = render_overlay(
+            &frame,
+            stages.selected.as_ref().or(Some(&stages.cleaned)),
+            Some(&stages.skeleton),
+            result.as_ref().ok(),
+            &OverlayStyle::default(),
+        )
+        .map_err(|e| e.to_string())?;
+        let path = dir.join("overlay.png");
+        overlay
+            .save(&path)
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    }
+    let tube = result.map_err(|e| e.to_string())?;
+    if args.json {
+        let text = serde_json::to_string_pretty(&tube).map_err(|e| e.to_string())?;
+        println!("{text}");
+    } else {
+        println!(
+            "tube: component {} | length {:.1} px | width {:.1} px | fit {:?}: a={:.6e} b={:.6e} c={:.6e} | curvature score {:.4} | ends {:?} -> {:?}",
+            tube.label,
+            tube.length_px,
+            tube.width_px,
+            tube.fit.axis,
+            tube.fit.a,
+            tube.fit.b,
+            tube.fit.c,
+            tube.curvature_score,
+            tube.ends[0],
+            tube.ends[1]
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("track_tube: {}", e.replace('\n', " "));
+            ExitCode::FAILURE
+        }
+    }
+}
