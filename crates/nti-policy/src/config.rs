@@ -267,13 +267,13 @@ impl PolicyConfig {
                 return bad(format!("`{name}` must be positive"));
             }
         }
-        if self.dim_model % self.n_heads != 0 {
+        if !self.dim_model.is_multiple_of(self.n_heads) {
             return bad(format!(
                 "`dim_model` {} is not divisible by `n_heads` {}",
                 self.dim_model, self.n_heads
             ));
         }
-        if self.dim_model % 4 != 0 {
+        if !self.dim_model.is_multiple_of(4) {
             return bad(format!(
                 "`dim_model` {} must be a multiple of 4 (2-D sinusoidal encoding)",
                 self.dim_model

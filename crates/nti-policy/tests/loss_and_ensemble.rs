@@ -121,8 +121,8 @@ fn brute_force(
 ) -> Vec<f64> {
     let k = chunks[0].1.len();
     let mut preds = Vec::new(); // oldest first
-    for s in t.saturating_sub(k - 1)..=t {
-        let (acts, conf) = &chunks[s];
+    let first = t.saturating_sub(k - 1);
+    for (s, (acts, conf)) in chunks.iter().enumerate().take(t + 1).skip(first) {
         let j = t - s;
         preds.push((acts[j * a..(j + 1) * a].to_vec(), conf[j]));
     }
@@ -171,12 +171,10 @@ fn online_ensemble_equals_direct_evaluation_in_every_mode() {
             for (t, (acts, conf)) in chunks.iter().enumerate() {
                 let got = e.push(acts, Some(conf)).unwrap();
                 let want = brute_force(&chunks, t, &cfg, a);
-                for d in 0..a {
+                for (g, w) in got.action.iter().zip(&want) {
                     assert!(
-                        (f64::from(got.action[d]) - want[d]).abs() < 1e-4,
-                        "{order:?} {weighting:?} t {t}: {} vs {}",
-                        got.action[d],
-                        want[d]
+                        (f64::from(*g) - w).abs() < 1e-4,
+                        "{order:?} {weighting:?} t {t}: {g} vs {w}"
                     );
                 }
             }
