@@ -5,7 +5,7 @@
 //!
 //! Prints one line (or, with `--json`, one JSON object) per episode and a
 //! summary. `--out DIR` writes, per episode, Camera-1 frames and truth masks
-//! (every 10th control step), the force-trace plot, and a schematic picture
+//! (every 10th control step; frames as JPEG, masks as PNG), the force-trace plot, and a schematic picture
 //! of the airway with the tube at a few instants.
 
 use nti_core::Channel;
@@ -128,7 +128,7 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
             std::fs::create_dir_all(&dir)?;
             for (i, s) in rec.steps.iter().enumerate().step_by(10) {
                 if let (Some(f), Some(m)) = (&s.frame, &s.mask) {
-                    f.save(dir.join(format!("frame_{i:04}.png")))?;
+                    f.save(dir.join(format!("frame_{i:04}.jpg")))?;
                     m.save(dir.join(format!("mask_{i:04}.png")))?;
                 }
             }

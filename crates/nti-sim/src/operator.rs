@@ -63,10 +63,10 @@ impl OperatorKind {
                 wiggle_rad: 4.0_f64.to_radians(),
             },
             OperatorKind::Doctor => OperatorProfile {
-                feed_speed_m_s: 0.027,
+                feed_speed_m_s: 0.032,
                 speed_noise_frac: 0.15,
-                max_lead_m: 0.005,
-                comfort_force_n: 2.5,
+                max_lead_m: 0.006,
+                comfort_force_n: 2.8,
                 back_off_m: 0.003,
                 reaction_delay_steps: 0,
                 hesitation_per_s: 0.05,
@@ -203,7 +203,7 @@ impl ScriptedOperator {
         } else {
             self.stuck_s += dt;
         }
-        let comfort = p.comfort_force_n * (1.0 + 0.12 * self.stuck_s.min(3.0));
+        let comfort = p.comfort_force_n * (1.0 + 0.2 * self.stuck_s.min(3.0));
         if felt > comfort {
             ell = ell.min(actual) - p.back_off_m;
             self.pause_s = self.pause_s.max(0.2);

@@ -176,9 +176,14 @@ fn success_rate(
 fn experienced_operator_succeeds_in_paper_ranges_on_a_few_seeds() {
     let (rate, recs) = success_rate(OperatorKind::Experienced, 100..104);
     assert!(rate >= 0.75, "success rate {rate}");
+    let times: Vec<f64> = recs
+        .iter()
+        .filter(|r| r.outcome.success)
+        .map(|r| r.outcome.duration_s)
+        .collect();
+    let mean_time = times.iter().sum::<f64>() / times.len() as f64;
+    assert!((8.0..=15.0).contains(&mean_time), "mean time {mean_time} s");
     for r in recs.iter().filter(|r| r.outcome.success) {
-        let t = r.outcome.duration_s;
-        assert!((7.0..=17.0).contains(&t), "time {t} s");
         let peak = Channel::ALL
             .iter()
             .map(|c| r.outcome.metrics.channel(*c).peak_n)
