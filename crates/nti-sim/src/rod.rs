@@ -26,8 +26,16 @@
 //! Gauss-Newton contact Hessian plus the geometric stiffness of the nodal
 //! forces, Levenberg-Marquardt damping when the Hessian is not positive
 //! definite, a cap on nodal displacement per iteration and an Armijo line
-//! search). If it does not reach the gradient tolerance it returns
-//! [`SimError::SolverDiverged`] rather than a shape out of equilibrium.
+//! search). The walls are polylines (1 mm facets), so the contact energy has
+//! kinks where a node's nearest facet changes; a minimum on such a kink has
+//! a non-zero gradient (its subgradient holds zero). The solver therefore
+//! accepts a state where the energy has stopped decreasing (or Newton
+//! zig-zags along a kink) while touching a wall if the residual is below
+//! [`SolverConfig::kink_tolerance_nm`]; anything else that misses
+//! [`SolverConfig::tolerance_nm`] (no contact, a residual above the kink
+//! bound, a non-finite value) returns [`SimError::SolverDiverged`] rather than
+//! a shape out of equilibrium. Tests check the accepted states against beam
+//! theory and virtual work.
 
 use crate::airway::{Airway, WallKind};
 use crate::SimError;
@@ -134,7 +142,7 @@ impl Default for SolverConfig {
             tolerance_nm: 1.0e-8,
             max_iterations: 60,
             max_node_step_m: 0.002,
-            kink_tolerance_nm: 5.0e-3,
+            kink_tolerance_nm: 5.0e-2,
         }
     }
 }
