@@ -66,8 +66,18 @@
 //! * Nasal half-width 6.5 mm, bend radius 40 mm with half-width 11.5 mm (a
 //!   roomier 45/13 mm bend let the tip strike the posterior wall head-on:
 //!   F2 peaks rose to 5–9 N).
-//! * Operators: see [`operator::OperatorKind::profile`]; comfort levels
-//!   (2.5 / 2.8 / 5 N) and the push lead (5 / 6 / 30 mm) set the peaks.
+//! * Operators ([`operator::OperatorKind::profile`]): feed 27 / 32 / 24 mm/s,
+//!   comfort level 2.8 / 2.8 / 5 N (experienced / doctor / novice), push lead
+//!   6 / 6 / 30 mm; a stuck tube raises the comfort level by 20 %/s (up to
+//!   +60 %) and makes the operator rock the wrist (4 / 3 / 6°). With less
+//!   lead or lower comfort the careful operators timed out on 15–30 % of
+//!   seeds; with more, F2 rose past 5 N.
+//! * Solver: kink minima accepted up to 0.05 N·m (see [`rod`]).
+//!
+//! Measured over seeds 1–50 (see the issue report for the table): the
+//! experienced operator succeeds in about 90 % with mean times near 14 s;
+//! its F1/F2 peaks (about 3–4 N) are higher and its nostril peaks (about
+//! 0.5 N) lower than the paper's experienced row.
 #![deny(missing_docs)]
 
 pub mod airway;
