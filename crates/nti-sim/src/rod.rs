@@ -631,17 +631,35 @@ impl Rod {
             }
         }
         if want_hessian && !rank1.is_empty() {
-            let perp: Vec<[f64; 2]> = phi.iter().map(|a| [-ds * a.sin(), ds * a.cos()]).collect();
-            let mut a = vec![0.0; n];
+            // Σ_k α_k a_k a_kᵀ with a_k[i] = ∂p_k/∂φ_i · v_k (i < k) equals
+            // H_ij = t_iᵀ M_max(i,j) t_j with t_i = ∂p/∂φ_i and the 2×2 suffix
+            // sums M_m = Σ_{k>m} α_k v_k v_kᵀ: O(n²) instead of O(n² · contacts).
+            let mut node_m = vec![[0.0_f64; 3]; n + 1];
             for &(k, alpha, v) in &rank1 {
-                for i in 0..k {
-                    a[i] = perp[i][0] * v[0] + perp[i][1] * v[1];
+                node_m[k][0] += alpha * v[0] * v[0];
+                node_m[k][1] += alpha * v[0] * v[1];
+                node_m[k][2] += alpha * v[1] * v[1];
+            }
+            let perp: Vec<[f64; 2]> = phi.iter().map(|a| [-ds * a.sin(), ds * a.cos()]).collect();
+            let mut suffix_m = [0.0_f64; 3];
+            for j in (0..n).rev() {
+                for c in 0..3 {
+                    suffix_m[c] += node_m[j + 1][c];
                 }
-                for i in 0..k {
-                    let ai = alpha * a[i];
-                    let row = &mut hess[i * n..i * n + k];
-                    for (hj, aj) in row.iter_mut().zip(&a[..k]) {
-                        *hj += ai * aj;
+                if suffix_m == [0.0; 3] {
+                    continue;
+                }
+                // M t_j, then H_ij = t_i · (M t_j) for i ≤ j.
+                let tj = perp[j];
+                let mt = [
+                    suffix_m[0] * tj[0] + suffix_m[1] * tj[1],
+                    suffix_m[1] * tj[0] + suffix_m[2] * tj[1],
+                ];
+                for (i, ti) in perp.iter().enumerate().take(j + 1) {
+                    let hij = ti[0] * mt[0] + ti[1] * mt[1];
+                    hess[i * n + j] += hij;
+                    if i != j {
+                        hess[j * n + i] += hij;
                     }
                 }
             }
@@ -810,6 +828,45 @@ mod tests {
                 "dE/dphi_{i}: analytic {} vs fd {fd}",
                 ev.grad[i]
             );
+        }
+    }
+
+    #[test]
+    fn hessian_matches_finite_differences_of_the_gradient_against_flat_walls() {
+        let air = far_airway();
+        let c = ContactConfig::default();
+        let tube = TubeConfig {
+            preform_radius_m: f64::INFINITY,
+            ..TubeConfig::default()
+        };
+        // Tip 40 mm into the nasal passage, pressed up against the flat roof.
+        let mut rod = Rod::new(&tube, [-0.215, 0.0], 0.0).unwrap();
+        let n = rod.phi.len();
+        rod.phi.iter_mut().enumerate().for_each(|(i, p)| {
+            *p = if i > n - 9 { 0.012 } else { 0.0 };
+        });
+        let phi = rod.phi.clone();
+        let ev = rod.evaluate(&phi, &air, &c, true);
+        assert!(ev.touching);
+        let h = 1e-8;
+        let scale = ev.hess.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        for j in 0..n {
+            let mut a = phi.clone();
+            a[j] += h;
+            let mut b = phi.clone();
+            b[j] -= h;
+            let (ga, gb) = (
+                rod.evaluate(&a, &air, &c, false).grad,
+                rod.evaluate(&b, &air, &c, false).grad,
+            );
+            for i in 0..n {
+                let fd = (ga[i] - gb[i]) / (2.0 * h);
+                assert!(
+                    (fd - ev.hess[i * n + j]).abs() < 1e-4 * scale,
+                    "H[{i},{j}] = {} vs fd {fd}",
+                    ev.hess[i * n + j]
+                );
+            }
         }
     }
 
