@@ -84,10 +84,17 @@ fn run() -> Result<(), String> {
             .to_luma8();
         BinaryMask::from_gray(&gray).map_err(|e| e.to_string())?
     } else {
-        tracker
+        let mask = tracker
             .segmenter()
             .segment(&frame)
-            .map_err(|e| e.to_string())?
+            .map_err(|e| e.to_string())?;
+        if mask.count() == 0 {
+            return Err(format!(
+                "coarse segmentation found no tube-coloured pixel in {} (pass --mask for a mask)",
+                args.input.display()
+            ));
+        }
+        mask
     };
     let (stages, result) = tracker.track_mask_staged(&coarse);
     if let Some(dir) = &args.dump {

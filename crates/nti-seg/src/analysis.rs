@@ -70,8 +70,10 @@ pub struct SkeletonAnalysis {
     pub length_px: f64,
     /// Width `2·mean(d) − 1`, with `d` the Euclidean distance transform of
     /// the component (distance to the nearest pixel outside it, as
-    /// `scipy.ndimage.distance_transform_edt`) along the skeleton; exact for
-    /// an odd-width band. Infinite when the image has no pixel outside.
+    /// `scipy.ndimage.distance_transform_edt`) at the pixels of `path`; exact
+    /// for an odd-width band. Infinite when the image has no pixel outside.
+    /// (Spur pruning uses the same measure on a sample of the unpruned
+    /// skeleton.)
     pub width_px: f64,
 }
 
@@ -252,8 +254,10 @@ pub fn select_largest_mean_x<'a>(
 }
 
 /// Euclidean distance from `(x, y)` to the nearest image pixel for which
-/// `inside` is false, searched in square rings of growing radius (exact:
-/// the search stops once no farther ring can hold a closer pixel). Pixels
+/// `inside` is false, searched in square rings of growing radius from
+/// `first_ring` on (the caller knows the rings inside it hold no outside
+/// pixel), exact: the search stops once no farther ring can hold a closer
+/// pixel. Pixels
 /// beyond the image border do not count, as in
 /// `scipy.ndimage.distance_transform_edt`. `None` when every pixel is inside.
 fn distance_to_outside(
@@ -261,6 +265,7 @@ fn distance_to_outside(
     height: u32,
     x: u32,
     y: u32,
+    first_ring: i64,
     inside: impl Fn(u32, u32) -> bool,
 ) -> Option<f64> {
     if !inside(x, y) {
@@ -278,7 +283,7 @@ fn distance_to_outside(
             }
         }
     };
-    for k in 1..=max_k {
+    for k in first_ring.max(1)..=max_k {
         for t in -k..=k {
             probe(cx + t, cy - k, &mut best);
             probe(cx + t, cy + k, &mut best);
@@ -306,7 +311,7 @@ pub fn distance_to_background(mask: &BinaryMask, x: u32, y: u32) -> Option<f64> 
     if x >= mask.width() || y >= mask.height() {
         return None;
     }
-    distance_to_outside(mask.width(), mask.height(), x, y, |px, py| {
+    distance_to_outside(mask.width(), mask.height(), x, y, 1, |px, py| {
         mask.get(i64::from(px), i64::from(py))
     })
 }
@@ -500,13 +505,24 @@ pub fn ordered_path(pixels: &[(u32, u32)]) -> (Vec<(u32, u32)>, f64) {
         .copied()
         .find(|&i| grid.kind(i, &offs) == PixelKind::End)
         .unwrap_or(on[0]);
-    let (a, _, _) = dijkstra(&grid, &offs, start);
-    let (b, len, prev) = dijkstra(&grid, &offs, a);
-    let mut path_idx = vec![b];
+    // Dijkstra runs over compact node indices, not the whole grid.
+    let mut node_of = vec![u32::MAX; grid.cells.len()];
+    for (k, &i) in on.iter().enumerate() {
+        node_of[i] = k as u32;
+    }
+    let graph = NodeGraph {
+        cells: &on,
+        node_of: &node_of,
+        offs: &offs,
+    };
+    let start = node_of[start] as usize;
+    let (a, _, _) = dijkstra(&graph, start);
+    let (b, len, prev) = dijkstra(&graph, a);
+    let mut path_idx = vec![on[b]];
     let mut cur = b;
     while cur != a {
-        cur = prev[cur];
-        path_idx.push(cur);
+        cur = prev[cur] as usize;
+        path_idx.push(on[cur]);
     }
     let mut path: Vec<(u32, u32)> = path_idx.iter().map(|&i| grid.coords(i)).collect();
     let (first, last) = (path[0], path[path.len() - 1]);
@@ -516,31 +532,41 @@ pub fn ordered_path(pixels: &[(u32, u32)]) -> (Vec<(u32, u32)>, f64) {
     (path, len)
 }
 
-/// Dijkstra from `src` over the grid's on-pixels. Returns the farthest pixel
-/// (ties: first in raster order), its distance and the predecessor table.
-fn dijkstra(grid: &LocalGrid, offs: &[isize; 8], src: usize) -> (usize, f64, Vec<usize>) {
-    let n = grid.cells.len();
+/// The skeleton as a graph: node `k` is grid cell `cells[k]`.
+struct NodeGraph<'a> {
+    cells: &'a [usize],
+    node_of: &'a [u32],
+    offs: &'a [isize; 8],
+}
+
+/// Dijkstra from node `src` with step costs 1 (orthogonal) and √2
+/// (diagonal). Returns the farthest node (ties: first in raster order), its
+/// distance and the predecessor table.
+fn dijkstra(graph: &NodeGraph<'_>, src: usize) -> (usize, f64, Vec<u32>) {
+    let n = graph.cells.len();
     let mut dist = vec![f64::INFINITY; n];
-    let mut prev = vec![usize::MAX; n];
-    let mut heap: BinaryHeap<Reverse<(u64, usize)>> = BinaryHeap::new();
+    let mut prev = vec![u32::MAX; n];
+    let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
     dist[src] = 0.0;
-    heap.push(Reverse((0f64.to_bits(), src)));
+    heap.push(Reverse((0f64.to_bits(), src as u32)));
     while let Some(Reverse((dbits, u))) = heap.pop() {
+        let u = u as usize;
         let d = f64::from_bits(dbits);
         if d > dist[u] {
             continue;
         }
-        for (k, off) in offs.iter().enumerate() {
-            let v = (u as isize + off) as usize;
-            if grid.cells[v] == 0 {
+        for (k, off) in graph.offs.iter().enumerate() {
+            let v = graph.node_of[(graph.cells[u] as isize + off) as usize];
+            if v == u32::MAX {
                 continue;
             }
+            let v = v as usize;
             let nd = d + if k % 2 == 1 { SQRT_2 } else { 1.0 };
             if nd < dist[v] {
                 dist[v] = nd;
-                prev[v] = u;
+                prev[v] = u as u32;
                 // Non-negative floats order like their bit patterns.
-                heap.push(Reverse((nd.to_bits(), v)));
+                heap.push(Reverse((nd.to_bits(), v as u32)));
             }
         }
     }
@@ -592,36 +618,42 @@ pub fn analyze_skeleton(
             }
         }
     }
-    // Width from the distance transform of the component along the skeleton.
+    // Width estimate for the spur threshold, from a sample of the skeleton.
     let (lw, lh) = (labels.width(), labels.height());
     let inside = |x: u32, y: u32| raw_labels[y as usize * w + x as usize] == label;
+    let step = (pixels.len() / 64).max(1);
     let mut sum_d = 0.0;
+    let mut sampled = 0usize;
     let mut unbounded = false;
-    for &(x, y) in &pixels {
-        match distance_to_outside(lw, lh, x, y, inside) {
+    for &(x, y) in pixels.iter().step_by(step) {
+        match distance_to_outside(lw, lh, x, y, 1, inside) {
             Some(d) => sum_d += d,
             None => unbounded = true,
         }
+        sampled += 1;
     }
-    let width_px = if unbounded {
+    let width_estimate_px = if unbounded {
         f64::INFINITY
-    } else if pixels.is_empty() {
+    } else if sampled == 0 {
         0.0
     } else {
-        2.0 * sum_d / pixels.len() as f64 - 1.0
+        2.0 * sum_d / sampled as f64 - 1.0
     };
 
     let mut grid = LocalGrid::new(&pixels);
     let offs = ring_offsets(grid.gw);
     let spur_limit = config
         .min_spur_length_px
-        .max(config.spur_length_factor * width_px.min(1e9));
+        .max(config.spur_length_factor * width_estimate_px.min(1e9));
     let mut stamp = vec![0u32; grid.cells.len()];
     let mut stamp_id = 0u32;
     let mut pruned_spurs = 0usize;
+    let mut is_junction = vec![false; grid.cells.len()];
     for _ in 0..config.max_pruning_rounds {
         let on = grid.on_pixels();
-        let mut is_junction = vec![false; grid.cells.len()];
+        for &i in &on {
+            is_junction[i] = false;
+        }
         let mut ends = Vec::new();
         for &i in &on {
             match grid.kind(i, &offs) {
@@ -650,7 +682,7 @@ pub fn analyze_skeleton(
 
     // Final topology.
     let on = grid.on_pixels();
-    let mut is_junction = vec![false; grid.cells.len()];
+    is_junction.fill(false);
     let mut ends = Vec::new();
     for &i in &on {
         match grid.kind(i, &offs) {
@@ -673,6 +705,31 @@ pub fn analyze_skeleton(
     let branches = count_groups(&grid, &offs, &on, |i| !near_junction[i]);
     let skeleton_pixels: Vec<(u32, u32)> = on.iter().map(|&i| grid.coords(i)).collect();
     let (path, length_px) = ordered_path(&skeleton_pixels);
+    // Width along the path: consecutive path pixels are at most √2 apart, so
+    // d(p) ≥ d(prev) − √2 and the rings fully inside that radius are skipped.
+    let width_px = if unbounded {
+        f64::INFINITY
+    } else if path.is_empty() {
+        width_estimate_px
+    } else {
+        let mut sum = 0.0;
+        let mut prev_d = 0.0f64;
+        for &(x, y) in &path {
+            let lower = prev_d - SQRT_2;
+            let first_ring = (lower / SQRT_2).floor().max(1.0) as i64;
+            match distance_to_outside(lw, lh, x, y, first_ring, inside) {
+                Some(d) => {
+                    sum += d;
+                    prev_d = d;
+                }
+                None => {
+                    sum = f64::INFINITY;
+                    break;
+                }
+            }
+        }
+        2.0 * sum / path.len() as f64 - 1.0
+    };
     Ok(SkeletonAnalysis {
         label,
         area_px: stats.area_px,
