@@ -150,9 +150,12 @@ impl FrameSource for PhantomCamera {
 }
 
 /// A scripted operator on the teleoperation interface ([`TeleopDevice`]):
-/// axes 0 (x), 2 (z) and 4 (rotation about y) carry the operator's
-/// increment divided by the per-step limits (so full scale is the limit),
-/// button 0 (the dead-man switch) is held.
+/// axes 0 (x), 1 (z) and 2 (rotation about y), as nti-teleop's default
+/// mapping expects, carry the operator's increment divided by the per-step
+/// limits (so full scale is the limit); button 0 (the dead-man switch) is
+/// held. [`ScriptedTeleop::mapper_config`] is the linear
+/// [`nti_teleop::MapperConfig`] that turns these axes back into the
+/// operator's increments.
 #[derive(Debug, Clone)]
 pub struct ScriptedTeleop {
     phantom: SharedPhantom,
@@ -164,6 +167,30 @@ impl ScriptedTeleop {
     pub fn new(phantom: SharedPhantom, operator: ScriptedOperator) -> Self {
         Self { phantom, operator }
     }
+
+    /// The increment mapper settings that invert this device's axes:
+    /// linear (no dead-zone, no expo), full scale = `limits` per `step_s`.
+    pub fn mapper_config(
+        limits: nti_core::IncrementLimits,
+        step_s: f64,
+    ) -> nti_teleop::MapperConfig {
+        let mut c = nti_teleop::MapperConfig::default();
+        c.x.device_axis = Some(0);
+        c.z.device_axis = Some(1);
+        c.theta.device_axis = Some(2);
+        c.x.invert = false;
+        c.z.invert = false;
+        c.theta.invert = false;
+        c.x.speed_mm_s = limits.max_translation_m * 1e3 / step_s;
+        c.z.speed_mm_s = limits.max_translation_m * 1e3 / step_s;
+        c.theta.rate_deg_s = limits.max_rotation_rad.to_degrees() / step_s;
+        c.dead_zone = 0.0;
+        c.expo = 0.0;
+        c.step_s = step_s;
+        c.limits = limits;
+        c.dead_man_button = Some(0);
+        c
+    }
 }
 
 impl TeleopDevice for ScriptedTeleop {
@@ -173,8 +200,8 @@ impl TeleopDevice for ScriptedTeleop {
         let l = p.config().control.limits;
         let mut axes = [0.0; 6];
         axes[0] = (inc.dx_m / l.max_translation_m).clamp(-1.0, 1.0);
-        axes[2] = (inc.dz_m / l.max_translation_m).clamp(-1.0, 1.0);
-        axes[4] = (inc.dtheta_rad / l.max_rotation_rad).clamp(-1.0, 1.0);
+        axes[1] = (inc.dz_m / l.max_translation_m).clamp(-1.0, 1.0);
+        axes[2] = (inc.dtheta_rad / l.max_rotation_rad).clamp(-1.0, 1.0);
         Ok(DeviceInput {
             time_s: p.time_s(),
             axes,

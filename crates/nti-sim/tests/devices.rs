@@ -4,8 +4,8 @@ use nti_forces::ForceSource;
 use nti_iiwa::Arm;
 use nti_seg::FrameSource;
 use nti_sim::{
-    share, CameraConfig, OperatorKind, Phantom, PhantomArm, PhantomCamera, PhantomConfig,
-    PhantomForceSensor, ScriptedOperator, ScriptedTeleop,
+    share, CameraConfig, Controller, OperatorKind, Phantom, PhantomArm, PhantomCamera,
+    PhantomConfig, PhantomForceSensor, ScriptedOperator, ScriptedTeleop,
 };
 use nti_teleop::TeleopDevice;
 
@@ -51,6 +51,31 @@ fn force_sensor_streams_the_sub_step_samples_in_time_order() {
     let f = cam.next_frame().unwrap().unwrap();
     assert_eq!(f.value.dimensions(), (640, 480));
     assert!((f.time_s - last).abs() < 1e-12);
+}
+
+#[test]
+fn scripted_teleop_through_the_increment_mapper_gives_back_the_operators_increments() {
+    let cfg = PhantomConfig::default();
+    let shared = share(Phantom::new(cfg, 4).unwrap());
+    let mut dev = ScriptedTeleop::new(
+        shared.clone(),
+        ScriptedOperator::new(OperatorKind::Experienced, 4),
+    );
+    let mut twin = ScriptedOperator::new(OperatorKind::Experienced, 4);
+    let mut mapper =
+        nti_teleop::IncrementMapper::new(ScriptedTeleop::mapper_config(cfg.control.limits, 0.1))
+            .unwrap();
+    for _ in 0..20 {
+        let expected = twin.act(&shared.borrow());
+        let now = shared.borrow().time_s();
+        let mapped = mapper.poll(&mut dev, now);
+        let got = mapped.increment;
+        assert!(
+            (got.dx_m - expected.dx_m).abs() < 1e-12 && (got.dz_m - expected.dz_m).abs() < 1e-12
+        );
+        assert!((got.dtheta_rad - expected.dtheta_rad).abs() < 1e-12);
+        shared.borrow_mut().step(got).unwrap();
+    }
 }
 
 #[test]
