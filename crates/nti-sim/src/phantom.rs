@@ -555,8 +555,12 @@ impl Phantom {
         if clamp[0] > xmax {
             target = mount.pose_of_clamp([xmax, clamp[1]], angle);
         }
-        let applied = self.commanded.increment_to(&target);
-        self.commanded = target;
+        // Re-clamp so rounding in the guard's subtraction never leaves the limits.
+        let applied = self
+            .commanded
+            .increment_to(&target)
+            .clamped(&self.config.control.limits);
+        self.commanded = self.commanded.compose(&applied);
         let n = self.config.control.substeps.max(1);
         let dt = self.control_period_s() / n as f64;
         let k = 1.0 - (-dt / self.config.control.lag_time_s.max(1e-9)).exp();

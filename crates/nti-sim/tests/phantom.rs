@@ -223,3 +223,41 @@ fn classical_segmenter_reaches_iou_of_point_eight_on_rendered_frames() {
         assert!(iou >= 0.8, "seed {seed}: IoU {iou:.3}");
     }
 }
+
+#[test]
+fn arbitrary_commands_give_finite_equilibria_or_a_solver_error() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    let mut p = drive_until(9, |p| p.inserted_length_m() > 0.06);
+    for _ in 0..40 {
+        // Far beyond the limits, including NaN: the phantom clamps them.
+        let inc = PoseIncrement::new(
+            rng.random_range(-0.02..0.02),
+            rng.random_range(-0.02..0.02),
+            if rng.random_bool(0.1) {
+                f64::NAN
+            } else {
+                rng.random_range(-0.2..0.2)
+            },
+        );
+        match p.step(inc) {
+            Ok(applied) => {
+                assert!(applied.within(&p.config().control.limits));
+                assert!(p
+                    .rod()
+                    .positions()
+                    .iter()
+                    .all(|q| q[0].is_finite() && q[1].is_finite()));
+                assert!(p.last_prosthesis().value.first_non_finite().is_none());
+            }
+            Err(e) => {
+                assert!(e.to_string().contains("converge"), "{e}");
+                assert!(
+                    p.step(PoseIncrement::ZERO).is_err(),
+                    "a failed phantom stays halted"
+                );
+                return;
+            }
+        }
+    }
+}
