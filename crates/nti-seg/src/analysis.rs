@@ -323,166 +323,247 @@ enum PixelKind {
     Curve,
 }
 
-/// A skeleton held on a small local grid (its bounding box plus a one-pixel
-/// background ring), so that neighbour look-ups need no bounds checks.
-struct LocalGrid {
-    x0: i64,
-    y0: i64,
-    gw: usize,
-    cells: Vec<u8>,
+const NONE: u32 = u32::MAX;
+
+/// Neighbour steps `(dx, dy)` clockwise from north: N, NE, E, SE, S, SW, W,
+/// NW (even indices are the orthogonal ones).
+const RING: [(i64, i64); 8] = [
+    (0, -1),
+    (1, -1),
+    (1, 0),
+    (1, 1),
+    (0, 1),
+    (-1, 1),
+    (-1, 0),
+    (-1, -1),
+];
+
+/// A skeleton as a sparse graph: node `i` is pixel `pts[i]` (raster
+/// order), `nbr[i][k]` its neighbour in direction `RING[k]` (or `NONE`).
+/// Pruning clears `alive`. Memory grows with the skeleton, not its
+/// bounding box.
+struct SkeletonGraph {
+    pts: Vec<(u32, u32)>,
+    nbr: Vec<[u32; 8]>,
+    alive: Vec<bool>,
 }
 
-/// Neighbour offsets in clockwise order from north: N, NE, E, SE, S, SW, W, NW.
-fn ring_offsets(gw: usize) -> [isize; 8] {
-    let g = gw as isize;
-    [-g, -g + 1, 1, g + 1, g, g - 1, -1, -g - 1]
-}
-
-impl LocalGrid {
+impl SkeletonGraph {
+    /// `pixels` must be sorted by `(y, x)` without duplicates.
     fn new(pixels: &[(u32, u32)]) -> Self {
-        let (mut xmin, mut ymin, mut xmax, mut ymax) = (u32::MAX, u32::MAX, 0, 0);
-        for &(x, y) in pixels {
-            xmin = xmin.min(x);
-            ymin = ymin.min(y);
-            xmax = xmax.max(x);
-            ymax = ymax.max(y);
-        }
-        if pixels.is_empty() {
-            (xmin, ymin) = (0, 0);
-        }
-        let gw = (xmax - xmin) as usize + 3;
-        let gh = (ymax - ymin) as usize + 3;
-        let mut grid = Self {
-            x0: i64::from(xmin) - 1,
-            y0: i64::from(ymin) - 1,
-            gw,
-            cells: vec![0; gw * gh],
+        let pts = pixels.to_vec();
+        let find = |x: i64, y: i64| -> u32 {
+            if x < 0 || y < 0 {
+                return NONE;
+            }
+            let key = (y as u32, x as u32);
+            pts.binary_search_by(|&(px, py)| (py, px).cmp(&key))
+                .map_or(NONE, |i| i as u32)
         };
-        for &(x, y) in pixels {
-            let i = grid.index(x, y);
-            grid.cells[i] = 1;
-        }
-        grid
-    }
-
-    fn index(&self, x: u32, y: u32) -> usize {
-        (i64::from(y) - self.y0) as usize * self.gw + (i64::from(x) - self.x0) as usize
-    }
-
-    fn coords(&self, i: usize) -> (u32, u32) {
-        (
-            (self.x0 + (i % self.gw) as i64) as u32,
-            (self.y0 + (i / self.gw) as i64) as u32,
-        )
-    }
-
-    fn on_pixels(&self) -> Vec<usize> {
-        (0..self.cells.len())
-            .filter(|&i| self.cells[i] != 0)
-            .collect()
-    }
-
-    /// Crossing number: 0→1 transitions around the 8-neighbourhood. 1 at an
-    /// end, 2 along a curve (also at staircase corners), ≥ 3 at a junction.
-    fn crossing_number(&self, i: usize, offs: &[isize; 8]) -> u32 {
-        let n: [u8; 8] = std::array::from_fn(|k| self.cells[(i as isize + offs[k]) as usize]);
-        (0..8).filter(|&k| n[k] == 0 && n[(k + 1) % 8] != 0).count() as u32
-    }
-
-    /// Classifies an on-pixel: an end (crossing number 1), a junction
-    /// (crossing number ≥ 3, or ≥ 4 neighbours: the pixels of a thick
-    /// crossing, which a simple curve never has) or neither.
-    fn kind(&self, i: usize, offs: &[isize; 8]) -> PixelKind {
-        let neighbours = offs
+        let nbr = pts
             .iter()
-            .filter(|&&o| self.cells[(i as isize + o) as usize] != 0)
-            .count();
-        match self.crossing_number(i, offs) {
+            .map(|&(x, y)| {
+                std::array::from_fn(|k| find(i64::from(x) + RING[k].0, i64::from(y) + RING[k].1))
+            })
+            .collect();
+        let alive = vec![true; pts.len()];
+        Self { pts, nbr, alive }
+    }
+
+    fn neighbour(&self, i: usize, k: usize) -> Option<usize> {
+        let j = self.nbr[i][k];
+        (j != NONE && self.alive[j as usize]).then_some(j as usize)
+    }
+
+    fn live(&self) -> Vec<usize> {
+        (0..self.pts.len()).filter(|&i| self.alive[i]).collect()
+    }
+
+    /// Classifies a live pixel: an end (crossing number 1, i.e. one 0→1
+    /// transition around the 8-neighbourhood, and fewer than 4
+    /// neighbours), a junction (crossing number ≥ 3, or ≥ 4 neighbours:
+    /// the pixels of a thick crossing, which a simple curve never has) or a
+    /// curve pixel (crossing number 2, also at staircase corners).
+    fn kind(&self, i: usize) -> PixelKind {
+        let n: [bool; 8] = std::array::from_fn(|k| self.neighbour(i, k).is_some());
+        let neighbours = n.iter().filter(|&&b| b).count();
+        let crossings = (0..8).filter(|&k| !n[k] && n[(k + 1) % 8]).count();
+        match crossings {
             1 if neighbours < 4 => PixelKind::End,
             c if c >= 3 || neighbours >= 4 => PixelKind::Junction,
             _ => PixelKind::Curve,
         }
     }
-}
 
-fn step_length(gw: usize, a: usize, b: usize) -> f64 {
-    let (ax, ay) = ((a % gw) as i64, (a / gw) as i64);
-    let (bx, by) = ((b % gw) as i64, (b / gw) as i64);
-    if ax != bx && ay != by {
-        SQRT_2
-    } else {
-        1.0
+    fn adjacent8(&self, a: usize, b: usize) -> bool {
+        let (pa, pb) = (self.pts[a], self.pts[b]);
+        pa.0.abs_diff(pb.0) <= 1 && pa.1.abs_diff(pb.1) <= 1
     }
-}
 
-fn adjacent8(gw: usize, a: usize, b: usize) -> bool {
-    let (ax, ay) = ((a % gw) as i64, (a / gw) as i64);
-    let (bx, by) = ((b % gw) as i64, (b / gw) as i64);
-    (ax - bx).abs() <= 1 && (ay - by).abs() <= 1
-}
-
-/// Length of a walked chain of pixels, skipping a pixel whose predecessor and
-/// successor already touch (the redundant corner of a staircase).
-fn chain_length(gw: usize, chain: &[usize]) -> f64 {
-    let mut kept: Vec<usize> = Vec::with_capacity(chain.len());
-    for (k, &p) in chain.iter().enumerate() {
-        let redundant = k > 0
-            && k + 1 < chain.len()
-            && kept.last().is_some_and(|&q| adjacent8(gw, q, chain[k + 1]));
-        if !redundant {
-            kept.push(p);
+    fn step_length(&self, a: usize, b: usize) -> f64 {
+        let (pa, pb) = (self.pts[a], self.pts[b]);
+        if pa.0 != pb.0 && pa.1 != pb.1 {
+            SQRT_2
+        } else {
+            1.0
         }
     }
-    kept.windows(2).map(|w| step_length(gw, w[0], w[1])).sum()
-}
 
-/// Walks from end pixel `start` along non-junction pixels. Returns the chain
-/// (without the junction) and whether it stopped at a junction pixel, plus
-/// the length including the step onto the junction.
-fn walk_branch(
-    grid: &LocalGrid,
-    is_junction: &[bool],
-    start: usize,
-    offs: &[isize; 8],
-    stamp: &mut [u32],
-    stamp_id: u32,
-) -> (Vec<usize>, bool, f64) {
-    let mut chain = vec![start];
-    stamp[start] = stamp_id;
-    let mut cur = start;
-    loop {
-        let mut junction_at: Option<usize> = None;
-        let mut next: Option<usize> = None;
-        // Orthogonal neighbours first (even offsets), so that staircase
-        // corners are walked through rather than left behind.
-        for k in [0usize, 2, 4, 6, 1, 3, 5, 7] {
-            let q = (cur as isize + offs[k]) as usize;
-            if grid.cells[q] == 0 || stamp[q] == stamp_id {
+    /// Length of a walked chain, skipping a pixel whose predecessor and
+    /// successor already touch (the redundant corner of a staircase).
+    fn chain_length(&self, chain: &[usize]) -> f64 {
+        let mut kept: Vec<usize> = Vec::with_capacity(chain.len());
+        for (k, &p) in chain.iter().enumerate() {
+            let redundant = k > 0
+                && k + 1 < chain.len()
+                && kept
+                    .last()
+                    .is_some_and(|&q| self.adjacent8(q, chain[k + 1]));
+            if !redundant {
+                kept.push(p);
+            }
+        }
+        kept.windows(2).map(|w| self.step_length(w[0], w[1])).sum()
+    }
+
+    /// Walks from end `start` along non-junction pixels. Returns the chain
+    /// (without the junction), whether it stopped at a junction, and its
+    /// length including the step onto the junction.
+    fn walk_branch(
+        &self,
+        is_junction: &[bool],
+        start: usize,
+        visited: &mut [bool],
+    ) -> (Vec<usize>, bool, f64) {
+        let mut chain = vec![start];
+        visited[start] = true;
+        let mut cur = start;
+        let result = loop {
+            let mut junction_at = None;
+            let mut next = None;
+            // Orthogonal neighbours first, so that staircase corners are
+            // walked through rather than left behind.
+            for k in [0usize, 2, 4, 6, 1, 3, 5, 7] {
+                let Some(q) = self.neighbour(cur, k) else {
+                    continue;
+                };
+                if visited[q] {
+                    continue;
+                }
+                if is_junction[q] {
+                    junction_at.get_or_insert(q);
+                } else if next.is_none() {
+                    next = Some(q);
+                }
+            }
+            if let Some(j) = junction_at {
+                let mut with_junction = chain.clone();
+                with_junction.push(j);
+                break (true, self.chain_length(&with_junction));
+            }
+            match next {
+                Some(q) => {
+                    visited[q] = true;
+                    chain.push(q);
+                    cur = q;
+                }
+                None => break (false, self.chain_length(&chain)),
+            }
+        };
+        for &p in &chain {
+            visited[p] = false;
+        }
+        (chain, result.0, result.1)
+    }
+
+    /// Number of 8-connected groups among live nodes satisfying `member`.
+    fn count_groups(&self, member: impl Fn(usize) -> bool) -> usize {
+        let mut seen = vec![false; self.pts.len()];
+        let mut groups = 0;
+        let mut stack = Vec::new();
+        for s in 0..self.pts.len() {
+            if !self.alive[s] || seen[s] || !member(s) {
                 continue;
             }
-            if is_junction[q] {
-                junction_at.get_or_insert(q);
-            } else if next.is_none() {
-                next = Some(q);
+            groups += 1;
+            seen[s] = true;
+            stack.push(s);
+            while let Some(u) = stack.pop() {
+                for k in 0..8 {
+                    if let Some(v) = self.neighbour(u, k) {
+                        if !seen[v] && member(v) {
+                            seen[v] = true;
+                            stack.push(v);
+                        }
+                    }
+                }
             }
         }
-        if let Some(j) = junction_at {
-            let mut with_junction = chain.clone();
-            with_junction.push(j);
-            let len = chain_length(grid.gw, &with_junction);
-            return (chain, true, len);
-        }
-        match next {
-            Some(q) => {
-                stamp[q] = stamp_id;
-                chain.push(q);
-                cur = q;
+        groups
+    }
+
+    /// Dijkstra from node `src` with step costs 1 (orthogonal) and √2
+    /// (diagonal) over live nodes. Returns the farthest node (ties: first
+    /// in raster order), its distance and the predecessor table.
+    fn dijkstra(&self, src: usize) -> (usize, f64, Vec<u32>) {
+        let n = self.pts.len();
+        let mut dist = vec![f64::INFINITY; n];
+        let mut prev = vec![NONE; n];
+        let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
+        dist[src] = 0.0;
+        heap.push(Reverse((0f64.to_bits(), src as u32)));
+        while let Some(Reverse((dbits, u))) = heap.pop() {
+            let u = u as usize;
+            let d = f64::from_bits(dbits);
+            if d > dist[u] {
+                continue;
             }
-            None => {
-                let len = chain_length(grid.gw, &chain);
-                return (chain, false, len);
+            for k in 0..8 {
+                let Some(v) = self.neighbour(u, k) else {
+                    continue;
+                };
+                let nd = d + if k % 2 == 1 { SQRT_2 } else { 1.0 };
+                if nd < dist[v] {
+                    dist[v] = nd;
+                    prev[v] = u as u32;
+                    // Non-negative floats order like their bit patterns.
+                    heap.push(Reverse((nd.to_bits(), v as u32)));
+                }
             }
         }
+        let mut far = src;
+        for i in 0..n {
+            if dist[i].is_finite() && dist[i] > dist[far] {
+                far = i;
+            }
+        }
+        (far, dist[far], prev)
+    }
+
+    /// The longest shortest path by a double Dijkstra sweep over live nodes.
+    fn longest_path(&self) -> (Vec<(u32, u32)>, f64) {
+        let live = self.live();
+        let Some(&first) = live.first() else {
+            return (Vec::new(), 0.0);
+        };
+        let start = live
+            .iter()
+            .copied()
+            .find(|&i| self.kind(i) == PixelKind::End)
+            .unwrap_or(first);
+        let (a, _, _) = self.dijkstra(start);
+        let (b, len, prev) = self.dijkstra(a);
+        let mut path = vec![self.pts[b]];
+        let mut cur = b;
+        while cur != a {
+            cur = prev[cur] as usize;
+            path.push(self.pts[cur]);
+        }
+        let (p0, p1) = (path[0], path[path.len() - 1]);
+        if (p1.1, p1.0) < (p0.1, p0.0) {
+            path.reverse();
+        }
+        (path, len)
     }
 }
 
@@ -494,89 +575,10 @@ fn walk_branch(
 /// it is the longest end-to-end path. Returns the path, `(x, y)`, starting at
 /// its end with the smaller `(y, x)`, and its length.
 pub fn ordered_path(pixels: &[(u32, u32)]) -> (Vec<(u32, u32)>, f64) {
-    if pixels.is_empty() {
-        return (Vec::new(), 0.0);
-    }
-    let grid = LocalGrid::new(pixels);
-    let offs = ring_offsets(grid.gw);
-    let on = grid.on_pixels();
-    let start = on
-        .iter()
-        .copied()
-        .find(|&i| grid.kind(i, &offs) == PixelKind::End)
-        .unwrap_or(on[0]);
-    // Dijkstra runs over compact node indices, not the whole grid.
-    let mut node_of = vec![u32::MAX; grid.cells.len()];
-    for (k, &i) in on.iter().enumerate() {
-        node_of[i] = k as u32;
-    }
-    let graph = NodeGraph {
-        cells: &on,
-        node_of: &node_of,
-        offs: &offs,
-    };
-    let start = node_of[start] as usize;
-    let (a, _, _) = dijkstra(&graph, start);
-    let (b, len, prev) = dijkstra(&graph, a);
-    let mut path_idx = vec![on[b]];
-    let mut cur = b;
-    while cur != a {
-        cur = prev[cur] as usize;
-        path_idx.push(on[cur]);
-    }
-    let mut path: Vec<(u32, u32)> = path_idx.iter().map(|&i| grid.coords(i)).collect();
-    let (first, last) = (path[0], path[path.len() - 1]);
-    if (last.1, last.0) < (first.1, first.0) {
-        path.reverse();
-    }
-    (path, len)
-}
-
-/// The skeleton as a graph: node `k` is grid cell `cells[k]`.
-struct NodeGraph<'a> {
-    cells: &'a [usize],
-    node_of: &'a [u32],
-    offs: &'a [isize; 8],
-}
-
-/// Dijkstra from node `src` with step costs 1 (orthogonal) and √2
-/// (diagonal). Returns the farthest node (ties: first in raster order), its
-/// distance and the predecessor table.
-fn dijkstra(graph: &NodeGraph<'_>, src: usize) -> (usize, f64, Vec<u32>) {
-    let n = graph.cells.len();
-    let mut dist = vec![f64::INFINITY; n];
-    let mut prev = vec![u32::MAX; n];
-    let mut heap: BinaryHeap<Reverse<(u64, u32)>> = BinaryHeap::new();
-    dist[src] = 0.0;
-    heap.push(Reverse((0f64.to_bits(), src as u32)));
-    while let Some(Reverse((dbits, u))) = heap.pop() {
-        let u = u as usize;
-        let d = f64::from_bits(dbits);
-        if d > dist[u] {
-            continue;
-        }
-        for (k, off) in graph.offs.iter().enumerate() {
-            let v = graph.node_of[(graph.cells[u] as isize + off) as usize];
-            if v == u32::MAX {
-                continue;
-            }
-            let v = v as usize;
-            let nd = d + if k % 2 == 1 { SQRT_2 } else { 1.0 };
-            if nd < dist[v] {
-                dist[v] = nd;
-                prev[v] = u as u32;
-                // Non-negative floats order like their bit patterns.
-                heap.push(Reverse((nd.to_bits(), v as u32)));
-            }
-        }
-    }
-    let mut far = src;
-    for i in 0..n {
-        if dist[i].is_finite() && dist[i] > dist[far] {
-            far = i;
-        }
-    }
-    (far, dist[far], prev)
+    let mut sorted = pixels.to_vec();
+    sorted.sort_by_key(|&(x, y)| (y, x));
+    sorted.dedup();
+    SkeletonGraph::new(&sorted).longest_path()
 }
 
 /// Step 4: analyse the skeleton of component `label` of `labels`.
@@ -640,33 +642,26 @@ pub fn analyze_skeleton(
         2.0 * sum_d / sampled as f64 - 1.0
     };
 
-    let mut grid = LocalGrid::new(&pixels);
-    let offs = ring_offsets(grid.gw);
+    let mut graph = SkeletonGraph::new(&pixels);
     let spur_limit = config
         .min_spur_length_px
         .max(config.spur_length_factor * width_estimate_px.min(1e9));
-    let mut stamp = vec![0u32; grid.cells.len()];
-    let mut stamp_id = 0u32;
+    let mut visited = vec![false; pixels.len()];
+    let mut is_junction = vec![false; pixels.len()];
     let mut pruned_spurs = 0usize;
-    let mut is_junction = vec![false; grid.cells.len()];
     for _ in 0..config.max_pruning_rounds {
-        let on = grid.on_pixels();
-        for &i in &on {
-            is_junction[i] = false;
-        }
+        let live = graph.live();
         let mut ends = Vec::new();
-        for &i in &on {
-            match grid.kind(i, &offs) {
-                PixelKind::End => ends.push(i),
-                PixelKind::Junction => is_junction[i] = true,
-                PixelKind::Curve => {}
+        for &i in &live {
+            let kind = graph.kind(i);
+            is_junction[i] = kind == PixelKind::Junction;
+            if kind == PixelKind::End {
+                ends.push(i);
             }
         }
         let mut to_remove: Vec<usize> = Vec::new();
         for &e in &ends {
-            stamp_id += 1;
-            let (chain, at_junction, len) =
-                walk_branch(&grid, &is_junction, e, &offs, &mut stamp, stamp_id);
+            let (chain, at_junction, len) = graph.walk_branch(&is_junction, e, &mut visited);
             if at_junction && len < spur_limit {
                 to_remove.extend(chain);
                 pruned_spurs += 1;
@@ -676,35 +671,37 @@ pub fn analyze_skeleton(
             break;
         }
         for i in to_remove {
-            grid.cells[i] = 0;
+            graph.alive[i] = false;
         }
     }
 
     // Final topology.
-    let on = grid.on_pixels();
+    let live = graph.live();
     is_junction.fill(false);
     let mut ends = Vec::new();
-    for &i in &on {
-        match grid.kind(i, &offs) {
-            PixelKind::End => ends.push(grid.coords(i)),
+    for &i in &live {
+        match graph.kind(i) {
+            PixelKind::End => ends.push(graph.pts[i]),
             PixelKind::Junction => is_junction[i] = true,
             PixelKind::Curve => {}
         }
     }
-    let junctions = count_groups(&grid, &offs, &on, |i| is_junction[i]);
+    let junctions = graph.count_groups(|i| is_junction[i]);
     // Arms leaving a junction touch each other diagonally next to it, so a
     // branch is what is left once each junction and its 8 neighbours go.
     let mut near_junction = is_junction.clone();
-    for &i in &on {
+    for &i in &live {
         if is_junction[i] {
-            for off in offs {
-                near_junction[(i as isize + off) as usize] = true;
+            for k in 0..8 {
+                if let Some(j) = graph.neighbour(i, k) {
+                    near_junction[j] = true;
+                }
             }
         }
     }
-    let branches = count_groups(&grid, &offs, &on, |i| !near_junction[i]);
-    let skeleton_pixels: Vec<(u32, u32)> = on.iter().map(|&i| grid.coords(i)).collect();
-    let (path, length_px) = ordered_path(&skeleton_pixels);
+    let branches = graph.count_groups(|i| !near_junction[i]);
+    let skeleton_pixels: Vec<(u32, u32)> = live.iter().map(|&i| graph.pts[i]).collect();
+    let (path, length_px) = graph.longest_path();
     // Width along the path: consecutive path pixels are at most √2 apart, so
     // d(p) ≥ d(prev) − √2 and the rings fully inside that radius are skipped.
     let width_px = if unbounded {
@@ -744,34 +741,4 @@ pub fn analyze_skeleton(
         length_px,
         width_px,
     })
-}
-
-/// Number of 8-connected groups among the on-pixels that satisfy `member`.
-fn count_groups(
-    grid: &LocalGrid,
-    offs: &[isize; 8],
-    on: &[usize],
-    member: impl Fn(usize) -> bool,
-) -> usize {
-    let mut seen = vec![false; grid.cells.len()];
-    let mut groups = 0;
-    let mut stack = Vec::new();
-    for &s in on {
-        if seen[s] || !member(s) {
-            continue;
-        }
-        groups += 1;
-        seen[s] = true;
-        stack.push(s);
-        while let Some(u) = stack.pop() {
-            for off in offs {
-                let v = (u as isize + off) as usize;
-                if grid.cells[v] != 0 && !seen[v] && member(v) {
-                    seen[v] = true;
-                    stack.push(v);
-                }
-            }
-        }
-    }
-    groups
 }
