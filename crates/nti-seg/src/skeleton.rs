@@ -78,11 +78,19 @@ pub fn skeletonize(mask: &BinaryMask) -> BinaryMask {
     let mut listed = vec![0u8; buf.len()];
     let mut candidates: Vec<usize> = Vec::new();
     for y in 1..=h {
-        for p in y * pw + 1..y * pw + 1 + w {
-            if buf[p] != 0 && code(&buf, p) != 255 {
+        let row_start = y * pw + 1;
+        let mut x = 0;
+        // Skip background quickly: most of a frame is empty.
+        while let Some(off) = buf[row_start + x..row_start + w]
+            .iter()
+            .position(|&v| v != 0)
+        {
+            let p = row_start + x + off;
+            if code(&buf, p) != 255 {
                 candidates.push(p);
                 listed[p] = 1;
             }
+            x += off + 1;
         }
     }
 

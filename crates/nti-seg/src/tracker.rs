@@ -191,7 +191,7 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
 
     /// Tracks the tube in a coarse mask.
     pub fn track_mask(&self, mask: &BinaryMask) -> Result<TubeObservation, SegError> {
-        self.track_mask_staged(mask).1
+        self.run(mask, false).1
     }
 
     /// Like [`TubeTracker::track_mask`], also returning the stage images
@@ -199,6 +199,14 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
     pub fn track_mask_staged(
         &self,
         mask: &BinaryMask,
+    ) -> (TrackStages, Result<TubeObservation, SegError>) {
+        self.run(mask, true)
+    }
+
+    fn run(
+        &self,
+        mask: &BinaryMask,
+        want_selected: bool,
     ) -> (TrackStages, Result<TubeObservation, SegError>) {
         let cfg = &self.config;
         // Steps 1 and 2.
@@ -260,7 +268,9 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
         let Some(best) = select_largest_mean_x(&analyses) else {
             return (stages, Err(SegError::NoTube { candidates }));
         };
-        stages.selected = Some(labels.component_mask(best.label));
+        if want_selected {
+            stages.selected = Some(labels.component_mask(best.label));
+        }
         let fit = match QuadraticFit::from_path(&best.path) {
             Ok(f) => f,
             Err(e) => return (stages, Err(e)),
