@@ -61,6 +61,7 @@ impl OperatorKind {
                 wrist_drift_rad: 0.8_f64.to_radians(),
                 height_drift_m: 0.0008,
                 wiggle_rad: 4.0_f64.to_radians(),
+                entry_tilt_rad: 0.0,
             },
             OperatorKind::Doctor => OperatorProfile {
                 feed_speed_m_s: 0.032,
@@ -74,6 +75,7 @@ impl OperatorKind {
                 wrist_drift_rad: 0.5_f64.to_radians(),
                 height_drift_m: 0.0005,
                 wiggle_rad: 3.0_f64.to_radians(),
+                entry_tilt_rad: 0.0,
             },
             OperatorKind::Novice => OperatorProfile {
                 feed_speed_m_s: 0.024,
@@ -87,6 +89,7 @@ impl OperatorKind {
                 wrist_drift_rad: 4.0_f64.to_radians(),
                 height_drift_m: 0.004,
                 wiggle_rad: 6.0_f64.to_radians(),
+                entry_tilt_rad: 0.0,
             },
         }
     }
@@ -130,6 +133,10 @@ pub struct OperatorProfile {
     pub height_drift_m: f64,
     /// Amplitude of the wrist rocking used to free a stuck tube, radians.
     pub wiggle_rad: f64,
+    /// How far the operator tilts the tube down at the nostril (gripper
+    /// higher) to keep it off the nasal roof, radians. 0 in the presets: 6°
+    /// and 12° lowered F1 by 0.2–0.5 N but raised F2, Fz and the time.
+    pub entry_tilt_rad: f64,
 }
 
 /// Anything that chooses the next increment from the phantom's state: the
@@ -231,7 +238,9 @@ impl ScriptedOperator {
         let h: f64 = self.rng.random_range(-1.0..=1.0);
         self.height_offset_m =
             a * self.height_offset_m + (1.0 - a * a).sqrt() * p.height_drift_m * h * 1.7;
-        let mut target = phantom.feed_pose(ell);
+        // The tilt grows once the curved tip is past the nostril.
+        let tilt = p.entry_tilt_rad * (actual / 0.06).clamp(0.0, 1.0);
+        let mut target = phantom.feed_pose_tilted(ell, tilt);
         let wiggle = if self.stuck_s > 0.8 {
             p.wiggle_rad * (std::f64::consts::PI * (self.stuck_s - 0.8)).sin()
         } else {

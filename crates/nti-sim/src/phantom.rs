@@ -487,6 +487,14 @@ impl Phantom {
     /// along the nasal axis with `inserted_m` of tube beyond it: the feed
     /// trajectory an operator follows to slide the tube in along itself.
     pub fn feed_pose(&self, inserted_m: f64) -> PlanarPose {
+        self.feed_pose_tilted(inserted_m, 0.0)
+    }
+
+    /// [`Phantom::feed_pose`] with the whole outside configuration turned
+    /// about the nostril reference point by `tilt_rad` (positive: the tube
+    /// enters pointing down towards the nasal floor, the gripper higher),
+    /// which moves load from the nasal roof to the nostril and the floor.
+    pub fn feed_pose_tilted(&self, inserted_m: f64, tilt_rad: f64) -> PlanarPose {
         let ds = self.rod.ds_m;
         let n = self.rod.segments();
         let l = n as f64 * ds;
@@ -509,10 +517,10 @@ impl Phantom {
             s += h;
         }
         // Rotate by −ψ so the tube heads along +x at the nostril, translate onto it.
-        let (sn, cs) = (-psi).sin_cos();
+        let (sn, cs) = (-psi - tilt_rad).sin_cos();
         let rr = [cs * r[0] - sn * r[1], sn * r[0] + cs * r[1]];
         let p = [anchor[0] - rr[0], anchor[1] - rr[1]];
-        let heading = -psi;
+        let heading = -psi - tilt_rad;
         self.config.phantom_in_base.pose_of_clamp(p, heading)
     }
 
