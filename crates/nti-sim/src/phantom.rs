@@ -135,6 +135,58 @@ pub struct PhantomConfig {
     pub phantom_in_base: PhantomMount,
 }
 
+impl PhantomConfig {
+    /// Check the values a phantom cannot run with, naming the first bad one.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let positive = [
+            ("control.control_rate_hz", self.control.control_rate_hz),
+            ("control.lag_time_s", self.control.lag_time_s),
+            ("control.timeout_s", self.control.timeout_s),
+            ("tube.outer_radius_m", self.tube.outer_radius_m),
+            ("tube.segment_m", self.tube.segment_m),
+            ("tube.grip_from_tip_m", self.tube.grip_from_tip_m),
+            (
+                "tube.bending_stiffness_nm2",
+                self.tube.bending_stiffness_nm2,
+            ),
+            ("tube.preform_radius_m", self.tube.preform_radius_m),
+            (
+                "contact.rigid_stiffness_n_per_m2",
+                self.contact.rigid_stiffness_n_per_m2,
+            ),
+            (
+                "contact.nostril_stiffness_n_per_m2",
+                self.contact.nostril_stiffness_n_per_m2,
+            ),
+            ("contact.stick_slip_m", self.contact.stick_slip_m),
+            (
+                "airway.nostril_half_width_m",
+                self.airway.nostril_half_width_m,
+            ),
+            ("airway.bend_radius_m", self.airway.bend_radius_m),
+        ];
+        for (name, v) in positive {
+            if v.is_nan() || v <= 0.0 {
+                return Err(SimError::Config(format!(
+                    "{name} must be positive, got {v}"
+                )));
+            }
+        }
+        if self.control.substeps == 0 {
+            return Err(SimError::Config(
+                "control.substeps must be at least 1".into(),
+            ));
+        }
+        if !self.phantom_in_base.pose.is_finite() {
+            return Err(SimError::Config(format!(
+                "phantom_in_base.pose {:?} is not finite",
+                self.phantom_in_base.pose
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// Where the phantom frame sits in the robot base frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PhantomMount {
@@ -317,6 +369,7 @@ impl Phantom {
 
     /// A phantom for given episode parameters.
     pub fn with_params(config: PhantomConfig, params: EpisodeParams) -> Result<Self, SimError> {
+        config.validate()?;
         let airway = Airway::new(params.airway, params.tube.outer_radius_m, &params.contact);
         let (clamp, angle) = config.phantom_in_base.clamp_of_pose(&params.initial_pose);
         let mut rod = Rod::new(&params.tube, clamp, angle)?;

@@ -261,3 +261,15 @@ fn arbitrary_commands_give_finite_equilibria_or_a_solver_error() {
         }
     }
 }
+
+#[test]
+fn a_bad_configuration_is_refused_with_its_name() {
+    let mut cfg = PhantomConfig::default();
+    cfg.control.control_rate_hz = 0.0;
+    let e = Phantom::new(cfg, 1).unwrap_err().to_string();
+    assert!(e.contains("control.control_rate_hz"), "{e}");
+    let mut cfg = PhantomConfig::default();
+    cfg.tube.bending_stiffness_nm2 = f64::NAN;
+    let e = Phantom::new(cfg, 1).unwrap_err().to_string();
+    assert!(e.contains("bending_stiffness"), "{e}");
+}
