@@ -59,10 +59,13 @@ pub struct Camera {
     centre: [f64; 2],
     light: [f32; 3],
     background: RgbImage,
+    noise: Vec<i8>,
     seed: u64,
 }
 
 const FACE_X_M: f64 = -0.005;
+/// Extra noise-table entries, so each frame can start at its own offset.
+const NOISE_SLACK: usize = 8192;
 
 type DiscFn<'a> = dyn FnMut(&mut RgbImage, [f64; 2], f64, [u8; 3]) + 'a;
 
@@ -86,8 +89,16 @@ impl Camera {
             centre,
             light,
             background: RgbImage::new(config.width.max(1), config.height.max(1)),
+            noise: Vec::new(),
             seed,
         };
+        let amp = (config.noise_levels * 3f64.sqrt()).clamp(0.0, 100.0);
+        if amp > 0.0 {
+            let len = (config.width.max(1) * config.height.max(1) * 3) as usize + NOISE_SLACK;
+            cam.noise = (0..len)
+                .map(|_| rng.random_range(-amp..=amp).round() as i8)
+                .collect();
+        }
         cam.background = cam.draw_background(&mut rng);
         cam
     }
@@ -264,18 +275,17 @@ impl Camera {
             img.put_pixel(u, v, Rgb(shade(c, [1.0; 3])));
             mask.put_pixel(u, v, Luma([255]));
         }
-        // Per-frame sensor noise, seeded by the episode and the time.
-        let mut z = self.seed ^ phantom.time_s().to_bits() ^ 0x9e37_79b9_7f4a_7c15;
-        let amp = self.config.noise_levels as f32 * 1.732;
-        if amp > 0.0 {
-            for p in img.pixels_mut() {
-                z ^= z << 13;
-                z ^= z >> 7;
-                z ^= z << 17;
-                let nz = ((z >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * amp;
-                for c in p.0.iter_mut() {
-                    *c = (f32::from(*c) + nz).clamp(0.0, 255.0) as u8;
-                }
+        // Per-frame sensor noise: a window of the camera's noise table at an
+        // offset drawn from the episode and the time (cheap and deterministic).
+        if !self.noise.is_empty() {
+            let mut z = self.seed ^ phantom.time_s().to_bits() ^ 0x9e37_79b9_7f4a_7c15;
+            z ^= z << 13;
+            z ^= z >> 7;
+            z ^= z << 17;
+            let offset = (z % NOISE_SLACK as u64) as usize;
+            let raw: &mut [u8] = &mut img;
+            for (c, n) in raw.iter_mut().zip(&self.noise[offset..]) {
+                *c = (i16::from(*c) + i16::from(*n)).clamp(0, 255) as u8;
             }
         }
         (img, mask)
