@@ -3,7 +3,7 @@
 //! the `small` preset. Run beside `scripts/policy_bench.py` (same models in PyTorch):
 //!
 //! ```text
-//! cargo run --release --example policy_bench -- [--paper-batch 2] [--steps 3]
+//! cargo run --release --example policy_bench -- [--paper-batch 2] [--steps 3] [--no-train]
 //! ```
 
 use std::time::Instant;
@@ -39,6 +39,7 @@ fn bench(
     cfg: &PolicyConfig,
     batch: usize,
     steps: usize,
+    train_too: bool,
 ) -> Result<(), nti_policy::PolicyError> {
     let varmap = VarMap::new();
     let t0 = Instant::now();
@@ -69,6 +70,9 @@ fn bench(
         t.elapsed().as_secs_f64() * 1e3 / n as f64
     );
 
+    if !train_too {
+        return Ok(());
+    }
     let mut tcfg = cfg.clone();
     tcfg.recurrent_window = 1;
     let train = TrainConfig {
@@ -94,24 +98,36 @@ fn bench(
 fn main() -> Result<(), nti_policy::PolicyError> {
     let mut paper_batch = 2;
     let mut steps = 3;
+    let mut train_too = true;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
+        if a == "--no-train" {
+            train_too = false;
+            continue;
+        }
         let v = args.next().and_then(|v| v.parse().ok());
         match (a.as_str(), v) {
             ("--paper-batch", Some(v)) => paper_batch = v,
             ("--steps", Some(v)) => steps = v,
             _ => {
-                eprintln!("usage: policy_bench [--paper-batch N] [--steps N]");
+                eprintln!("usage: policy_bench [--paper-batch N] [--steps N] [--no-train]");
                 std::process::exit(2);
             }
         }
     }
-    bench("small", &PolicyConfig::small(Variant::Racct), 8, steps * 4)?;
+    bench(
+        "small",
+        &PolicyConfig::small(Variant::Racct),
+        8,
+        steps * 4,
+        train_too,
+    )?;
     bench(
         "paper",
         &PolicyConfig::paper(Variant::Racct),
         paper_batch,
         steps,
+        train_too,
     )?;
     Ok(())
 }
