@@ -390,3 +390,54 @@ fn drain_forces(
     }
     Ok(())
 }
+
+/// One autonomous trial on a fresh phantom of episode `seed`: the phantom's
+/// arm, camera and force sensor behind the device traits, and
+/// [`nti_sim::termination`] as the judge (success in the trachea; failure in
+/// the oesophagus, by timeout, by the phantom's force abort or a solver
+/// failure).
+pub fn run_phantom_trial(
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seed: u64,
+    config: &TrialConfig,
+    on_step: &mut StepHook<'_>,
+) -> Result<TrialLog, Error> {
+    let shared = nti_sim::share(nti_sim::Phantom::new(*phantom, seed)?);
+    let mut arm = nti_sim::PhantomArm::new(shared.clone());
+    let mut cam = nti_sim::PhantomCamera::new(shared.clone(), *camera);
+    let mut forces = nti_sim::PhantomForceSensor::new(shared.clone());
+    let mut judge =
+        || nti_sim::termination(&shared.borrow()).map(|r| r.map_err(|m| format!("{m:?}")));
+    run_autonomous_trial(
+        &mut arm,
+        &mut cam,
+        &mut forces,
+        policy,
+        perception,
+        config,
+        &mut judge,
+        on_step,
+    )
+}
+
+/// The force metrics of a trial's prosthesis trace (paper defaults), when
+/// it has at least one sample.
+pub fn trial_metrics(log: &TrialLog) -> Option<nti_forces::TraceMetrics> {
+    nti_forces::ForceTrace::from_samples(&log.samples)
+        .ok()
+        .map(|t| t.metrics(&nti_forces::MetricsConfig::default()))
+}
+
+/// The `q`-quantile (0..=1) of `values` by nearest rank; NaN when empty.
+pub fn quantile(values: &[f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((q.clamp(0.0, 1.0) * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1]
+}

@@ -38,7 +38,7 @@ pub use metrics::{
     NamedChannelMetrics, TraceMetrics,
 };
 pub use monitor::{MonitorConfig, Reason, SafetyMonitor, Verdict};
-pub use plot::{plot_force_trace, plot_radar, RadarSeries};
+pub use plot::{plot_force_trace, plot_lines, plot_radar, NamedSeries, RadarSeries};
 pub use safety::{assess, Assessment, Rule, RuleFailure, SafetyThresholds};
 pub use source::{ForceSource, LineForceSource, LineProtocol, ReplaySource};
 pub use trace::ForceTrace;

@@ -193,6 +193,130 @@ where
     Ok(())
 }
 
+/// A named series of (x, y) points for [`plot_lines`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedSeries {
+    /// Legend label.
+    pub name: String,
+    /// The points, in drawing order.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A plain line plot of several series (for example a training loss
+/// curve), with a legend. Non-finite points are skipped. The format follows
+/// the extension (`.png` or `.svg`); `log_y` draws the y axis in log scale
+/// (non-positive values are then skipped too).
+pub fn plot_lines(
+    series: &[NamedSeries],
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    log_y: bool,
+    path: impl AsRef<Path>,
+) -> Result<(), ForceError> {
+    let keep = |&(x, y): &(f64, f64)| x.is_finite() && y.is_finite() && (!log_y || y > 0.0);
+    let clean: Vec<(String, Vec<(f64, f64)>)> = series
+        .iter()
+        .map(|s| {
+            (
+                s.name.clone(),
+                s.points.iter().copied().filter(keep).collect(),
+            )
+        })
+        .collect();
+    let all: Vec<(f64, f64)> = clean.iter().flat_map(|(_, p)| p.iter().copied()).collect();
+    if all.is_empty() {
+        return Err(ForceError::Plot(
+            "line plot: no finite points to draw".into(),
+        ));
+    }
+    let path = path.as_ref();
+    render(
+        path,
+        (900, 520),
+        |root| draw_lines(root, &clean, &all, title, x_label, y_label, log_y),
+        |root| draw_lines(root, &clean, &all, title, x_label, y_label, log_y),
+    )
+}
+
+fn draw_lines<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    series: &[(String, Vec<(f64, f64)>)],
+    all: &[(f64, f64)],
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    log_y: bool,
+) -> Result<(), String>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let (mut x0, mut x1) = all
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (mut y0, mut y1) = all
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    if x1 <= x0 {
+        x1 = x0 + 1.0;
+        x0 -= 1.0;
+    }
+    if y1 <= y0 {
+        y1 = y0.abs().max(1.0) + y0;
+        y0 = if log_y { y0 * 0.5 } else { y0 - 1.0 };
+    }
+    let mut builder = ChartBuilder::on(root);
+    builder
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60);
+    let colour = |k: usize| GROUP_COLOURS[k % GROUP_COLOURS.len()];
+    macro_rules! finish {
+        ($chart:expr) => {{
+            let mut chart = $chart;
+            chart
+                .configure_mesh()
+                .x_desc(x_label)
+                .y_desc(y_label)
+                .light_line_style(WHITE)
+                .draw()
+                .map_err(e)?;
+            for (k, (name, pts)) in series.iter().enumerate() {
+                let c = colour(k);
+                chart
+                    .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                    .map_err(e)?
+                    .label(name.as_str())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()
+                .map_err(e)?;
+        }};
+    }
+    if log_y {
+        finish!(builder
+            .build_cartesian_2d(x0..x1, (y0..y1 * 1.05).log_scale())
+            .map_err(e)?);
+    } else {
+        let pad = 0.05 * (y1 - y0);
+        finish!(builder
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+            .map_err(e)?);
+    }
+    Ok(())
+}
+
 /// One polygon of the radar chart: a group's success rate, time, and the
 /// peak and log-impulse of the two channels the paper shows (Fx and F2).
 #[derive(Debug, Clone, PartialEq)]
@@ -427,6 +551,23 @@ mod tests {
         let e = plot_force_trace(&trace(), 1.5, &SafetyThresholds::default(), "t", "x.jpg")
             .unwrap_err();
         assert!(e.to_string().contains(".png or .svg"));
+    }
+
+    #[test]
+    fn line_plot_draws_a_log_loss_curve_and_rejects_empty_input() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = NamedSeries {
+            name: "train".into(),
+            points: (1..100).map(|i| (i as f64, 1.0 / i as f64)).collect(),
+        };
+        let p = dir.path().join("loss.png");
+        plot_lines(&[s], "loss", "step", "loss", true, &p).unwrap();
+        assert!(std::fs::metadata(&p).unwrap().len() > 1000);
+        let empty = NamedSeries {
+            name: "x".into(),
+            points: vec![(0.0, f64::NAN)],
+        };
+        assert!(plot_lines(&[empty], "t", "x", "y", false, dir.path().join("e.svg")).is_err());
     }
 
     #[test]

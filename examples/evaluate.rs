@@ -1,0 +1,228 @@
+//! The paper's experiment on the phantom: operator groups and the four policy variants.
+//!
+//! `cargo run --release --example evaluate -- [--quick] [--out DIR] [--trials 20]`
+//!
+//! 1. Scripted operator groups (doctor, experienced, novice) intubate the phantom.
+//! 2. `experienced` demonstrations are collected, force-filtered (70 % rule), and the four
+//!    variants (ACT, ACCT, RACT, RACCT, small preset) are trained on the same episodes.
+//! 3. Each variant intubates autonomously, with the same seeds as every other group.
+//! 4. The table (Markdown and CSV, means with n and std) beside the paper's Table I, and
+//!    the radar chart, are written to the output directory.
+//!
+//! Seeds are fixed, so a run is reproducible. `--quick` uses fewer demonstrations,
+//! training steps and trials, for minutes instead of the better part of an hour.
+
+use clap::Parser;
+use nti::perception::{Perception, PerceptionConfig};
+use nti::system::{
+    collect_episode, run_phantom_trial, training_episodes, trial_metrics, TrialConfig,
+};
+use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, FilterConfig};
+use nti_forces::{
+    plot_radar, read_reference_csv, EvaluationTable, RadarSeries, SafetyThresholds, Trial,
+};
+use nti_policy::{PolicyConfig, TrainConfig, Trainer, Variant};
+use nti_sim::{
+    run_episode, CameraConfig, EpisodeOptions, OperatorKind, PhantomConfig, ScriptedOperator,
+};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+const PAPER_TABLE: &str = include_str!("../testdata/table1.csv");
+
+#[derive(Parser)]
+#[command(about = "The paper's evaluation on the phantom: operators and ACT/ACCT/RACT/RACCT")]
+struct Args {
+    /// Output directory (dataset, checkpoints, table, radar chart).
+    #[arg(long, default_value = "target/nti-evaluate")]
+    out: PathBuf,
+    /// Trials per group (the paper's 20).
+    #[arg(long)]
+    trials: Option<usize>,
+    /// Demonstrations to collect before filtering.
+    #[arg(long)]
+    demos: Option<usize>,
+    /// Training steps per variant.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Minutes instead of an hour: 12 demonstrations, 400 steps, 5 trials.
+    #[arg(long)]
+    quick: bool,
+}
+
+const TRIAL_SEED: u64 = 10_000;
+const DEMO_SEED: u64 = 1;
+
+fn name(v: Variant) -> &'static str {
+    match v {
+        Variant::Act => "act",
+        Variant::Acct => "acct",
+        Variant::Ract => "ract",
+        Variant::Racct => "racct",
+    }
+}
+
+fn run(args: Args) -> Result<(), String> {
+    let started = Instant::now();
+    let trials = args.trials.unwrap_or(if args.quick { 5 } else { 20 });
+    let demos = args.demos.unwrap_or(if args.quick { 12 } else { 40 });
+    let steps = args.steps.unwrap_or(if args.quick {
+        400
+    } else {
+        TrainConfig::small().steps
+    });
+    let phantom = PhantomConfig::default();
+    let camera = CameraConfig::default();
+    std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    let mut all: Vec<Trial> = Vec::new();
+
+    // 1. Operator groups, on the same seeds as the policies.
+    for kind in [
+        OperatorKind::Doctor,
+        OperatorKind::Experienced,
+        OperatorKind::Novice,
+    ] {
+        for i in 0..trials {
+            let seed = TRIAL_SEED + i as u64;
+            let mut op = ScriptedOperator::new(kind, seed);
+            let options = EpisodeOptions {
+                render: false,
+                ..Default::default()
+            };
+            let rec = run_episode(&phantom, seed, &mut op, &options).map_err(|e| e.to_string())?;
+            all.push(Trial {
+                group: kind.name().into(),
+                success: rec.outcome.success,
+                metrics: rec.outcome.metrics,
+            });
+        }
+        eprintln!(
+            "[{:5.0} s] operators: {} done",
+            started.elapsed().as_secs_f64(),
+            kind.name()
+        );
+    }
+
+    // 2. Demonstrations, filtered.
+    let data_dir = args.out.join("demos");
+    if data_dir.exists() {
+        std::fs::remove_dir_all(&data_dir).map_err(|e| format!("{}: {e}", data_dir.display()))?;
+    }
+    let info = DatasetInfo::new(
+        phantom.control.control_rate_hz,
+        camera.width,
+        camera.height,
+        "evaluate: experienced",
+    );
+    let mut writer = DatasetWriter::create(&data_dir, info).map_err(|e| e.to_string())?;
+    for i in 0..demos {
+        collect_episode(
+            &mut writer,
+            &phantom,
+            &camera,
+            OperatorKind::Experienced,
+            DEMO_SEED + i as u64,
+        )
+        .map_err(|e| e.to_string())?;
+    }
+    let dataset = Dataset::open(&data_dir).map_err(|e| e.to_string())?;
+    let report = filter_dataset(&dataset, &FilterConfig::default());
+    let kept = report.kept_positions();
+    eprintln!(
+        "[{:5.0} s] demonstrations: kept {} of {} after the force filter",
+        started.elapsed().as_secs_f64(),
+        kept.len(),
+        demos
+    );
+    if kept.len() < 2 {
+        return Err("fewer than two demonstrations passed the filter".into());
+    }
+
+    // 3. The four variants on the same filtered demonstrations.
+    for variant in Variant::ALL {
+        let cfg = PolicyConfig::small(variant);
+        let perception = Perception::new(PerceptionConfig {
+            image_width: cfg.image_width,
+            image_height: cfg.image_height,
+            ..Default::default()
+        });
+        let episodes =
+            training_episodes(&dataset, &kept, &perception).map_err(|e| e.to_string())?;
+        let train = TrainConfig {
+            steps,
+            progress: false,
+            seed: 0,
+            ..TrainConfig::small()
+        };
+        let mut trainer = Trainer::new(&cfg, &train, episodes).map_err(|e| e.to_string())?;
+        let ckpt = args.out.join("models").join(name(variant));
+        trainer.run(Some(&ckpt)).map_err(|e| e.to_string())?;
+        let mut policy = trainer.into_policy().map_err(|e| e.to_string())?;
+        let mut ok = 0;
+        for i in 0..trials {
+            let seed = TRIAL_SEED + i as u64;
+            let log = run_phantom_trial(
+                &mut policy,
+                &perception,
+                &phantom,
+                &camera,
+                seed,
+                &TrialConfig::default(),
+                &mut |_, _, _| {},
+            )
+            .map_err(|e| e.to_string())?;
+            ok += usize::from(log.end.is_success());
+            if let Some(metrics) = trial_metrics(&log) {
+                all.push(Trial {
+                    group: name(variant).into(),
+                    success: log.end.is_success(),
+                    metrics,
+                });
+            }
+        }
+        eprintln!(
+            "[{:5.0} s] {}: trained {steps} steps, {ok}/{trials} successful",
+            started.elapsed().as_secs_f64(),
+            name(variant)
+        );
+    }
+
+    // 4. The table beside the paper's, and the radar chart.
+    let table = EvaluationTable::from_trials(&all);
+    let paper = read_reference_csv(PAPER_TABLE.as_bytes()).map_err(|e| e.to_string())?;
+    let md = format!(
+        "# Evaluation on the nti phantom\n\n{} trials per group, seeds {TRIAL_SEED}..; {} demonstrations collected, {} kept; {steps} training steps per variant.\n\n{}",
+        trials,
+        demos,
+        kept.len(),
+        table.to_markdown(&paper)
+    );
+    std::fs::write(args.out.join("table.md"), &md).map_err(|e| e.to_string())?;
+    std::fs::write(args.out.join("table.csv"), table.to_csv()).map_err(|e| e.to_string())?;
+    let series: Vec<RadarSeries> = table.rows.iter().map(RadarSeries::from_summary).collect();
+    plot_radar(
+        &series,
+        &SafetyThresholds::default(),
+        "nti phantom: operators and policies",
+        args.out.join("radar.png"),
+    )
+    .map_err(|e| e.to_string())?;
+    println!("{md}");
+    println!(
+        "written to {} in {:.0} s",
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("evaluate: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

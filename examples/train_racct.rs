@@ -1,0 +1,152 @@
+//! Train a policy on the filtered demonstrations of a dataset.
+//!
+//! `cargo run --release --example train_racct -- --data DIR --out CHECKPOINT
+//! [--variant act|acct|ract|racct] [--preset small|paper] [--steps N] [--seed S]`
+//!
+//! Filters the dataset by force (the paper's 70 % rule), turns every kept frame into the
+//! model's input with the same perception as at run time, trains with progress and
+//! validation loss, writes the checkpoint (weights, config, normalisation statistics)
+//! and `loss.png`, the loss curve, into the checkpoint directory.
+
+use clap::Parser;
+use nti::perception::{Perception, PerceptionConfig};
+use nti::system::training_episodes;
+use nti_data::{filter_dataset, Dataset, FilterConfig};
+use nti_forces::{plot_lines, NamedSeries};
+use nti_policy::{PolicyConfig, TrainConfig, Trainer, Variant};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(about = "Train ACT / ACCT / RACT / RACCT on an nti dataset")]
+struct Args {
+    /// Dataset directory.
+    #[arg(long)]
+    data: std::path::PathBuf,
+    /// Checkpoint directory to write.
+    #[arg(long)]
+    out: std::path::PathBuf,
+    /// act, acct, ract or racct.
+    #[arg(long, default_value = "racct")]
+    variant: String,
+    /// small (CPU minutes) or paper (about 80 M parameters).
+    #[arg(long, default_value = "small")]
+    preset: String,
+    /// Training steps (default: the preset's).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Seed of initialisation and shuffling.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Train on every episode, not only the filtered ones.
+    #[arg(long)]
+    no_filter: bool,
+    /// Fraction of the safety thresholds the demonstrations must stay under
+    /// (the paper's 0.7; 1.0 keeps every demonstration that passes safety).
+    #[arg(long, default_value_t = 0.7)]
+    filter_fraction: f64,
+}
+
+fn parse_variant(s: &str) -> Result<Variant, String> {
+    match s.to_ascii_lowercase().as_str() {
+        "act" => Ok(Variant::Act),
+        "acct" => Ok(Variant::Acct),
+        "ract" => Ok(Variant::Ract),
+        "racct" => Ok(Variant::Racct),
+        other => Err(format!(
+            "--variant {other}: expected act, acct, ract or racct"
+        )),
+    }
+}
+
+fn run(args: Args) -> Result<(), String> {
+    let variant = parse_variant(&args.variant)?;
+    let (cfg, mut train) = match args.preset.as_str() {
+        "small" => (PolicyConfig::small(variant), TrainConfig::small()),
+        "paper" => (PolicyConfig::paper(variant), TrainConfig::paper()),
+        other => return Err(format!("--preset {other}: expected small or paper")),
+    };
+    if let Some(s) = args.steps {
+        train.steps = s;
+    }
+    train.seed = args.seed;
+    let dataset = Dataset::open(&args.data).map_err(|e| e.to_string())?;
+    let positions: Vec<usize> = if args.no_filter {
+        (0..dataset.len()).collect()
+    } else {
+        let mut filter = FilterConfig::default();
+        filter.thresholds.filter_fraction = args.filter_fraction;
+        let report = filter_dataset(&dataset, &filter);
+        eprintln!(
+            "force filter: kept {} of {} episodes",
+            report.kept_count(),
+            report.verdicts.len()
+        );
+        report.kept_positions()
+    };
+    if positions.len() < 2 {
+        return Err(format!(
+            "only {} usable episode(s): collect more demonstrations",
+            positions.len()
+        ));
+    }
+    let perception = Perception::new(PerceptionConfig {
+        image_width: cfg.image_width,
+        image_height: cfg.image_height,
+        ..Default::default()
+    });
+    eprintln!("perceiving {} episodes ...", positions.len());
+    let episodes =
+        training_episodes(&dataset, &positions, &perception).map_err(|e| e.to_string())?;
+    train.progress = true;
+    train.validation_episodes = train.validation_episodes.min(episodes.len() - 1).max(1);
+    let mut trainer = Trainer::new(&cfg, &train, episodes).map_err(|e| e.to_string())?;
+    let report = trainer.run(Some(&args.out)).map_err(|e| e.to_string())?;
+    trainer.save(&args.out).map_err(|e| e.to_string())?;
+    let mut series = vec![NamedSeries {
+        name: "training loss".into(),
+        points: report
+            .history
+            .iter()
+            .map(|r| (r.step as f64, f64::from(r.loss)))
+            .collect(),
+    }];
+    if !report.validation.is_empty() {
+        series.push(NamedSeries {
+            name: "validation loss".into(),
+            points: report
+                .validation
+                .iter()
+                .map(|(s, l)| (*s as f64, f64::from(*l)))
+                .collect(),
+        });
+    }
+    let title = format!("{} ({}) training", args.variant, args.preset);
+    plot_lines(
+        &series,
+        &title,
+        "step",
+        "loss",
+        false,
+        args.out.join("loss.png"),
+    )
+    .map_err(|e| e.to_string())?;
+    let last = report.history.last().map_or(f32::NAN, |r| r.loss);
+    let val = report.validation.last().map_or(f32::NAN, |v| v.1);
+    println!(
+        "trained {} steps in {:.0} s: final loss {last:.4}, validation {val:.4}; checkpoint in {}",
+        report.steps,
+        report.elapsed_s,
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("train_racct: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
