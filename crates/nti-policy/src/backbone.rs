@@ -21,60 +21,6 @@ fn conv_weight(
     )
 }
 
-/// 2-D convolution (no bias, dilation 1) as one large matrix product over an
-/// explicit im2col built from strided views: `W (C_out, C_in·k·k) @ cols`.
-/// Candle's CPU convolution runs many small tiled products; on the large feature maps
-/// of ResNet-18 at camera resolution one big product is several times faster, and it is
-/// differentiable by construction.
-pub(crate) fn conv2d_gemm(
-    x: &Tensor,
-    w: &Tensor,
-    stride: usize,
-    padding: usize,
-) -> candle_core::Result<Tensor> {
-    let (b, c, h, wd) = x.dims4()?;
-    let (co, ci, kh, kw) = w.dims4()?;
-    if ci != c {
-        candle_core::bail!("convolution expects {ci} input channels, got {c}");
-    }
-    let ho = (h + 2 * padding - kh) / stride + 1;
-    let wo = (wd + 2 * padding - kw) / stride + 1;
-    // Pad so that a view of length stride·n at every kernel offset fits.
-    let pad_bottom = (kh - 1 + stride * ho).saturating_sub(h + padding);
-    let pad_right = (kw - 1 + stride * wo).saturating_sub(wd + padding);
-    let xp = x
-        .pad_with_zeros(2, padding, pad_bottom)?
-        .pad_with_zeros(3, padding, pad_right)?;
-    let wp = xp.dim(3)?;
-    let mut cols = Vec::with_capacity(kh * kw);
-    for dy in 0..kh {
-        let rows = xp.narrow(2, dy, stride * ho)?;
-        let rows = if stride > 1 {
-            rows.reshape((b, c, ho, stride, wp))?
-                .narrow(3, 0, 1)?
-                .squeeze(3)?
-        } else {
-            rows
-        };
-        for dx in 0..kw {
-            let v = rows.narrow(3, dx, stride * wo)?;
-            let v = if stride > 1 {
-                v.reshape((b, c, ho, wo, stride))?
-                    .narrow(4, 0, 1)?
-                    .squeeze(4)?
-            } else {
-                v
-            };
-            cols.push(v);
-        }
-    }
-    let cols = Tensor::stack(&cols, 2)?.reshape((b, c * kh * kw, ho * wo))?;
-    let wf = w.reshape((co, ci * kh * kw))?;
-    wf.broadcast_left(b)?
-        .matmul(&cols)?
-        .reshape((b, co, ho, wo))
-}
-
 /// Batch norm with fixed statistics and affine terms (torchvision's
 /// `FrozenBatchNorm2d`, eps 1e-5): `y = (x − mean) / sqrt(var + eps) · w + b`.
 /// Its four tensors are buffers: stored in checkpoints, never trained.
@@ -168,9 +114,9 @@ impl BasicBlock {
     }
 
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let y = conv2d_gemm(x, &self.conv1, self.stride, 1)?;
+        let y = x.conv2d(&self.conv1, 1, self.stride, 1, 1)?;
         let y = self.bn1.forward(&y)?.relu()?;
-        let y = self.bn2.forward(&conv2d_gemm(&y, &self.conv2, 1, 1)?)?;
+        let y = self.bn2.forward(&y.conv2d(&self.conv2, 1, 1, 1, 1)?)?;
         let shortcut = match &self.downsample {
             Some((w, bn)) => bn.forward(&x.conv2d(w, 0, self.stride, 1, 1)?)?,
             None => x.clone(),
@@ -236,7 +182,7 @@ impl Backbone {
     pub(crate) fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         match self {
             Backbone::ResNet18 { conv1, bn1, layers } => {
-                let y = bn1.forward(&conv2d_gemm(x, conv1, 2, 3)?)?.relu()?;
+                let y = bn1.forward(&x.conv2d(conv1, 3, 2, 1, 1)?)?.relu()?;
                 let mut y = max_pool_3x3_s2(&y)?;
                 for block in layers {
                     y = block.forward(&y)?;
