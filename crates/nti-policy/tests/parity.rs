@@ -137,3 +137,49 @@ fn lerobot_checkpoint_loads_into_act_and_matches_pytorch_unnormalised_actions() 
     assert!(max_abs_diff(&got, &t["action"]) < 1e-4);
     assert!(pred.confidence.is_none());
 }
+
+#[test]
+fn named_tensor_inference_returns_the_action_and_names_missing_or_malformed_tensors() {
+    let policy = load_lerobot(&testdata("lerobot_act")).unwrap();
+    let mut t = io("lerobot_io.safetensors");
+    let want = t.remove("action").unwrap();
+    let out = policy.predict_tensors(&t).unwrap();
+    assert!(max_abs_diff(&out["action"], &want) < 1e-4);
+    assert!(!out.contains_key("confidence"));
+
+    let mut missing = t.clone();
+    missing.remove("observation.state");
+    let err = policy.predict_tensors(&missing).unwrap_err().to_string();
+    assert!(
+        err.contains("observation.state") && err.contains("missing"),
+        "{err}"
+    );
+
+    let mut wrong_dtype = t.clone();
+    let state = wrong_dtype["observation.state"]
+        .to_dtype(candle_core::DType::F64)
+        .unwrap();
+    wrong_dtype.insert("observation.state".into(), state);
+    let err = policy
+        .predict_tensors(&wrong_dtype)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("observation.state") && err.contains("F32"),
+        "{err}"
+    );
+
+    let mut wrong_shape = t;
+    let img = wrong_shape["observation.images.cam1"]
+        .narrow(2, 0, 32)
+        .unwrap();
+    wrong_shape.insert("observation.images.cam1".into(), img);
+    let err = policy
+        .predict_tensors(&wrong_shape)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("observation.images.cam1") && err.contains("[3, 32, 96]"),
+        "{err}"
+    );
+}
