@@ -56,6 +56,12 @@ struct Args {
     /// One JSON object per trial and a summary object on stdout.
     #[arg(long)]
     json: bool,
+    /// Safety layer: halt when the policy's confidence stays below this.
+    #[arg(long)]
+    min_confidence: Option<f64>,
+    /// Safety layer: halt when |end-effector force| reaches this, newtons.
+    #[arg(long)]
+    max_ee_force_n: Option<f64>,
     /// Robot arm: fri:HOST:PORT (default: the phantom).
     #[arg(long)]
     arm: Option<String>,
@@ -144,7 +150,13 @@ fn run(args: Args) -> Result<(), String> {
     for d in [&report, &overlays, &traces] {
         mkdir(d)?;
     }
-    let config = TrialConfig::default();
+    let mut config = TrialConfig::default();
+    if let Some(c) = args.min_confidence {
+        config.safety.min_confidence = c;
+    }
+    if let Some(f) = args.max_ee_force_n {
+        config.safety.max_ee_force_n = f;
+    }
     let hardware = args.arm.is_some() || args.camera.is_some() || args.forces.is_some();
     let trials = if hardware { 1 } else { args.trials };
     let mut logs: Vec<(u64, TrialLog)> = Vec::new();

@@ -32,10 +32,17 @@ pub struct SafetyLayerConfig {
 }
 
 impl Default for SafetyLayerConfig {
+    /// Defaults for the phantom and the shipped small RACCT: 8 N at the end
+    /// effector (the phantom's careful demonstrations reach about 6 N at the
+    /// gripper), a confidence floor of 0.001 held for 5 steps (the small
+    /// model's ensembled confidence is not calibrated in absolute terms: it
+    /// runs between about 0.005 and 0.2 on successful trials, so the floor
+    /// catches a collapse, not a merely low value), 5 frames without a tube,
+    /// 0.5 s of stale arm state, and 30 mm of retraction.
     fn default() -> Self {
         Self {
-            max_ee_force_n: 6.0,
-            min_confidence: 0.2,
+            max_ee_force_n: 8.0,
+            min_confidence: 0.001,
             confidence_patience_steps: 5,
             lost_tube_patience_steps: 5,
             max_state_age_s: 0.5,
@@ -144,7 +151,7 @@ pub enum Decision {
 /// let mut layer = SafetyLayer::new(SafetyLayerConfig::default());
 /// let mut step = StepObservation { ee_force: Force3::new(0.5, 0.0, 0.2), confidence: Some(0.9), tube_found: true, state_age_s: 0.01 };
 /// assert_eq!(layer.check(&step), Decision::Continue);
-/// step.ee_force = Force3::new(7.0, 0.0, 0.0);
+/// step.ee_force = Force3::new(9.0, 0.0, 0.0);
 /// assert!(matches!(layer.check(&step), Decision::Halt(_)));
 /// ```
 #[derive(Debug, Clone)]
@@ -325,7 +332,7 @@ mod tests {
         let mut l = SafetyLayer::new(SafetyLayerConfig::default());
         assert_eq!(l.check(&ok_step()), Decision::Continue);
         let spike = StepObservation {
-            ee_force: Force3::new(0.0, 0.0, -6.5),
+            ee_force: Force3::new(0.0, 0.0, -8.5),
             ..ok_step()
         };
         assert!(matches!(
@@ -359,7 +366,7 @@ mod tests {
         };
         let mut l = SafetyLayer::new(cfg);
         let low = StepObservation {
-            confidence: Some(0.05),
+            confidence: Some(0.0005),
             ..ok_step()
         };
         assert_eq!(l.check(&low), Decision::Continue);
