@@ -149,7 +149,7 @@ fn without_faults_the_loop_runs_to_its_step_limit() {
         log.steps.iter().all(|s| s.tube_found),
         "the fake tube must be tracked"
     );
-    assert!((arm.pose.x_m - (0.5 + 12.0 * 0.002)).abs() < 1e-9);
+    assert!((arm.pose.x_m - (0.5 + 12.0 * 0.002)).abs() < 1e-6); // f32 actions
 }
 
 #[test]
