@@ -166,7 +166,7 @@ fn run(args: Args) -> Result<(), String> {
         let mut on_step = |log: &StepLog, frame: &image::RgbImage, p: &Perceived| {
             progress.step(log);
             let k = (log.time_s / config.control_period_s).round() as usize;
-            if i < 2 && k % 10 == 0 {
+            if i < 2 && k.is_multiple_of(10) {
                 save_overlay(&overlays, i, k, frame, p);
             }
         };

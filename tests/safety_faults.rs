@@ -56,7 +56,7 @@ impl Arm for FakeArm {
         self.commands.push(target);
         self.pose = target;
         self.steps += 1;
-        if !self.stall_after.is_some_and(|k| self.steps > k) {
+        if self.stall_after.is_none_or(|k| self.steps <= k) {
             self.time_s += 0.1;
         }
         Ok(())
