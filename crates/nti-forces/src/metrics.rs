@@ -147,15 +147,21 @@ pub fn peak_abs_n(forces_n: &[f64]) -> f64 {
 /// exactly, including the crossing points of the threshold (not a
 /// sample-and-hold sum). `times_s` and `forces_n` must have equal length.
 pub fn impulse_above_threshold_ns(times_s: &[f64], forces_n: &[f64], threshold_n: f64) -> f64 {
+    let n = times_s.len().min(forces_n.len());
+    let (t, f) = (&times_s[..n], &forces_n[..n]);
     let mut total = 0.0;
-    for i in 1..times_s.len().min(forces_n.len()) {
-        total += segment_excess_ns(
-            times_s[i - 1],
-            forces_n[i - 1],
-            times_s[i],
-            forces_n[i],
-            threshold_n,
-        );
+    for (tw, fw) in t.windows(2).zip(f.windows(2)) {
+        let (a0, a1) = (fw[0].abs(), fw[1].abs());
+        // |F| on a linear segment never exceeds the larger end: nothing to add.
+        if a0 <= threshold_n && a1 <= threshold_n {
+            continue;
+        }
+        total += if a0 >= threshold_n && a1 >= threshold_n && (fw[0] < 0.0) == (fw[1] < 0.0) {
+            // Wholly above on one side of zero: a trapezoid.
+            0.5 * (a0 + a1 - 2.0 * threshold_n) * (tw[1] - tw[0])
+        } else {
+            segment_excess_ns(tw[0], fw[0], tw[1], fw[1], threshold_n)
+        };
     }
     total
 }
