@@ -46,6 +46,10 @@ struct Args {
     /// Training steps per variant.
     #[arg(long)]
     steps: Option<usize>,
+    /// Fraction of the safety thresholds the demonstrations must stay under
+    /// (the paper's 0.7; 1.0 keeps every demonstration that passes safety).
+    #[arg(long, default_value_t = 0.7)]
+    filter_fraction: f64,
     /// Minutes instead of an hour: 12 demonstrations, 400 steps, 5 trials.
     #[arg(long)]
     quick: bool,
@@ -127,7 +131,9 @@ fn run(args: Args) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     }
     let dataset = Dataset::open(&data_dir).map_err(|e| e.to_string())?;
-    let report = filter_dataset(&dataset, &FilterConfig::default());
+    let mut filter = FilterConfig::default();
+    filter.thresholds.filter_fraction = args.filter_fraction;
+    let report = filter_dataset(&dataset, &filter);
     let kept = report.kept_positions();
     eprintln!(
         "[{:5.0} s] demonstrations: kept {} of {} after the force filter",
@@ -136,19 +142,25 @@ fn run(args: Args) -> Result<(), String> {
         demos
     );
     if kept.len() < 2 {
-        return Err("fewer than two demonstrations passed the filter".into());
+        return Err(format!(
+            "only {} demonstration(s) passed the filter at {} of the thresholds: collect more (--demos) or loosen it (--filter-fraction 1.0)",
+            kept.len(),
+            args.filter_fraction
+        ));
     }
 
     // 3. The four variants on the same filtered demonstrations.
+    // Every variant of the small preset sees the same input size: perceive once.
+    let base = PolicyConfig::small(Variant::Racct);
+    let perception = Perception::new(PerceptionConfig {
+        image_width: base.image_width,
+        image_height: base.image_height,
+        ..Default::default()
+    });
+    let perceived = training_episodes(&dataset, &kept, &perception).map_err(|e| e.to_string())?;
     for variant in Variant::ALL {
         let cfg = PolicyConfig::small(variant);
-        let perception = Perception::new(PerceptionConfig {
-            image_width: cfg.image_width,
-            image_height: cfg.image_height,
-            ..Default::default()
-        });
-        let episodes =
-            training_episodes(&dataset, &kept, &perception).map_err(|e| e.to_string())?;
+        let episodes = perceived.clone();
         let train = TrainConfig {
             steps,
             progress: false,
@@ -192,10 +204,11 @@ fn run(args: Args) -> Result<(), String> {
     let table = EvaluationTable::from_trials(&all);
     let paper = read_reference_csv(PAPER_TABLE.as_bytes()).map_err(|e| e.to_string())?;
     let md = format!(
-        "# Evaluation on the nti phantom\n\n{} trials per group, seeds {TRIAL_SEED}..; {} demonstrations collected, {} kept; {steps} training steps per variant.\n\n{}",
+        "# Evaluation on the nti phantom\n\n{} trials per group, seeds {TRIAL_SEED}..; {} demonstrations collected, {} kept (filter at {} of the safety thresholds); {steps} training steps per variant.\n\n{}",
         trials,
         demos,
         kept.len(),
+        args.filter_fraction,
         table.to_markdown(&paper)
     );
     std::fs::write(args.out.join("table.md"), &md).map_err(|e| e.to_string())?;
