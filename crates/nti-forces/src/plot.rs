@@ -441,8 +441,8 @@ where
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     root.fill(&WHITE).map_err(e)?;
     let (w, h) = root.dim_in_pixel();
-    let (cx, cy) = (w as f64 * 0.40, h as f64 * 0.55);
-    let radius = (w.min(h) as f64) * 0.36;
+    let (cx, cy) = (w as f64 * 0.36, h as f64 * 0.52);
+    let radius = (w.min(h) as f64) * 0.32;
     let n = RadarSeries::AXES.len();
     let at = |axis: usize, r: f64| -> (i32, i32) {
         let a = -std::f64::consts::FRAC_PI_2 + std::f64::consts::TAU * axis as f64 / n as f64;
@@ -490,7 +490,7 @@ where
         closed.push(closed[0]);
         root.draw(&PathElement::new(closed, colour.stroke_width(2)))
             .map_err(e)?;
-        let (lx, ly) = ((w as f64 * 0.80) as i32, 60 + 24 * k as i32);
+        let (lx, ly) = ((w as f64 * 0.66) as i32, 60 + 24 * k as i32);
         root.draw(&Rectangle::new(
             [(lx, ly - 6), (lx + 18, ly + 6)],
             colour.filled(),
