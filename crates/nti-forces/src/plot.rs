@@ -182,6 +182,14 @@ where
                 PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
             });
     }
+    draw_legend(&mut chart).map_err(e)?;
+    Ok(())
+}
+
+/// The legend box shared by the line plots: upper right, translucent white.
+fn draw_legend<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
@@ -189,8 +197,6 @@ where
         .border_style(BLACK)
         .label_font(("sans-serif", 14))
         .draw()
-        .map_err(e)?;
-    Ok(())
 }
 
 /// A named series of (x, y) points for [`plot_lines`].
@@ -294,14 +300,7 @@ where
                         PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
                     });
             }
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::UpperRight)
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(e)?;
+            draw_legend(&mut chart).map_err(e)?;
         }};
     }
     if log_y {
