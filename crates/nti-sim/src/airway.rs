@@ -72,6 +72,11 @@ pub struct AirwayConfig {
     pub glottis_below_fork_m: f64,
     /// Length of trachea and oesophagus modelled below the fork, metres.
     pub trachea_length_m: f64,
+    /// How far the trachea's axis leans anteriorly (towards −x) from the
+    /// vertical pharynx below the fork, radians: the laryngeal inlet and the
+    /// trachea lie in front of the oesophagus, so the airway curves
+    /// anteriorly into them (the curve the Magill preform follows).
+    pub trachea_tilt_rad: f64,
     /// F1 sensor extent along x on the nasal roof, metres (start, end).
     pub f1_x_m: [f64; 2],
     /// F2 sensor extent on the posterior wall, as the turn of the centreline
@@ -99,6 +104,7 @@ impl Default for AirwayConfig {
             oesophagus_half_width_m: 0.003,
             glottis_below_fork_m: 0.004,
             trachea_length_m: 0.090,
+            trachea_tilt_rad: 20_f64.to_radians(),
             f1_x_m: [0.050, 0.072],
             f2_from_turn_rad: 35_f64.to_radians(),
             f2_to_z_m: -0.068,
@@ -141,9 +147,23 @@ impl AirwayConfig {
         let oe = self.posterior_wall_x_m(z_m) - 2.0 * self.oesophagus_half_width_m;
         let t = smoothstep((zc - z_m) / SEPTUM_RAMP_M);
         Some([
-            (apex - rho) + (tr - (apex - rho)) * t,
+            (apex - rho) + (tr + self.trachea_shift_m(z_m) - (apex - rho)) * t,
             (apex + rho) + (oe - (apex + rho)) * t,
         ])
+    }
+
+    /// Anterior shift of the trachea's walls at height `z_m`, metres (≤ 0;
+    /// the lean of [`AirwayConfig::trachea_tilt_rad`], eased in over the
+    /// first `TRACHEA_EASE_M` below the fork so the wall has no corner).
+    pub fn trachea_shift_m(&self, z_m: f64) -> f64 {
+        let d = (self.fork_z_m - z_m).max(0.0);
+        let e = TRACHEA_EASE_M;
+        let run = if d < e {
+            d * d / (2.0 * e)
+        } else {
+            d - 0.5 * e
+        };
+        -self.trachea_tilt_rad.tan() * run
     }
 
     /// x of the posterior (oesophagus) wall below the fork, metres.
@@ -201,6 +221,7 @@ impl AirwayConfig {
 }
 
 const SEPTUM_RAMP_M: f64 = 0.012;
+const TRACHEA_EASE_M: f64 = 0.020;
 const SEPTUM_CAP_M: f64 = 0.002;
 const NOSTRIL_FUNNEL_M: f64 = 0.006;
 const NOSTRIL_FLARE_M: f64 = 0.004;
@@ -376,7 +397,10 @@ impl Airway {
         for i in 1..=m {
             let z = c.fork_z_m - c.trachea_length_m * i as f64 / m as f64;
             post_pts.push(([c.posterior_wall_x_m(z), z], WallKind::Oesophagus));
-            ant_pts.push(([xc - c.pharynx_half_width_m, z], WallKind::Rigid));
+            ant_pts.push((
+                [xc - c.pharynx_half_width_m + c.trachea_shift_m(z), z],
+                WallKind::Rigid,
+            ));
         }
         // The septum: its rounded cap sampled by angle, its faces by height.
         let zc = c.fork_z_m - SEPTUM_CAP_M;

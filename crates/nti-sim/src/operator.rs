@@ -62,6 +62,9 @@ impl OperatorKind {
                 height_drift_m: 0.0008,
                 wiggle_rad: 4.0_f64.to_radians(),
                 entry_tilt_rad: 0.0,
+                flex_force_n: 1.6,
+                flex_rad: 10.0_f64.to_radians(),
+                flex_rate_rad_s: 15.0_f64.to_radians(),
             },
             OperatorKind::Doctor => OperatorProfile {
                 feed_speed_m_s: 0.032,
@@ -76,6 +79,9 @@ impl OperatorKind {
                 height_drift_m: 0.0005,
                 wiggle_rad: 3.0_f64.to_radians(),
                 entry_tilt_rad: 0.0,
+                flex_force_n: 1.6,
+                flex_rad: 10.0_f64.to_radians(),
+                flex_rate_rad_s: 20.0_f64.to_radians(),
             },
             OperatorKind::Novice => OperatorProfile {
                 feed_speed_m_s: 0.024,
@@ -90,6 +96,9 @@ impl OperatorKind {
                 height_drift_m: 0.004,
                 wiggle_rad: 6.0_f64.to_radians(),
                 entry_tilt_rad: 0.0,
+                flex_force_n: 3.5,
+                flex_rad: 6.0_f64.to_radians(),
+                flex_rate_rad_s: 6.0_f64.to_radians(),
             },
         }
     }
@@ -137,6 +146,16 @@ pub struct OperatorProfile {
     /// higher) to keep it off the nasal roof, radians. 0 in the presets: 6°
     /// and 12° lowered F1 by 0.2–0.5 N but raised F2, Fz and the time.
     pub entry_tilt_rad: f64,
+    /// F1 or F2 level (as felt, after the reaction delay) above which the
+    /// operator flexes: turns the wrist so the tube inside rotates towards
+    /// the nasal floor (the outside part up), moving load from the nasal
+    /// roof and the posterior wall onto the nostril ring, newtons.
+    pub flex_force_n: f64,
+    /// Largest flex, radians.
+    pub flex_rad: f64,
+    /// How fast the flex grows while a channel is above `flex_force_n`, rad/s
+    /// (it relaxes at a third of this rate once the channels fall back).
+    pub flex_rate_rad_s: f64,
 }
 
 /// Anything that chooses the next increment from the phantom's state: the
@@ -156,7 +175,8 @@ pub struct ScriptedOperator {
     pause_s: f64,
     wrist_offset_rad: f64,
     height_offset_m: f64,
-    felt: VecDeque<f64>,
+    felt: VecDeque<[f64; 5]>,
+    flex_rad: f64,
     best_insertion_m: f64,
     stuck_s: f64,
 }
@@ -178,6 +198,7 @@ impl ScriptedOperator {
             wrist_offset_rad: 0.0,
             height_offset_m: 0.0,
             felt: VecDeque::new(),
+            flex_rad: 0.0,
             best_insertion_m: f64::NEG_INFINITY,
             stuck_s: 0.0,
         }
@@ -196,12 +217,20 @@ impl ScriptedOperator {
         let mut ell = self.commanded_insertion_m.unwrap_or(actual);
         // What the operator feels now is what the monitors showed a few steps ago.
         self.felt
-            .push_back(phantom.last_prosthesis().value.max_abs_n());
-        let felt = if self.felt.len() > p.reaction_delay_steps {
-            self.felt.pop_front().unwrap_or(0.0)
+            .push_back(phantom.last_prosthesis().value.forces_n);
+        let monitors = if self.felt.len() > p.reaction_delay_steps {
+            self.felt.pop_front().unwrap_or([0.0; 5])
         } else {
-            0.0
+            [0.0; 5]
         };
+        let felt = monitors.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        // Flex while the roof (F1) or posterior-wall (F2) monitor is high.
+        let deep = monitors[3].abs().max(monitors[4].abs());
+        if deep > p.flex_force_n {
+            self.flex_rad = (self.flex_rad + p.flex_rate_rad_s * dt).min(p.flex_rad);
+        } else {
+            self.flex_rad = (self.flex_rad - p.flex_rate_rad_s * dt / 3.0).max(0.0);
+        }
         // A tube that stops advancing makes the operator push a little harder
         // and work the wrist to free the tip.
         if actual > self.best_insertion_m + 0.002 {
@@ -239,7 +268,7 @@ impl ScriptedOperator {
         self.height_offset_m =
             a * self.height_offset_m + (1.0 - a * a).sqrt() * p.height_drift_m * h * 1.7;
         // The tilt grows once the curved tip is past the nostril.
-        let tilt = p.entry_tilt_rad * (actual / 0.06).clamp(0.0, 1.0);
+        let tilt = p.entry_tilt_rad * (actual / 0.06).clamp(0.0, 1.0) + self.flex_rad;
         let mut target = phantom.feed_pose_tilted(ell, tilt);
         let wiggle = if self.stuck_s > 0.8 {
             p.wiggle_rad * (std::f64::consts::PI * (self.stuck_s - 0.8)).sin()
