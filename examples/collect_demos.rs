@@ -8,14 +8,24 @@
 //! (Camera-1 frame, end-effector pose and force, action, the five prosthesis channels).
 //! Each episode reaches the dataset only when complete, so Ctrl-C keeps every finished
 //! episode. An existing dataset is appended to.
+//!
+//! `--device keyboard|gamepad|spacemouse` puts a person on the handle instead, in real
+//! time (10 Hz): the terminal shows what the paper's operators watched — the Camera-1
+//! frame and the five force monitors of the prosthesis, with the 70 % filter level and
+//! the 5 N safety threshold marked — and the dead-man button must be held for any motion
+//! (space toggles it on the keyboard). Esc or Ctrl-C stops; the unfinished episode is not
+//! written. The gamepad and SpaceMouse need `--features gamepad` / `--features spacemouse`.
 
 use clap::Parser;
-use nti::system::collect_episode;
+use nti::console::{ConsoleConfig, HumanOperator};
+use nti::system::{collect_episode, record_episode, write_episode};
+use nti::teleop::{DeviceInput, KeyboardConfig, MapperConfig, TeleopDevice, TeleopError};
 use nti_data::{DatasetInfo, DatasetWriter, WriterConfig};
 use nti_sim::{CameraConfig, OperatorKind, PhantomConfig};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Instant;
 
 #[derive(Parser)]
 #[command(about = "Collect scripted demonstrations on the phantom into an nti dataset")]
@@ -32,18 +42,16 @@ struct Args {
     /// Seed of the first episode (episode i uses seed + i).
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Teleoperation device for a person (keyboard, gamepad, spacemouse); the
-    /// default is the scripted operator.
+    /// Teleoperation device for a person on the phantom (keyboard, gamepad,
+    /// spacemouse), who watches the camera frame and the force monitors in this
+    /// terminal; the default is the scripted operator.
     #[arg(long)]
     device: Option<String>,
 }
 
 fn run(args: Args) -> Result<(), String> {
     if let Some(d) = &args.device {
-        return Err(format!(
-            "--device {d}: live human teleoperation on the phantom needs a viewer for the camera and force monitors, \
-             which this build does not have yet; use the scripted operators (see crates/nti-teleop for the devices)"
-        ));
+        return run_human(&args, d);
     }
     let operator: OperatorKind = args
         .operator
@@ -51,18 +59,7 @@ fn run(args: Args) -> Result<(), String> {
         .map_err(|e| format!("--operator: {e}"))?;
     let phantom = PhantomConfig::default();
     let camera = CameraConfig::default();
-    let fps = phantom.control.control_rate_hz;
-    let mut writer = if args.out.join("info.json").exists() {
-        DatasetWriter::open(&args.out, WriterConfig::default()).map_err(|e| e.to_string())?
-    } else {
-        let info = DatasetInfo::new(
-            fps,
-            camera.width,
-            camera.height,
-            "nti phantom demonstrations (scripted operators)",
-        );
-        DatasetWriter::create(&args.out, info).map_err(|e| e.to_string())?
-    };
+    let mut writer = open_writer(&args, &phantom, &camera)?;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -113,6 +110,141 @@ fn run(args: Args) -> Result<(), String> {
         args.out.display()
     );
     Ok(())
+}
+
+/// The dataset at `--out`: appended to when it exists, created otherwise.
+fn open_writer(
+    args: &Args,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+) -> Result<DatasetWriter, String> {
+    if args.out.join("info.json").exists() {
+        DatasetWriter::open(&args.out, WriterConfig::default()).map_err(|e| e.to_string())
+    } else {
+        let info = DatasetInfo::new(
+            phantom.control.control_rate_hz,
+            camera.width,
+            camera.height,
+            "nti phantom demonstrations",
+        );
+        DatasetWriter::create(&args.out, info).map_err(|e| e.to_string())
+    }
+}
+
+/// The person's handle, opened on this terminal or device.
+fn open_device(name: &str, epoch: Instant) -> Result<Box<dyn TeleopDevice>, String> {
+    match name {
+        "keyboard" => Ok(Box::new(
+            nti::teleop::keyboard::TerminalKeyboard::open(epoch, KeyboardConfig::default())
+                .map_err(|e| e.to_string())?,
+        )),
+        #[cfg(feature = "gamepad")]
+        "gamepad" => Ok(Box::new(
+            nti::teleop::gamepad::Gamepad::open_first(epoch).map_err(|e| e.to_string())?,
+        )),
+        #[cfg(not(feature = "gamepad"))]
+        "gamepad" => {
+            Err("--device gamepad needs a build with `--features gamepad` (libudev)".into())
+        }
+        #[cfg(all(feature = "spacemouse", target_os = "linux"))]
+        "spacemouse" => {
+            let path = nti::teleop::spacemouse::SpaceMouse::find().map_err(|e| e.to_string())?;
+            Ok(Box::new(
+                nti::teleop::spacemouse::SpaceMouse::open(&path, epoch)
+                    .map_err(|e| e.to_string())?,
+            ))
+        }
+        #[cfg(not(all(feature = "spacemouse", target_os = "linux")))]
+        "spacemouse" => {
+            Err("--device spacemouse needs Linux and a build with `--features spacemouse`".into())
+        }
+        other => Err(format!(
+            "--device {other}: expected keyboard, gamepad or spacemouse"
+        )),
+    }
+}
+
+/// A person drives the phantom in real time, watching the console (the
+/// camera frame and the five force monitors); every finished episode is
+/// written, the one interrupted by Esc/Ctrl-C is not.
+fn run_human(args: &Args, device: &str) -> Result<(), String> {
+    let phantom = PhantomConfig::default();
+    let camera = CameraConfig::default();
+    let epoch = Instant::now();
+    let handle = open_device(device, epoch)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        // The keyboard reads Ctrl-C itself (raw mode); other devices need this.
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .map_err(|e| e.to_string())?;
+    }
+    let mut person = HumanOperator::new(
+        StopOnFlag {
+            inner: handle,
+            stop,
+        },
+        MapperConfig::default(),
+        ConsoleConfig::default(),
+        epoch,
+        true,
+        Box::new(std::io::stdout()),
+    )
+    .map_err(|e| e.to_string())?;
+    let mut writer = open_writer(args, &phantom, &camera)?;
+    let help = match device {
+        "keyboard" => "space: dead-man on/off   Up/Down: x   W/S: z   A/D: tip flexion   Esc: quit",
+        _ => "hold button 0 (dead-man) to move; axis 0: x, axis 1: z, axis 2: tip flexion; Ctrl-C: quit",
+    };
+    let mut results = Vec::new();
+    for i in 0..args.episodes {
+        let seed = args.seed + i as u64;
+        person.begin_episode(
+            camera,
+            seed,
+            &format!("episode {}/{} (seed {seed})   {help}", i + 1, args.episodes),
+        );
+        let record = record_episode(&phantom, &camera, &mut person, seed)
+            .map_err(|e| format!("episode seed {seed}: {e}"))?;
+        if let Some(why) = person.quit() {
+            results.push(format!("seed {seed}: interrupted ({why}), not written"));
+            break;
+        }
+        let meta = write_episode(&mut writer, &record, &format!("person-{device}"), seed)
+            .map_err(|e| format!("episode seed {seed}: {e}"))?;
+        let outcome = if record.outcome.success {
+            "success".to_string()
+        } else {
+            format!("{:?}", record.outcome.failure)
+        };
+        results.push(format!(
+            "episode {} seed {seed}: {outcome} in {:.1} s, passes the 70 % filter: {}",
+            meta.episode_index, record.outcome.duration_s, record.outcome.assessment.passes_filter
+        ));
+        std::thread::sleep(std::time::Duration::from_secs(2));
+    }
+    drop(person);
+    print!("\r\n");
+    for r in &results {
+        print!("{r}\r\n");
+    }
+    println!("dataset: {}", args.out.display());
+    Ok(())
+}
+
+/// A device that reports a disconnect once the Ctrl-C flag is set.
+struct StopOnFlag {
+    inner: Box<dyn TeleopDevice>,
+    stop: Arc<AtomicBool>,
+}
+
+impl TeleopDevice for StopOnFlag {
+    fn poll(&mut self) -> Result<DeviceInput, TeleopError> {
+        if self.stop.load(Ordering::SeqCst) {
+            return Err(TeleopError::Disconnected("Ctrl-C".into()));
+        }
+        self.inner.poll()
+    }
 }
 
 fn main() -> ExitCode {

@@ -28,6 +28,7 @@ pub use nti_seg as seg;
 pub use nti_sim as sim;
 pub use nti_teleop as teleop;
 
+pub mod console;
 pub mod hardware;
 pub mod perception;
 pub mod safety_layer;

@@ -16,8 +16,8 @@ use nti_iiwa::Arm;
 use nti_policy::{Observation, Policy, TrainingEpisode};
 use nti_seg::FrameSource;
 use nti_sim::{
-    run_episode, CameraConfig, EpisodeOptions, EpisodeRecord, OperatorKind, PhantomConfig,
-    ScriptedOperator,
+    run_episode, CameraConfig, Controller, EpisodeOptions, EpisodeRecord, OperatorKind,
+    PhantomConfig, ScriptedOperator,
 };
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -33,14 +33,39 @@ pub fn collect_episode(
     seed: u64,
 ) -> Result<(EpisodeMeta, EpisodeRecord), Error> {
     let mut op = ScriptedOperator::new(operator, seed);
+    let record = record_episode(phantom, camera, &mut op, seed)?;
+    let meta = write_episode(writer, &record, operator.name(), seed)?;
+    Ok((meta, record))
+}
+
+/// Run any controller (a scripted operator, or a person through
+/// [`crate::console::HumanOperator`]) on the phantom of episode `seed`,
+/// rendering Camera 1 at every control step.
+pub fn record_episode(
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    controller: &mut dyn Controller,
+    seed: u64,
+) -> Result<EpisodeRecord, Error> {
     let options = EpisodeOptions {
         render: true,
         keep_shapes: false,
         camera: *camera,
     };
-    let record = run_episode(phantom, seed, &mut op, &options)?;
+    Ok(run_episode(phantom, seed, controller, &options)?)
+}
+
+/// Append a rendered episode to `writer` under the operator's name. The
+/// episode reaches the dataset only when complete (the writer's
+/// temp-and-rename).
+pub fn write_episode(
+    writer: &mut DatasetWriter,
+    record: &EpisodeRecord,
+    operator: &str,
+    seed: u64,
+) -> Result<EpisodeMeta, Error> {
     let mut episode = writer.begin_episode(EpisodeSource {
-        operator: operator.name().to_string(),
+        operator: operator.to_string(),
         seed: Some(seed),
     })?;
     for step in &record.steps {
@@ -65,8 +90,7 @@ pub fn collect_episode(
     } else {
         nti_data::Outcome::Failure
     };
-    let meta = episode.finish(outcome)?;
-    Ok((meta, record))
+    Ok(episode.finish(outcome)?)
 }
 
 /// The policy training episode of dataset episode `position`: every frame

@@ -436,7 +436,12 @@ impl Trainer {
         let mut grads = Vec::new();
         for p in &self.optimizer.params {
             grads.push(match store.get(p.var.as_tensor()) {
-                Some(g) => g.clone(),
+                // Candle's gradients of variables still record how they were
+                // computed (they reference this step's forward graph); the
+                // optimiser's moments are built from them, so without the
+                // detach every step's graph would stay alive through the
+                // moments (about 10 MB per step of the small preset).
+                Some(g) => g.detach(),
                 None => p.var.zeros_like()?,
             });
         }
@@ -628,4 +633,70 @@ pub fn train_policy(
 /// Loads a checkpoint directory as a ready [`crate::Policy`].
 pub fn load_policy(dir: impl Into<PathBuf>) -> Result<ChunkingPolicy, PolicyError> {
     ChunkingPolicy::load(&dir.into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{BackboneConfig, Variant};
+
+    /// The optimiser's moments and the parameters must hold values only:
+    /// a moment that still references its step's forward graph keeps every
+    /// earlier step's graph alive (memory grows with every step).
+    #[test]
+    fn optimiser_state_keeps_no_computation_graph_between_steps() {
+        for variant in [Variant::Act, Variant::Racct] {
+            let cfg = PolicyConfig {
+                image_height: 16,
+                image_width: 16,
+                chunk_size: 4,
+                backbone: BackboneConfig::SmallCnn {
+                    channels: vec![8, 8, 16],
+                },
+                dim_model: 32,
+                dim_feedforward: 64,
+                latent_dim: 4,
+                recurrent_window: 2,
+                ..PolicyConfig::small(variant)
+            };
+            let train = TrainConfig {
+                steps: 2,
+                batch_size: 2,
+                validation_episodes: 0,
+                validate_every: 0,
+                checkpoint_every: 0,
+                progress: false,
+                ..TrainConfig::small()
+            };
+            let len = 10;
+            let pixels = cfg.image_channels * cfg.image_height * cfg.image_width;
+            let episode = TrainingEpisode::new(
+                [cfg.image_channels, cfg.image_height, cfg.image_width],
+                (0..len * pixels).map(|i| (i % 7) as f32 / 7.0).collect(),
+                cfg.state_dim,
+                (0..len * cfg.state_dim).map(|i| (i as f32).sin()).collect(),
+                cfg.action_dim,
+                (0..len * cfg.action_dim)
+                    .map(|i| 0.001 * (i as f32).cos())
+                    .collect(),
+            )
+            .unwrap();
+            let mut trainer = Trainer::new(&cfg, &train, vec![episode]).unwrap();
+            trainer.step().unwrap();
+            trainer.step().unwrap();
+            for p in &trainer.optimizer.params {
+                assert!(
+                    !p.m.track_op(),
+                    "{variant:?} {}: first moment tracks a graph",
+                    p.name
+                );
+                assert!(
+                    !p.v.track_op(),
+                    "{variant:?} {}: second moment tracks a graph",
+                    p.name
+                );
+                assert!(p.var.as_tensor().is_variable());
+            }
+        }
+    }
 }
