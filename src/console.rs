@@ -166,24 +166,27 @@ impl OperatorConsole {
         }
         queue!(out, cursor::MoveTo(0, 0))?;
         let picture = console_picture(view.frame, self.config.columns);
+        let rgb = |p: [u8; 3]| Color::Rgb {
+            r: p[0],
+            g: p[1],
+            b: p[2],
+        };
         for y in (0..picture.height()).step_by(2) {
+            // Colours are sent only when they change (flat regions cost one
+            // byte per cell), so a 10 Hz console stays light on a slow link.
+            let (mut fg, mut bg) = (None, None);
             for x in 0..picture.width() {
                 let top = picture.get_pixel(x, y).0;
                 let bottom = picture.get_pixel(x, y + 1).0;
-                queue!(
-                    out,
-                    SetForegroundColor(Color::Rgb {
-                        r: top[0],
-                        g: top[1],
-                        b: top[2]
-                    }),
-                    SetBackgroundColor(Color::Rgb {
-                        r: bottom[0],
-                        g: bottom[1],
-                        b: bottom[2]
-                    }),
-                    Print('▀')
-                )?;
+                if fg != Some(top) {
+                    queue!(out, SetForegroundColor(rgb(top)))?;
+                    fg = Some(top);
+                }
+                if bg != Some(bottom) {
+                    queue!(out, SetBackgroundColor(rgb(bottom)))?;
+                    bg = Some(bottom);
+                }
+                queue!(out, Print('▀'))?;
             }
             queue!(
                 out,
