@@ -178,24 +178,28 @@ fn report(name: &str, params: Option<usize>, times: &Times, json: bool) {
     }
 }
 
+/// Time `steps` steps of `policy` with a perception sized for its model.
+fn time_policy(
+    policy: &mut ChunkingPolicy,
+    inputs: &[Input],
+    steps: usize,
+) -> Result<Times, String> {
+    let cfg = policy.config().clone();
+    let perception = Perception::new(PerceptionConfig {
+        image_width: cfg.image_width,
+        image_height: cfg.image_height,
+        ..PerceptionConfig::default()
+    });
+    time_steps(policy, &perception, cfg.image_channels, &inputs[..=steps])
+}
+
 fn run(args: Args) -> Result<(), String> {
     let n = args.small_steps.max(args.paper_steps) + 1;
     let inputs = frames(args.seed, n)?;
     if args.small_steps > 0 {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/models/racct-small");
         let mut policy = load_policy(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        let cfg = policy.config().clone();
-        let perception = Perception::new(PerceptionConfig {
-            image_width: cfg.image_width,
-            image_height: cfg.image_height,
-            ..PerceptionConfig::default()
-        });
-        let times = time_steps(
-            &mut policy,
-            &perception,
-            cfg.image_channels,
-            &inputs[..=args.small_steps],
-        )?;
+        let times = time_policy(&mut policy, &inputs, args.small_steps)?;
         report("small", None, &times, args.json);
     }
     if args.paper_steps > 0 {
@@ -206,17 +210,7 @@ fn run(args: Args) -> Result<(), String> {
         let params = parameter_count(&varmap);
         let stats = NormStats::identity(cfg.image_channels, cfg.state_dim, cfg.action_dim);
         let mut policy = ChunkingPolicy::new(model, varmap, stats).map_err(|e| e.to_string())?;
-        let perception = Perception::new(PerceptionConfig {
-            image_width: cfg.image_width,
-            image_height: cfg.image_height,
-            ..PerceptionConfig::default()
-        });
-        let times = time_steps(
-            &mut policy,
-            &perception,
-            cfg.image_channels,
-            &inputs[..=args.paper_steps],
-        )?;
+        let times = time_policy(&mut policy, &inputs, args.paper_steps)?;
         report("paper", Some(params), &times, args.json);
     }
     Ok(())
