@@ -3,7 +3,12 @@
 on the same 640x480 mask the Rust benchmark uses
 (testdata/seg/masks/bench_tube_640x480.png), on one core, median of many runs.
 
-    taskset -c 0 /work/venvs/seg/bin/python scripts/seg_bench.py
+    taskset -c 1 /work/venvs/seg/bin/python scripts/seg_bench.py [--criterion DIR]
+
+With --criterion DIR (criterion's output folder, $CARGO_TARGET_DIR/criterion,
+after `taskset -c 1 cargo bench -p nti-seg --bench postprocess`), the Rust
+medians of the same stages are printed beside the Python ones, with the load
+average (the machine may be shared).
 
 Stages: scipy.ndimage.label (4-connectivity), removal of components of area
 <= 50 (skimage.morphology.remove_small_objects, max_size=50), skimage
@@ -13,8 +18,10 @@ the curvature on the selected skeleton. The Python side does less analysis
 than nti-seg (no spur pruning, no path ordering), so the ratio is a lower
 bound on nti-seg's advantage.
 """
+import json
 import os
 import statistics
+import sys
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -95,9 +102,25 @@ def main():
         ("5_fit_and_curvature", median_ms(fit, sel)),
         ("whole_postprocessing", median_ms(whole, mask)),
     ]
-    print(f"python stack on {mask.shape[1]}x{mask.shape[0]} mask, median of 60 runs:")
-    for name, ms in rows:
-        print(f"  {name:28s} {ms:9.3f} ms")
+    crit = None
+    if "--criterion" in sys.argv:
+        crit = os.path.join(sys.argv[sys.argv.index("--criterion") + 1], "postprocess_640x480")
+    print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
+    print(f"{mask.shape[1]}x{mask.shape[0]} mask, medians (python: of 60 runs; nti-seg: criterion)")
+    print(f"  {'stage':32s} {'python':>10s} {'nti-seg':>10s} {'ratio':>7s}")
+    names = [r[0] for r in rows]
+    if crit:
+        names += sorted(d for d in os.listdir(crit) if d not in names and not d.startswith("report"))
+    py = dict(rows)
+    for name in names:
+        rust = None
+        if crit and os.path.exists(os.path.join(crit, name, "new", "estimates.json")):
+            with open(os.path.join(crit, name, "new", "estimates.json")) as f:
+                rust = json.load(f)["median"]["point_estimate"] / 1e6
+        p = f"{py[name]:8.3f}ms" if name in py else " " * 10
+        r = f"{rust:8.3f}ms" if rust is not None else " " * 10
+        ratio = f"{py[name] / rust:6.1f}x" if name in py and rust else ""
+        print(f"  {name:32s} {p} {r} {ratio}")
 
 
 if __name__ == "__main__":

@@ -1,12 +1,19 @@
 //! Post-processing stages on the 640×480 tube mask of
 //! `testdata/seg/masks/bench_tube_640x480.png` (the mask
 //! `scripts/seg_bench.py` times with scikit-image/SciPy/NumPy).
-//! Run on one core: `taskset -c 0 cargo bench -p nti-seg --bench postprocess`.
+//! Run on one core: `taskset -c 1 cargo bench -p nti-seg --bench postprocess`,
+//! then `taskset -c 1 /work/venvs/seg/bin/python scripts/seg_bench.py
+//! --criterion $CARGO_TARGET_DIR/criterion` prints both side by side
+//! (criterion medians).
+//!
+//! Stages 1–4 time the one-shot functions (each allocates its image-sized
+//! outputs); `3b` and `whole_postprocessing` reuse buffers across frames, as
+//! a [`TubeTracker`] does.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nti_seg::{
     analyze_skeleton, label_components, skeletonize, AnalysisConfig, BinaryMask, Connectivity,
-    QuadraticFit, TrackerConfig, TubeTracker,
+    QuadraticFit, Skeletonizer, TrackerConfig, TubeTracker,
 };
 use std::hint::black_box;
 use std::time::Duration;
@@ -47,6 +54,13 @@ fn stages(c: &mut Criterion) {
     });
     g.bench_function("3_skeletonize", |b| {
         b.iter(|| skeletonize(black_box(&cleaned)))
+    });
+    let mut thinning = Skeletonizer::new();
+    let Ok(mut out) = BinaryMask::new(1, 1) else {
+        return;
+    };
+    g.bench_function("3b_skeletonize_reusing_buffers", |b| {
+        b.iter(|| thinning.skeletonize_into(black_box(&cleaned), &mut out))
     });
     g.bench_function("4_analyze_all_components", |b| {
         b.iter(|| {

@@ -2,7 +2,7 @@
 //! 8-connectivity ([`analyze_skeleton`]), filtering with reasons
 //! ([`FilterConfig::check`]) and selection ([`select_largest_mean_x`]).
 
-use crate::label::Labels;
+use crate::label::{ComponentStats, Labels};
 use crate::mask::{BinaryMask, PixelBox};
 use crate::SegError;
 use serde::{Deserialize, Serialize};
@@ -325,21 +325,10 @@ enum PixelKind {
 
 const NONE: u32 = u32::MAX;
 
-/// Neighbour steps `(dx, dy)` clockwise from north: N, NE, E, SE, S, SW, W,
-/// NW (even indices are the orthogonal ones).
-const RING: [(i64, i64); 8] = [
-    (0, -1),
-    (1, -1),
-    (1, 0),
-    (1, 1),
-    (0, 1),
-    (-1, 1),
-    (-1, 0),
-    (-1, -1),
-];
-
 /// A skeleton as a sparse graph: node `i` is pixel `pts[i]` (raster
-/// order), `nbr[i][k]` its neighbour in direction `RING[k]` (or `NONE`).
+/// order), `nbr[i][k]` its neighbour in direction `k` (or `NONE`), the
+/// directions clockwise from north: N, NE, E, SE, S, SW, W, NW (even `k`
+/// are the orthogonal ones).
 /// Pruning clears `alive`. Memory grows with the skeleton, not its
 /// bounding box.
 struct SkeletonGraph {
@@ -350,23 +339,55 @@ struct SkeletonGraph {
 
 impl SkeletonGraph {
     /// `pixels` must be sorted by `(y, x)` without duplicates.
+    ///
+    /// Neighbours come from a merge of each row with the rows above and
+    /// below (all in raster order), so building the graph is linear in the
+    /// number of pixels.
     fn new(pixels: &[(u32, u32)]) -> Self {
         let pts = pixels.to_vec();
-        let find = |x: i64, y: i64| -> u32 {
-            if x < 0 || y < 0 {
-                return NONE;
+        let n = pts.len();
+        let mut nbr = vec![[NONE; 8]; n];
+        // (y, first, end) of each row of pixels.
+        let mut rows: Vec<(u32, usize, usize)> = Vec::new();
+        for (i, &(_, y)) in pts.iter().enumerate() {
+            match rows.last_mut() {
+                Some(r) if r.0 == y => r.2 = i + 1,
+                _ => rows.push((y, i, i + 1)),
             }
-            let key = (y as u32, x as u32);
-            pts.binary_search_by(|&(px, py)| (py, px).cmp(&key))
-                .map_or(NONE, |i| i as u32)
-        };
-        let nbr = pts
-            .iter()
-            .map(|&(x, y)| {
-                std::array::from_fn(|k| find(i64::from(x) + RING[k].0, i64::from(y) + RING[k].1))
-            })
-            .collect();
-        let alive = vec![true; pts.len()];
+        }
+        for (ri, &(y, s, e)) in rows.iter().enumerate() {
+            let up = ri.checked_sub(1).map(|k| rows[k]).filter(|r| r.0 + 1 == y);
+            let down = rows.get(ri + 1).copied().filter(|r| r.0 == y + 1);
+            let mut cursor_up = up.map_or(0, |r| r.1);
+            let mut cursor_down = down.map_or(0, |r| r.1);
+            for i in s..e {
+                let x = pts[i].0;
+                if i > s && pts[i - 1].0 + 1 == x {
+                    nbr[i][6] = (i - 1) as u32;
+                }
+                if i + 1 < e && pts[i + 1].0 == x + 1 {
+                    nbr[i][2] = (i + 1) as u32;
+                }
+                // Directions for dx = -1, 0, 1 in the row above and below.
+                for (row, cursor, dirs) in [
+                    (up, &mut cursor_up, [7usize, 0, 1]),
+                    (down, &mut cursor_down, [5usize, 4, 3]),
+                ] {
+                    let Some((_, _, end)) = row else {
+                        continue;
+                    };
+                    while *cursor < end && pts[*cursor].0 + 1 < x {
+                        *cursor += 1;
+                    }
+                    let mut k = *cursor;
+                    while k < end && pts[k].0 <= x + 1 {
+                        nbr[i][dirs[(pts[k].0 + 1 - x) as usize]] = k as u32;
+                        k += 1;
+                    }
+                }
+            }
+        }
+        let alive = vec![true; n];
         Self { pts, nbr, alive }
     }
 
@@ -581,6 +602,102 @@ pub fn ordered_path(pixels: &[(u32, u32)]) -> (Vec<(u32, u32)>, f64) {
     SkeletonGraph::new(&sorted).longest_path()
 }
 
+/// One component as horizontal spans per row, for exact distances to the
+/// nearest pixel outside it (the Euclidean distance transform of the
+/// component, evaluated only where asked).
+#[derive(Debug, Default, Clone)]
+pub(crate) struct ComponentRows {
+    width: u32,
+    height: u32,
+    y_min: u32,
+    /// `spans[row_start[r]..row_start[r + 1]]` are the spans of row
+    /// `y_min + r`, left to right.
+    row_start: Vec<u32>,
+    /// `(x0, x1)`, `x1` exclusive.
+    spans: Vec<(u32, u32)>,
+}
+
+impl ComponentRows {
+    /// Starts a component of an image `width x height` whose first row is `y_min`.
+    pub(crate) fn reset(&mut self, width: u32, height: u32, y_min: u32) {
+        self.width = width;
+        self.height = height;
+        self.y_min = y_min;
+        self.row_start.clear();
+        self.row_start.push(0);
+        self.spans.clear();
+    }
+
+    /// Adds a span; spans must come in raster order.
+    pub(crate) fn push(&mut self, y: u32, x0: u32, x1: u32) {
+        let r = (y - self.y_min) as usize;
+        while self.row_start.len() < r + 2 {
+            self.row_start.push(self.spans.len() as u32);
+        }
+        self.spans.push((x0, x1));
+        self.row_start[r + 1] = self.spans.len() as u32;
+    }
+
+    /// Squared horizontal distance from `(x, y)` to the nearest pixel of row
+    /// `y` outside the component; `None` when the whole row is inside.
+    #[inline]
+    fn row_gap2(&self, x: u32, y: u32) -> Option<u64> {
+        let r = y.wrapping_sub(self.y_min) as usize;
+        if r + 1 >= self.row_start.len() {
+            return Some(0);
+        }
+        let spans = &self.spans[self.row_start[r] as usize..self.row_start[r + 1] as usize];
+        let Some(&(x0, x1)) = spans.iter().find(|&&(x0, x1)| x0 <= x && x < x1) else {
+            return Some(0);
+        };
+        let left = (x0 > 0).then(|| u64::from(x - x0 + 1));
+        let right = (x1 < self.width).then(|| u64::from(x1 - x));
+        match (left, right) {
+            (Some(l), Some(r)) => Some(l.min(r).pow(2)),
+            (Some(d), None) | (None, Some(d)) => Some(d * d),
+            (None, None) => None,
+        }
+    }
+
+    /// Euclidean distance from `(x, y)` to the nearest image pixel outside
+    /// the component, exact: the minimum over rows of the row's nearest
+    /// outside pixel, visiting rows by growing distance and stopping once
+    /// the row distance alone reaches the best found. Pixels beyond the
+    /// border do not count (as `scipy.ndimage.distance_transform_edt`).
+    /// `None` when every image pixel is inside.
+    pub(crate) fn distance(&self, x: u32, y: u32) -> Option<f64> {
+        let h = i64::from(self.height);
+        let yi = i64::from(y);
+        let mut best: Option<u64> = None;
+        let mut dy: i64 = 0;
+        loop {
+            let dy2 = (dy * dy) as u64;
+            if best.is_some_and(|b| dy2 >= b) {
+                break;
+            }
+            let (up, down) = (yi - dy, yi + dy);
+            if up < 0 && down >= h {
+                break;
+            }
+            for r in [up, down] {
+                if r >= 0 && r < h {
+                    if let Some(g) = self.row_gap2(x, r as u32) {
+                        let d2 = dy2 + g;
+                        if best.is_none_or(|b| d2 < b) {
+                            best = Some(d2);
+                        }
+                    }
+                }
+                if dy == 0 {
+                    break;
+                }
+            }
+            dy += 1;
+        }
+        best.map(|b| (b as f64).sqrt())
+    }
+}
+
 /// Step 4: analyse the skeleton of component `label` of `labels`.
 ///
 /// Reads the skeleton pixels inside the component (`skeleton` is the
@@ -611,24 +728,47 @@ pub fn analyze_skeleton(
     let w = labels.width() as usize;
     let raw_labels = labels.as_raw();
     let raw_skel = skeleton.as_raw();
+    let mut rows = ComponentRows::default();
+    rows.reset(labels.width(), labels.height(), bbox.y_min);
     let mut pixels: Vec<(u32, u32)> = Vec::new();
     for y in bbox.y_min..=bbox.y_max {
-        for x in bbox.x_min..=bbox.x_max {
-            let i = y as usize * w + x as usize;
-            if raw_skel[i] != 0 && raw_labels[i] == label {
-                pixels.push((x, y));
+        let row = &raw_labels[y as usize * w..(y as usize + 1) * w];
+        let mut x = bbox.x_min;
+        while x <= bbox.x_max {
+            if row[x as usize] != label {
+                x += 1;
+                continue;
             }
+            let x0 = x;
+            while x <= bbox.x_max && row[x as usize] == label {
+                if raw_skel[y as usize * w + x as usize] != 0 {
+                    pixels.push((x, y));
+                }
+                x += 1;
+            }
+            rows.push(y, x0, x);
         }
     }
+    Ok(analyze_component(&stats, pixels, &rows, config))
+}
+
+/// Step 4 on one component given its skeleton pixels (raster order) and its
+/// spans: the body of [`analyze_skeleton`], shared with the tracker.
+pub(crate) fn analyze_component(
+    stats: &ComponentStats,
+    pixels: Vec<(u32, u32)>,
+    rows: &ComponentRows,
+    config: &AnalysisConfig,
+) -> SkeletonAnalysis {
+    let label = stats.label;
+    let bbox = stats.bbox;
     // Width estimate for the spur threshold, from a sample of the skeleton.
-    let (lw, lh) = (labels.width(), labels.height());
-    let inside = |x: u32, y: u32| raw_labels[y as usize * w + x as usize] == label;
     let step = (pixels.len() / 64).max(1);
     let mut sum_d = 0.0;
     let mut sampled = 0usize;
     let mut unbounded = false;
     for &(x, y) in pixels.iter().step_by(step) {
-        match distance_to_outside(lw, lh, x, y, 1, inside) {
+        match rows.distance(x, y) {
             Some(d) => sum_d += d,
             None => unbounded = true,
         }
@@ -702,23 +842,15 @@ pub fn analyze_skeleton(
     let branches = graph.count_groups(|i| !near_junction[i]);
     let skeleton_pixels: Vec<(u32, u32)> = live.iter().map(|&i| graph.pts[i]).collect();
     let (path, length_px) = graph.longest_path();
-    // Width along the path: consecutive path pixels are at most √2 apart, so
-    // d(p) ≥ d(prev) − √2 and the rings fully inside that radius are skipped.
     let width_px = if unbounded {
         f64::INFINITY
     } else if path.is_empty() {
         width_estimate_px
     } else {
         let mut sum = 0.0;
-        let mut prev_d = 0.0f64;
         for &(x, y) in &path {
-            let lower = prev_d - SQRT_2;
-            let first_ring = (lower / SQRT_2).floor().max(1.0) as i64;
-            match distance_to_outside(lw, lh, x, y, first_ring, inside) {
-                Some(d) => {
-                    sum += d;
-                    prev_d = d;
-                }
+            match rows.distance(x, y) {
+                Some(d) => sum += d,
                 None => {
                     sum = f64::INFINITY;
                     break;
@@ -727,7 +859,7 @@ pub fn analyze_skeleton(
         }
         2.0 * sum / path.len() as f64 - 1.0
     };
-    Ok(SkeletonAnalysis {
+    SkeletonAnalysis {
         label,
         area_px: stats.area_px,
         mean_x_px: stats.mean_x_px(),
@@ -740,5 +872,5 @@ pub fn analyze_skeleton(
         path,
         length_px,
         width_px,
-    })
+    }
 }

@@ -122,10 +122,12 @@ fn unreachable_mask(width: u32, height: u32) -> BinaryMask {
         .unwrap_or_else(|_| unreachable!("a 1x1 mask is always valid"))
 }
 
-struct Run {
-    y: u32,
-    x0: u32,
-    x1: u32, // exclusive
+/// One horizontal run of foreground pixels, `x0..x1` on row `y`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Run {
+    pub(crate) y: u32,
+    pub(crate) x0: u32,
+    pub(crate) x1: u32, // exclusive
 }
 
 fn find(parent: &mut [u32], mut i: u32) -> u32 {
@@ -144,6 +146,165 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
         parent[rb as usize] = ra;
     } else if rb < ra {
         parent[ra as usize] = rb;
+    }
+}
+
+/// Index of the first byte of `row` at or after `from` that is non-zero
+/// (`want_set`) or zero (`!want_set`); `row.len()` when there is none.
+/// Skips eight bytes at a time over the long stretches of background (and
+/// of foreground) a mask has.
+#[inline]
+pub(crate) fn scan_row(row: &[u8], from: usize, want_set: bool) -> usize {
+    let mut i = from;
+    if want_set {
+        // Background: 32 bytes at a time (a fold the compiler vectorises).
+        while i + 32 <= row.len() && row[i..i + 32].iter().fold(0u8, |a, &b| a | b) == 0 {
+            i += 32;
+        }
+    }
+    // Mask bytes are 0 or 1, so a word of eight foreground bytes is this.
+    const ALL_SET: u64 = 0x0101_0101_0101_0101;
+    while i + 8 <= row.len() {
+        let mut word = [0u8; 8];
+        word.copy_from_slice(&row[i..i + 8]);
+        let v = u64::from_le_bytes(word);
+        if (want_set && v != 0) || (!want_set && v != ALL_SET) {
+            break;
+        }
+        i += 8;
+    }
+    while i < row.len() && (row[i] != 0) != want_set {
+        i += 1;
+    }
+    i
+}
+
+/// Run-based labelling with buffers kept between frames: one union-find
+/// node per run, labels in raster order of each component's first pixel.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct RunLabeling {
+    /// Every foreground run, in raster order.
+    pub(crate) runs: Vec<Run>,
+    /// Final label (`1..=count`) of each run.
+    pub(crate) run_label: Vec<u32>,
+    /// Statistics of each component, index `label - 1`.
+    pub(crate) components: Vec<ComponentStats>,
+    /// Run indices grouped by component (raster order within each).
+    pub(crate) by_component: Vec<u32>,
+    /// `by_component[start[l - 1]..start[l]]` are the runs of label `l`.
+    pub(crate) start: Vec<u32>,
+    parent: Vec<u32>,
+}
+
+impl RunLabeling {
+    /// Labels the `width`-wide row-major 0/1 `data`.
+    pub(crate) fn label(&mut self, data: &[u8], width: usize, connectivity: Connectivity) {
+        self.runs.clear();
+        self.parent.clear();
+        self.components.clear();
+        let reach = u32::from(connectivity == Connectivity::Eight);
+        let mut prev_start = 0usize;
+        let mut prev_end = 0usize;
+        for (y, row) in data.chunks_exact(width).enumerate() {
+            let row_start = self.runs.len();
+            let mut x = 0usize;
+            let mut scan = prev_start;
+            loop {
+                let x0 = scan_row(row, x, true);
+                if x0 >= width {
+                    break;
+                }
+                let x1 = scan_row(row, x0, false);
+                let id = self.runs.len() as u32;
+                self.runs.push(Run {
+                    y: y as u32,
+                    x0: x0 as u32,
+                    x1: x1 as u32,
+                });
+                self.parent.push(id);
+                // Previous-row runs that end before this one starts (minus
+                // the diagonal reach) can touch no later run either.
+                while scan < prev_end && self.runs[scan].x1 + reach <= x0 as u32 {
+                    scan += 1;
+                }
+                let mut k = scan;
+                while k < prev_end && self.runs[k].x0 < x1 as u32 + reach {
+                    union(&mut self.parent, id, k as u32);
+                    k += 1;
+                }
+                x = x1;
+            }
+            prev_start = row_start;
+            prev_end = self.runs.len();
+        }
+
+        self.run_label.clear();
+        self.run_label.resize(self.runs.len(), 0);
+        for i in 0..self.runs.len() {
+            let run = self.runs[i];
+            let root = find(&mut self.parent, i as u32) as usize;
+            // Roots come first in raster order (union keeps the smaller
+            // index), so a root's label is set before its members'.
+            if self.run_label[root] == 0 {
+                self.components.push(ComponentStats {
+                    label: self.components.len() as u32 + 1,
+                    area_px: 0,
+                    bbox: PixelBox {
+                        x_min: run.x0,
+                        y_min: run.y,
+                        x_max: run.x1 - 1,
+                        y_max: run.y,
+                    },
+                    sum_x: 0,
+                    sum_y: 0,
+                });
+                self.run_label[root] = self.components.len() as u32;
+            }
+            let label = self.run_label[root];
+            self.run_label[i] = label;
+            let c = &mut self.components[label as usize - 1];
+            let len = u64::from(run.x1 - run.x0);
+            c.area_px += len as usize;
+            c.sum_x += (u64::from(run.x0) + u64::from(run.x1) - 1) * len / 2;
+            c.sum_y += u64::from(run.y) * len;
+            c.bbox.x_min = c.bbox.x_min.min(run.x0);
+            c.bbox.x_max = c.bbox.x_max.max(run.x1 - 1);
+            c.bbox.y_max = c.bbox.y_max.max(run.y);
+        }
+
+        // Counting sort of the runs by label (stable: raster order kept).
+        let n = self.components.len();
+        self.start.clear();
+        self.start.resize(n + 1, 0);
+        for &l in &self.run_label {
+            self.start[l as usize] += 1;
+        }
+        for l in 0..n {
+            self.start[l + 1] += self.start[l];
+        }
+        self.by_component.clear();
+        self.by_component.resize(self.runs.len(), 0);
+        // Reuse `parent` as the per-label write cursor.
+        self.parent.clear();
+        self.parent.extend_from_slice(&self.start[..n]);
+        for (i, &l) in self.run_label.iter().enumerate() {
+            let slot = &mut self.parent[l as usize - 1];
+            self.by_component[*slot as usize] = i as u32;
+            *slot += 1;
+        }
+    }
+
+    /// The runs of component `label` in raster order.
+    pub(crate) fn component_runs(&self, label: u32) -> impl Iterator<Item = Run> + '_ {
+        let l = label as usize;
+        let range = if l >= 1 && l < self.start.len() {
+            self.start[l - 1] as usize..self.start[l] as usize
+        } else {
+            0..0
+        };
+        self.by_component[range]
+            .iter()
+            .map(|&i| self.runs[i as usize])
     }
 }
 
@@ -167,90 +328,19 @@ fn union(parent: &mut [u32], a: u32, b: u32) {
 /// assert_eq!(label_components(&mask, Connectivity::Eight).count(), 1);
 /// ```
 pub fn label_components(mask: &BinaryMask, connectivity: Connectivity) -> Labels {
-    let width = mask.width();
-    let height = mask.height();
-    let w = width as usize;
-    let data = mask.as_raw();
-    let reach = u32::from(connectivity == Connectivity::Eight);
-
-    let mut runs: Vec<Run> = Vec::new();
-    let mut parent: Vec<u32> = Vec::new();
-    let mut prev_start = 0usize;
-    let mut prev_end = 0usize;
-    for y in 0..height {
-        let row = &data[y as usize * w..(y as usize + 1) * w];
-        let row_start = runs.len();
-        let mut x = 0usize;
-        let mut scan = prev_start;
-        while x < w {
-            let Some(off) = row[x..].iter().position(|&v| v != 0) else {
-                break;
-            };
-            let x0 = x + off;
-            let len = row[x0..].iter().position(|&v| v == 0).unwrap_or(w - x0);
-            let x1 = x0 + len;
-            let id = runs.len() as u32;
-            runs.push(Run {
-                y,
-                x0: x0 as u32,
-                x1: x1 as u32,
-            });
-            parent.push(id);
-            // Previous-row runs that end before this one starts (minus the
-            // diagonal reach) can touch no later run either.
-            while scan < prev_end && runs[scan].x1 + reach <= x0 as u32 {
-                scan += 1;
-            }
-            let mut k = scan;
-            while k < prev_end && runs[k].x0 < x1 as u32 + reach {
-                union(&mut parent, id, k as u32);
-                k += 1;
-            }
-            x = x1;
-        }
-        prev_start = row_start;
-        prev_end = runs.len();
-    }
-
-    let mut final_label = vec![0u32; runs.len()];
-    let mut components: Vec<ComponentStats> = Vec::new();
-    let mut labels = vec![0u32; w * height as usize];
-    for (i, run) in runs.iter().enumerate() {
-        let root = find(&mut parent, i as u32) as usize;
-        if final_label[root] == 0 {
-            components.push(ComponentStats {
-                label: components.len() as u32 + 1,
-                area_px: 0,
-                bbox: PixelBox {
-                    x_min: run.x0,
-                    y_min: run.y,
-                    x_max: run.x1 - 1,
-                    y_max: run.y,
-                },
-                sum_x: 0,
-                sum_y: 0,
-            });
-            final_label[root] = components.len() as u32;
-        }
-        let label = final_label[root];
-        final_label[i] = label;
-        let c = &mut components[label as usize - 1];
-        let len = u64::from(run.x1 - run.x0);
-        c.area_px += len as usize;
-        c.sum_x += (u64::from(run.x0) + u64::from(run.x1) - 1) * len / 2;
-        c.sum_y += u64::from(run.y) * len;
-        c.bbox.x_min = c.bbox.x_min.min(run.x0);
-        c.bbox.x_max = c.bbox.x_max.max(run.x1 - 1);
-        c.bbox.y_max = c.bbox.y_max.max(run.y);
+    let mut runs = RunLabeling::default();
+    runs.label(mask.as_raw(), mask.width() as usize, connectivity);
+    let w = mask.width() as usize;
+    let mut labels = vec![0u32; mask.as_raw().len()];
+    for (run, &label) in runs.runs.iter().zip(&runs.run_label) {
         let start = run.y as usize * w;
         labels[start + run.x0 as usize..start + run.x1 as usize].fill(label);
     }
-
     Labels {
-        width,
-        height,
+        width: mask.width(),
+        height: mask.height(),
         labels,
-        components,
+        components: runs.components,
     }
 }
 

@@ -58,7 +58,7 @@ pub use fit::{curvature_at, curvature_score, fit_quadratic, FitAxis, QuadraticFi
 pub use label::{label_components, remove_small_components, ComponentStats, Connectivity, Labels};
 pub use mask::{BinaryMask, PixelBox};
 pub use overlay::{render_overlay, OverlayStyle};
-pub use skeleton::skeletonize;
+pub use skeleton::{skeletonize, Skeletonizer};
 pub use source::{FrameSource, ImageSequence};
 pub use tracker::{CandidateReport, TrackerConfig, TubeObservation, TubeTracker};
 

@@ -126,6 +126,39 @@ impl BinaryMask {
         Ok(())
     }
 
+    /// A mask from bytes already 0/1 and of length `width * height` (both
+    /// sides at least 1), without re-checking them.
+    pub(crate) fn from_binary_vec(width: u32, height: u32, data: Vec<u8>) -> Self {
+        debug_assert!(width > 0 && height > 0);
+        debug_assert_eq!(data.len(), width as usize * height as usize);
+        debug_assert!(data.iter().all(|&v| v <= 1));
+        Self {
+            width,
+            height,
+            data,
+        }
+    }
+
+    /// A 1x1 empty mask standing in for a stage image nobody asked for.
+    pub(crate) fn placeholder() -> Self {
+        Self {
+            width: 1,
+            height: 1,
+            data: vec![0],
+        }
+    }
+
+    /// Gives the mask the size `width x height` (contents unspecified when
+    /// the size changes; callers overwrite every pixel).
+    pub(crate) fn resize_to(&mut self, width: u32, height: u32) {
+        if self.width != width || self.height != height {
+            self.width = width;
+            self.height = height;
+            self.data.clear();
+            self.data.resize(width as usize * height as usize, 0);
+        }
+    }
+
     pub(crate) fn data_mut(&mut self) -> &mut [u8] {
         &mut self.data
     }

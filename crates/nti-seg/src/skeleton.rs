@@ -2,10 +2,11 @@
 //! skeleton, pixel for pixel as `skimage.morphology.skeletonize` does on 2-D
 //! input ([`skeletonize`]).
 
+use crate::label::scan_row;
 use crate::mask::BinaryMask;
 
-/// Removal classes of scikit-image's Zhang–Suen variant, indexed by the
-/// 8-neighbourhood code `Σ wᵢ·nᵢ` with weights
+/// Removal classes of the thinning, indexed by the 8-neighbourhood code
+/// `Σ wᵢ·nᵢ` with weights
 ///
 /// ```text
 ///   1   2   4
@@ -14,13 +15,29 @@ use crate::mask::BinaryMask;
 /// ```
 ///
 /// `1`: removable in the first sub-iteration, `2`: in the second, `3`: in
-/// both, `0`: never. This is the table scikit-image's `_fast_skeletonize`
-/// uses (scikit-image, BSD-3-Clause), kept as data so that the result is
-/// pixel-identical; it departs from the textbook conditions of Zhang and Suen
-/// (1984) in 25 neighbourhoods, mostly two-neighbour line ends and
-/// staircase corners. `tests/golden.rs` checks the whole algorithm against
-/// scikit-image's output.
-const ZHANG_SUEN_TABLE: [u8; 256] = [
+/// both, `0`: never.
+///
+/// **Provenance.** The table was derived by `scripts/seg_skeleton_lut.py`,
+/// which treats `skimage.morphology.skeletonize` as a black box: it runs it
+/// on images it makes and compares the outputs with a simulation of a
+/// parallel two-sub-iteration thinning driven by a partly known table. Every
+/// code met in an output is an entry 0 (the last iteration removes
+/// nothing); the other entries are narrowed by probes designed around a
+/// centre pixel with each neighbourhood (branching over the values still
+/// possible and keeping those that reproduce scikit-image's output), then by
+/// random probes. 255 of the 256 entries are pinned down that way. Entry 10
+/// (north and east neighbours only) is removable, but no probe tells in
+/// which sub-iteration: all three values 1, 2, 3 reproduce every output
+/// probed, although such pixels are met thousands of times in each
+/// sub-iteration; the script takes 3 there. The derived table
+/// (`testdata/seg/skeleton_lut.json`, which a test checks against this
+/// constant) reproduces scikit-image on 400 random validation masks, and
+/// `tests/golden.rs` checks this crate's `skeletonize` against
+/// scikit-image's output on the golden shapes and on 120 more seeded random
+/// masks. It departs from the textbook conditions of Zhang and Suen (1984)
+/// in a few dozen neighbourhoods, mostly two-neighbour line ends and
+/// staircase corners.
+const REMOVAL_TABLE: [u8; 256] = [
     0, 0, 0, 1, 0, 0, 1, 3, 0, 0, 3, 1, 1, 0, 1, 3, 0, 0, 0, 0, 0, 0, 0, 0, 2, 0, 2, 0, 3, 0, 3, 3,
     0, 0, 0, 0, 0, 0, 0, 0, 3, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 2, 0, 0, 0, 3, 0, 2, 2,
     0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
@@ -31,10 +48,15 @@ const ZHANG_SUEN_TABLE: [u8; 256] = [
     2, 3, 0, 1, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 3, 3, 0, 1, 0, 0, 0, 0, 2, 2, 0, 0, 2, 0, 0, 0,
 ];
 
+// Interior pixels (code 255) are never listed as candidates: this needs
+// their entry to be 0.
+const _: () = assert!(REMOVAL_TABLE[255] == 0);
+
 /// Thin every component of `mask` to a skeleton one pixel wide, identical to
 /// `skimage.morphology.skeletonize(mask)` (Zhang and Suen, "A fast parallel
-/// algorithm for thinning digital patterns", CACM 27(3), 1984, with
-/// scikit-image's lookup table).
+/// algorithm for thinning digital patterns", CACM 27(3), 1984, with the
+/// removal table derived from scikit-image's behaviour, see `REMOVAL_TABLE`
+/// in this file's source and `docs/seg.md`).
 ///
 /// The image is treated as surrounded by background, so objects touching the
 /// border thin exactly as scikit-image thins them. Each iteration runs two
@@ -45,7 +67,10 @@ const ZHANG_SUEN_TABLE: [u8; 256] = [
 /// Unlike a full raster sweep per sub-iteration, only contour pixels are
 /// visited: a pixel whose eight neighbours are all set has code 255, which
 /// is never removable, so the work per sub-iteration is proportional to the
-/// current contour, not the image.
+/// current contour, not the image. A pixel that survives two sub-iterations
+/// in a row with an unchanged neighbourhood is dropped from the list until a
+/// neighbour is removed (its code's entry is 0), so finished skeleton
+/// branches cost nothing while thicker parts are still thinning.
 ///
 /// ```
 /// use nti_seg::{skeletonize, BinaryMask};
@@ -56,82 +81,277 @@ const ZHANG_SUEN_TABLE: [u8; 256] = [
 /// assert!(skeleton.count() < bar.count() / 2);
 /// ```
 pub fn skeletonize(mask: &BinaryMask) -> BinaryMask {
-    let w = mask.width() as usize;
-    let h = mask.height() as usize;
-    let pw = w + 2;
-    let mut buf = vec![0u8; pw * (h + 2)];
-    for (y, row) in mask.as_raw().chunks_exact(w).enumerate() {
-        buf[(y + 1) * pw + 1..(y + 1) * pw + 1 + w].copy_from_slice(row);
-    }
-    // Neighbour offsets in the padded buffer, in weight order 1, 2, 4, ..., 128.
-    let pw_i = pw as isize;
-    let offsets: [isize; 8] = [-pw_i - 1, -pw_i, -pw_i + 1, 1, pw_i + 1, pw_i, pw_i - 1, -1];
-    let code = |buf: &[u8], p: usize| -> u8 {
-        let mut c = 0u8;
-        for (bit, off) in offsets.iter().enumerate() {
-            // p is never on the padding ring, so p + off stays in the buffer.
-            c |= buf[(p as isize + off) as usize] << bit;
-        }
-        c
-    };
+    Skeletonizer::new().skeletonize(mask)
+}
 
-    let mut listed = vec![0u8; buf.len()];
-    let mut candidates: Vec<usize> = Vec::new();
-    for y in 1..=h {
-        let row_start = y * pw + 1;
-        let mut x = 0;
-        // Skip background quickly: most of a frame is empty.
-        while let Some(off) = buf[row_start + x..row_start + w]
-            .iter()
-            .position(|&v| v != 0)
-        {
-            let p = row_start + x + off;
-            if code(&buf, p) != 255 {
-                candidates.push(p);
-                listed[p] = 1;
+/// [`skeletonize`] with its image-sized buffers kept between calls, for a
+/// stream of frames: after the first frame of a size, a call allocates
+/// nothing and clears only the pixels the previous frame set. The result is
+/// the same as [`skeletonize`]'s.
+///
+/// ```
+/// use nti_seg::{skeletonize, BinaryMask, Skeletonizer};
+/// let mut thinning = Skeletonizer::new();
+/// let mut out = BinaryMask::new(1, 1).unwrap();
+/// for r in 1..4u32 {
+///     let disc = BinaryMask::from_fn(20, 20, |x, y| {
+///         (x as i64 - 10).pow(2) + (y as i64 - 10).pow(2) <= i64::from(r * r)
+///     })
+///     .unwrap();
+///     thinning.skeletonize_into(&disc, &mut out);
+///     assert_eq!(out, skeletonize(&disc));
+/// }
+/// ```
+#[derive(Debug, Default, Clone)]
+pub struct Skeletonizer {
+    thinner: Thinner,
+}
+
+impl Skeletonizer {
+    /// Empty buffers (sized by the first frame).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The thinning of `mask`, as [`skeletonize`].
+    pub fn skeletonize(&mut self, mask: &BinaryMask) -> BinaryMask {
+        let mut out = BinaryMask::placeholder();
+        self.skeletonize_into(mask, &mut out);
+        out
+    }
+
+    /// The thinning of `mask` written into `out` (resized to the mask's size
+    /// when it differs).
+    pub fn skeletonize_into(&mut self, mask: &BinaryMask, out: &mut BinaryMask) {
+        let w = mask.width() as usize;
+        let thinner = &mut self.thinner;
+        thinner.reset(mask.width(), mask.height());
+        for (y, row) in mask.as_raw().chunks_exact(w).enumerate() {
+            let mut x = 0;
+            loop {
+                let x0 = scan_row(row, x, true);
+                if x0 >= w {
+                    break;
+                }
+                let x1 = scan_row(row, x0, false);
+                thinner.add_run(y as u32, x0 as u32, x1 as u32);
+                x = x1;
             }
-            x += off + 1;
         }
+        thinner.thin();
+        out.resize_to(mask.width(), mask.height());
+        thinner.write_to(out.data_mut());
+    }
+}
+
+/// The thinning with its buffers kept between frames: a zero-padded copy of
+/// the image (so that every pixel has eight readable neighbours), a flag per
+/// pixel for "in the candidate list", and the candidate lists. Clearing
+/// after a frame touches only the pixels the frame set.
+#[derive(Debug, Default, Clone)]
+pub(crate) struct Thinner {
+    width: usize,
+    height: usize,
+    /// Padded row length, `width + 2`.
+    pw: usize,
+    /// Padded image, `pw * (height + 2)` bytes, 0/1.
+    pub(crate) buf: Vec<u8>,
+    listed: Vec<u8>,
+    candidates: Vec<usize>,
+    next: Vec<usize>,
+    removed: Vec<usize>,
+    /// Every padded index set since the last reset (the runs loaded).
+    loaded: Vec<(usize, usize)>,
+}
+
+impl Thinner {
+    /// Empties the image and sizes it to `width x height`.
+    pub(crate) fn reset(&mut self, width: u32, height: u32) {
+        let (w, h) = (width as usize, height as usize);
+        if w != self.width || h != self.height {
+            self.width = w;
+            self.height = h;
+            self.pw = w + 2;
+            self.buf.clear();
+            self.buf.resize(self.pw * (h + 2), 0);
+            self.listed.clear();
+            self.listed.resize(self.pw * (h + 2), 0);
+        } else {
+            for &(a, b) in &self.loaded {
+                self.buf[a..b].fill(0);
+            }
+            for &p in &self.candidates {
+                self.listed[p] = 0;
+            }
+        }
+        self.loaded.clear();
+        self.candidates.clear();
     }
 
-    let mut removed: Vec<usize> = Vec::new();
-    let mut next: Vec<usize> = Vec::with_capacity(candidates.len());
-    loop {
-        let mut removed_this_iteration = 0usize;
-        for class in [1u8, 2u8] {
-            removed.clear();
-            for &p in &candidates {
-                let c = ZHANG_SUEN_TABLE[code(&buf, p) as usize];
-                if c == class || c == 3 {
-                    removed.push(p);
+    /// Padded index of pixel `(x, y)`.
+    #[inline]
+    pub(crate) fn index(&self, x: u32, y: u32) -> usize {
+        (y as usize + 1) * self.pw + x as usize + 1
+    }
+
+    /// Sets the pixels `x0..x1` of row `y` (inside the image).
+    pub(crate) fn add_run(&mut self, y: u32, x0: u32, x1: u32) {
+        let a = self.index(x0, y);
+        let b = a + (x1 - x0) as usize;
+        self.buf[a..b].fill(1);
+        self.loaded.push((a, b));
+    }
+
+    /// The neighbourhood code of padded index `p` (never on the padding).
+    #[inline]
+    fn code(buf: &[u8], pw: usize, p: usize) -> u8 {
+        // Three bounds checks per pixel instead of eight.
+        let up = &buf[p - pw - 1..p - pw + 2];
+        let mid = &buf[p - 1..p + 2];
+        let down = &buf[p + pw - 1..p + pw + 2];
+        up[0]
+            | up[1] << 1
+            | up[2] << 2
+            | mid[2] << 3
+            | down[2] << 4
+            | down[1] << 5
+            | down[0] << 6
+            | mid[0] << 7
+    }
+
+    /// Thins the loaded image in place (see [`skeletonize`]).
+    pub(crate) fn thin(&mut self) {
+        let pw = self.pw;
+        let pw_i = pw as isize;
+        // Neighbour offsets in the padded buffer, in weight order 1, 2, ..., 128.
+        let offsets: [isize; 8] = [-pw_i - 1, -pw_i, -pw_i + 1, 1, pw_i + 1, pw_i, pw_i - 1, -1];
+        let buf = &mut self.buf;
+        let listed = &mut self.listed;
+        let candidates = &mut self.candidates;
+        let next = &mut self.next;
+        let removed = &mut self.removed;
+        // Only contour pixels can be removed: a pixel whose eight
+        // neighbours are all set has code 255, which is never removable.
+        for &(a, b) in &self.loaded {
+            // The run's two ends have a background neighbour; inside it, a
+            // pixel is interior when the rows above and below are set at
+            // x - 1, x, x + 1.
+            let up = &buf[a - pw - 1..b - pw + 1];
+            let down = &buf[a + pw - 1..b + pw + 1];
+            for (i, p) in (a..b).enumerate() {
+                let interior =
+                    (up[i] & up[i + 1] & up[i + 2] & down[i] & down[i + 1] & down[i + 2]) != 0
+                        && p != a
+                        && p + 1 != b;
+                if !interior {
+                    candidates.push(p);
+                    listed[p] = 1;
                 }
             }
-            for &p in &removed {
-                buf[p] = 0;
-                listed[p] = 0;
-            }
-            removed_this_iteration += removed.len();
-            next.clear();
-            next.extend(candidates.iter().copied().filter(|&p| buf[p] != 0));
-            for &p in &removed {
-                for off in offsets {
-                    let q = (p as isize + off) as usize;
-                    if buf[q] != 0 && listed[q] == 0 {
-                        listed[q] = 1;
-                        next.push(q);
+        }
+        loop {
+            let mut removed_this_iteration = 0usize;
+            for class in [1u8, 2u8] {
+                // Branch-free: write every candidate, advance on removal.
+                removed.clear();
+                removed.resize(candidates.len(), 0);
+                let mut n_removed = 0usize;
+                for &p in candidates.iter() {
+                    removed[n_removed] = p;
+                    n_removed +=
+                        usize::from(REMOVAL_TABLE[Self::code(buf, pw, p) as usize] & class != 0);
+                }
+                removed.truncate(n_removed);
+                for &p in removed.iter() {
+                    buf[p] = 0;
+                    listed[p] = 0;
+                }
+                removed_this_iteration += removed.len();
+                // `listed` is 1 + the number of sub-iterations a listed
+                // pixel has survived since its neighbourhood last changed.
+                for &p in candidates.iter() {
+                    if buf[p] != 0 {
+                        listed[p] += 1;
                     }
                 }
+                next.clear();
+                for &p in removed.iter() {
+                    for off in offsets {
+                        let q = p.wrapping_add_signed(off);
+                        if buf[q] != 0 {
+                            if listed[q] == 0 {
+                                next.push(q);
+                            }
+                            listed[q] = 1;
+                        }
+                    }
+                }
+                // A pixel that survived both sub-iterations with the same
+                // neighbourhood has an entry of 0 for its code and stays
+                // until a neighbour goes, which lists it again: drop it.
+                for &p in candidates.iter() {
+                    if buf[p] != 0 {
+                        if listed[p] >= 3 {
+                            listed[p] = 0;
+                        } else {
+                            next.push(p);
+                        }
+                    }
+                }
+                std::mem::swap(candidates, next);
             }
-            std::mem::swap(&mut candidates, &mut next);
-        }
-        if removed_this_iteration == 0 {
-            break;
+            if removed_this_iteration == 0 {
+                break;
+            }
         }
     }
 
-    let mut out = mask.clone();
-    for (y, row) in out.data_mut().chunks_exact_mut(w).enumerate() {
-        row.copy_from_slice(&buf[(y + 1) * pw + 1..(y + 1) * pw + 1 + w]);
+    /// Whether pixel `(x, y)` is set.
+    #[inline]
+    pub(crate) fn get(&self, x: u32, y: u32) -> bool {
+        self.buf[self.index(x, y)] != 0
     }
-    out
+
+    /// Copies the image into a `width * height` row-major buffer.
+    pub(crate) fn write_to(&self, out: &mut [u8]) {
+        let (w, pw) = (self.width, self.pw);
+        for (y, row) in out.chunks_exact_mut(w).enumerate() {
+            row.copy_from_slice(&self.buf[(y + 1) * pw + 1..(y + 1) * pw + 1 + w]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::REMOVAL_TABLE;
+
+    #[test]
+    fn removal_table_equals_the_one_derived_by_probing_scikit_image() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../testdata/seg/skeleton_lut.json"
+        );
+        let text = std::fs::read_to_string(path).expect("skeleton_lut.json");
+        let doc: serde_json::Value = serde_json::from_str(&text).expect("valid json");
+        let table: Vec<u8> = doc["table"]
+            .as_array()
+            .expect("table")
+            .iter()
+            .map(|v| u8::try_from(v.as_u64().expect("entry")).expect("0..=3"))
+            .collect();
+        assert_eq!(table, REMOVAL_TABLE.to_vec());
+        // Entries left undetermined by probing are recorded with the values
+        // every probe admits, and the chosen one is among them.
+        let undetermined = doc["undetermined"].as_object().expect("undetermined");
+        for (code, entry) in undetermined {
+            let code: usize = code.parse().expect("code");
+            let chosen = entry["chosen"].as_u64().expect("chosen");
+            assert_eq!(u64::from(REMOVAL_TABLE[code]), chosen);
+            assert!(entry["admissible"]
+                .as_array()
+                .expect("admissible")
+                .iter()
+                .any(|v| v.as_u64() == Some(chosen)));
+        }
+    }
 }

@@ -2,17 +2,19 @@
 //! result, [`TubeObservation`].
 
 use crate::analysis::{
-    analyze_skeleton, select_largest_mean_x, AnalysisConfig, FilterConfig, Rejection,
+    analyze_component, select_largest_mean_x, AnalysisConfig, ComponentRows, FilterConfig,
+    Rejection,
 };
 use crate::coarse::{CoarseSegmenter, HsvSegmenter, HsvSegmenterConfig};
 use crate::fit::{curvature_score, QuadraticFit};
-use crate::label::{label_components, Connectivity};
+use crate::label::{Connectivity, RunLabeling};
 use crate::mask::{BinaryMask, PixelBox};
-use crate::skeleton::skeletonize;
+use crate::skeleton::Thinner;
 use crate::SegError;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 use std::fmt;
+use std::sync::Mutex;
 
 /// Everything [`TubeTracker`] needs, with defaults for a 640×480 camera.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -151,26 +153,54 @@ pub struct TrackStages {
     pub selected: Option<BinaryMask>,
 }
 
+/// The image-sized buffers of one post-processing run, kept by a
+/// [`TubeTracker`] between frames so that a frame allocates (and clears)
+/// nothing in proportion to the image: the run labelling, the padded
+/// thinning image and the per-component spans.
+#[derive(Debug, Default, Clone)]
+struct Workspace {
+    runs: RunLabeling,
+    thinner: Thinner,
+    rows: ComponentRows,
+}
+
 /// Runs coarse segmentation (for frames), the five post-processing steps,
 /// the fit and the score with one [`TrackerConfig`].
-#[derive(Debug, Clone)]
+///
+/// The tracker owns its working buffers (label runs, the thinning image):
+/// the first frame sizes them and later frames of the same size reuse them,
+/// touching only the pixels of the foreground. They sit behind a mutex, so
+/// `track_*` take `&self`; a call that finds them in use by another thread
+/// works with fresh buffers instead of waiting.
+#[derive(Debug)]
 pub struct TubeTracker<S: CoarseSegmenter = HsvSegmenter> {
     config: TrackerConfig,
     segmenter: S,
+    workspace: Mutex<Workspace>,
+}
+
+impl<S: CoarseSegmenter + Clone> Clone for TubeTracker<S> {
+    fn clone(&self) -> Self {
+        Self::with_segmenter(self.config.clone(), self.segmenter.clone())
+    }
 }
 
 impl TubeTracker<HsvSegmenter> {
     /// A tracker with the classical HSV segmenter of `config.segmenter`.
     pub fn new(config: TrackerConfig) -> Self {
         let segmenter = HsvSegmenter::new(config.segmenter.clone());
-        Self { config, segmenter }
+        Self::with_segmenter(config, segmenter)
     }
 }
 
 impl<S: CoarseSegmenter> TubeTracker<S> {
     /// A tracker with any coarse segmenter.
     pub fn with_segmenter(config: TrackerConfig, segmenter: S) -> Self {
-        Self { config, segmenter }
+        Self {
+            config,
+            segmenter,
+            workspace: Mutex::new(Workspace::default()),
+        }
     }
 
     /// The configuration.
@@ -206,28 +236,61 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
     fn run(
         &self,
         mask: &BinaryMask,
-        want_selected: bool,
+        want_stages: bool,
+    ) -> (TrackStages, Result<TubeObservation, SegError>) {
+        match self.workspace.try_lock() {
+            Ok(mut ws) => self.run_in(&mut ws, mask, want_stages),
+            // Poisoned (a panic elsewhere) or busy: the buffers hold no
+            // state that matters between frames, so start from fresh ones.
+            Err(_) => self.run_in(&mut Workspace::default(), mask, want_stages),
+        }
+    }
+
+    fn run_in(
+        &self,
+        ws: &mut Workspace,
+        mask: &BinaryMask,
+        want_stages: bool,
     ) -> (TrackStages, Result<TubeObservation, SegError>) {
         let cfg = &self.config;
-        // Steps 1 and 2.
-        let labels = label_components(mask, cfg.connectivity);
-        let cleaned = if cfg.max_small_area_px == 0 {
-            mask.clone()
+        let (width, height) = (mask.width(), mask.height());
+        let removes = cfg.max_small_area_px > 0;
+        let kept = |area_px: usize| !removes || area_px > cfg.max_small_area_px;
+        // Steps 1 and 2: label the runs; a component is kept or removed whole.
+        ws.runs
+            .label(mask.as_raw(), width as usize, cfg.connectivity);
+        // Step 3, on the kept runs only.
+        ws.thinner.reset(width, height);
+        for (run, &label) in ws.runs.runs.iter().zip(&ws.runs.run_label) {
+            if kept(ws.runs.components[label as usize - 1].area_px) {
+                ws.thinner.add_run(run.y, run.x0, run.x1);
+            }
+        }
+        ws.thinner.thin();
+        let mut stages = if want_stages {
+            let mut cleaned = vec![0u8; mask.as_raw().len()];
+            for (run, &label) in ws.runs.runs.iter().zip(&ws.runs.run_label) {
+                if kept(ws.runs.components[label as usize - 1].area_px) {
+                    let start = run.y as usize * width as usize;
+                    cleaned[start + run.x0 as usize..start + run.x1 as usize].fill(1);
+                }
+            }
+            let mut skeleton = vec![0u8; mask.as_raw().len()];
+            ws.thinner.write_to(&mut skeleton);
+            TrackStages {
+                cleaned: BinaryMask::from_binary_vec(width, height, cleaned),
+                skeleton: BinaryMask::from_binary_vec(width, height, skeleton),
+                selected: None,
+            }
         } else {
-            labels.mask_without_small(cfg.max_small_area_px)
+            TrackStages {
+                cleaned: BinaryMask::placeholder(),
+                skeleton: BinaryMask::placeholder(),
+                selected: None,
+            }
         };
-        // Step 3.
-        let skeleton = skeletonize(&cleaned);
-        let mut stages = TrackStages {
-            cleaned,
-            skeleton,
-            selected: None,
-        };
-        if mask.count() == 0 {
-            let err = SegError::EmptyMask {
-                width: mask.width(),
-                height: mask.height(),
-            };
+        if ws.runs.runs.is_empty() {
+            let err = SegError::EmptyMask { width, height };
             return (stages, Err(err));
         }
         if let Some(scale) = cfg.mm_per_px {
@@ -239,15 +302,21 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
         // Step 4.
         let mut analyses = Vec::new();
         let mut candidates = Vec::new();
-        for comp in labels.components() {
-            if comp.area_px <= cfg.max_small_area_px && cfg.max_small_area_px > 0 {
+        for comp in &ws.runs.components {
+            if !kept(comp.area_px) {
                 continue;
             }
-            let analysis =
-                match analyze_skeleton(&labels, &stages.skeleton, comp.label, &cfg.analysis) {
-                    Ok(a) => a,
-                    Err(e) => return (stages, Err(e)),
-                };
+            ws.rows.reset(width, height, comp.bbox.y_min);
+            let mut pixels = Vec::new();
+            for run in ws.runs.component_runs(comp.label) {
+                ws.rows.push(run.y, run.x0, run.x1);
+                for x in run.x0..run.x1 {
+                    if ws.thinner.get(x, run.y) {
+                        pixels.push((x, run.y));
+                    }
+                }
+            }
+            let analysis = analyze_component(comp, pixels, &ws.rows, &cfg.analysis);
             let rejections = cfg.filter.check(&analysis);
             candidates.push(CandidateReport {
                 label: analysis.label,
@@ -268,8 +337,13 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
         let Some(best) = select_largest_mean_x(&analyses) else {
             return (stages, Err(SegError::NoTube { candidates }));
         };
-        if want_selected {
-            stages.selected = Some(labels.component_mask(best.label));
+        if want_stages {
+            let mut selected = vec![0u8; mask.as_raw().len()];
+            for run in ws.runs.component_runs(best.label) {
+                let start = run.y as usize * width as usize;
+                selected[start + run.x0 as usize..start + run.x1 as usize].fill(1);
+            }
+            stages.selected = Some(BinaryMask::from_binary_vec(width, height, selected));
         }
         let fit = match QuadraticFit::from_path(&best.path) {
             Ok(f) => f,

@@ -171,3 +171,35 @@ fn quadratic_fit_equals_numpy_polyfit_to_1e_minus_9_relative() {
         }
     }
 }
+
+fn unpack(hex: &str, width: u32, height: u32) -> BinaryMask {
+    let bytes: Vec<u8> = (0..hex.len() / 2)
+        .map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("hex"))
+        .collect();
+    BinaryMask::from_fn(width, height, |x, y| {
+        let i = (y * width + x) as usize;
+        bytes[i / 8] >> (7 - i % 8) & 1 != 0
+    })
+    .expect("mask")
+}
+
+#[test]
+fn skeletonize_is_pixel_identical_to_scikit_image_on_random_masks() {
+    let text = std::fs::read_to_string(format!("{ROOT}/skeleton_random.json"))
+        .expect("skeleton_random.json");
+    let doc: Value = serde_json::from_str(&text).expect("valid json");
+    let cases = doc["cases"].as_array().expect("cases");
+    assert!(cases.len() >= 100);
+    for (i, case) in cases.iter().enumerate() {
+        let w = case["width"].as_u64().expect("width") as u32;
+        let h = case["height"].as_u64().expect("height") as u32;
+        let mask = unpack(case["mask"].as_str().expect("mask"), w, h);
+        let expected = unpack(case["skeleton"].as_str().expect("skeleton"), w, h);
+        let got = skeletonize(&mask);
+        assert_eq!(
+            first_difference(&got, &expected),
+            None,
+            "random mask {i} ({w}x{h}): skeleton differs from scikit-image"
+        );
+    }
+}

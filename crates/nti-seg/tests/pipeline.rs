@@ -1,9 +1,9 @@
 //! Behaviour of the analysis, the tracker and bad inputs.
 
 use nti_seg::{
-    analyze_skeleton, curvature_at, fit_quadratic, label_components, skeletonize, AnalysisConfig,
-    BinaryMask, Connectivity, FitAxis, QuadraticFit, Rejection, SegError, TrackerConfig,
-    TubeTracker,
+    analyze_skeleton, curvature_at, fit_quadratic, label_components, remove_small_components,
+    skeletonize, AnalysisConfig, BinaryMask, Connectivity, FitAxis, QuadraticFit, Rejection,
+    SegError, TrackerConfig, TubeTracker,
 };
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../testdata/seg");
@@ -336,4 +336,78 @@ fn fit_rejects_too_few_distinct_points_and_nan() {
         Err(SegError::NonFinite { .. })
     ));
     assert!(QuadraticFit::from_path(&[(1, 1), (2, 2)]).is_err());
+}
+
+/// Golden masks of several sizes, with frames of one size whose content
+/// changes (so that buffers kept from a frame must not leak into the next).
+fn frame_sequence() -> Vec<BinaryMask> {
+    let bench = golden_mask("bench_tube_640x480");
+    let band = parabola_band((640, 480), (0.002, 320.0, 200.0, 6.0), 40..=600);
+    let mut names: Vec<String> = std::fs::read_dir(format!("{ROOT}/masks"))
+        .expect("masks")
+        .map(|e| {
+            let path = e.expect("entry").path();
+            path.file_stem()
+                .expect("stem")
+                .to_string_lossy()
+                .into_owned()
+        })
+        .collect();
+    names.sort();
+    let mut frames = vec![
+        bench.clone(),
+        band.clone(),
+        BinaryMask::new(640, 480).expect("mask"),
+        bench.clone(),
+    ];
+    frames.extend(names.iter().map(|n| golden_mask(n)));
+    frames.extend([band, bench]);
+    frames
+}
+
+#[test]
+fn tracker_reusing_its_buffers_matches_a_fresh_tracker_frame_after_frame() {
+    let config = TrackerConfig {
+        max_small_area_px: 20,
+        ..TrackerConfig::default()
+    };
+    let reused = TubeTracker::new(config.clone());
+    for (i, frame) in frame_sequence().iter().enumerate() {
+        let fresh = TubeTracker::new(config.clone());
+        let (stages_a, a) = reused.track_mask_staged(frame);
+        let (stages_b, b) = fresh.track_mask_staged(frame);
+        assert_eq!(format!("{a:?}"), format!("{b:?}"), "frame {i}");
+        assert_eq!(stages_a.cleaned, stages_b.cleaned, "frame {i}");
+        assert_eq!(stages_a.skeleton, stages_b.skeleton, "frame {i}");
+        assert_eq!(stages_a.selected, stages_b.selected, "frame {i}");
+        let plain = reused.track_mask(frame);
+        assert_eq!(format!("{plain:?}"), format!("{a:?}"), "frame {i}");
+    }
+}
+
+#[test]
+fn tracker_stages_equal_the_one_shot_functions() {
+    let tracker = TubeTracker::new(TrackerConfig::default());
+    let max_area = tracker.config().max_small_area_px;
+    for (i, frame) in frame_sequence().iter().enumerate() {
+        let (stages, result) = tracker.track_mask_staged(frame);
+        let cleaned = remove_small_components(frame, max_area, Connectivity::Four);
+        let skeleton = skeletonize(&cleaned);
+        assert_eq!(stages.cleaned, cleaned, "frame {i}");
+        assert_eq!(stages.skeleton, skeleton, "frame {i}");
+        let Ok(tube) = result else {
+            continue;
+        };
+        let labels = label_components(frame, Connectivity::Four);
+        let analysis = analyze_skeleton(&labels, &skeleton, tube.label, &AnalysisConfig::default())
+            .expect("analysis");
+        assert_eq!(analysis.path, tube.path, "frame {i}");
+        assert_eq!(analysis.length_px, tube.length_px, "frame {i}");
+        assert_eq!(analysis.width_px, tube.width_px, "frame {i}");
+        assert_eq!(
+            stages.selected,
+            Some(labels.component_mask(tube.label)),
+            "frame {i}"
+        );
+    }
 }
