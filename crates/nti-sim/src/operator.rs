@@ -50,13 +50,13 @@ impl OperatorKind {
     pub fn profile(self) -> OperatorProfile {
         match self {
             OperatorKind::Experienced => OperatorProfile {
-                feed_speed_m_s: 0.027,
+                feed_speed_m_s: 0.036,
                 speed_noise_frac: 0.25,
-                max_lead_m: 0.006,
+                max_lead_m: 0.008,
                 comfort_force_n: 2.8,
                 back_off_m: 0.004,
                 reaction_delay_steps: 1,
-                hesitation_per_s: 0.15,
+                hesitation_per_s: 0.08,
                 hesitation_s: [0.2, 0.6],
                 wrist_drift_rad: 0.8_f64.to_radians(),
                 height_drift_m: 0.0008,
@@ -65,11 +65,12 @@ impl OperatorKind {
                 flex_force_n: 1.6,
                 flex_rad: 10.0_f64.to_radians(),
                 flex_rate_rad_s: 15.0_f64.to_radians(),
+                centring_rad_per_n_s: 4.0_f64.to_radians(),
             },
             OperatorKind::Doctor => OperatorProfile {
-                feed_speed_m_s: 0.032,
+                feed_speed_m_s: 0.050,
                 speed_noise_frac: 0.15,
-                max_lead_m: 0.006,
+                max_lead_m: 0.010,
                 comfort_force_n: 2.8,
                 back_off_m: 0.003,
                 reaction_delay_steps: 0,
@@ -82,11 +83,12 @@ impl OperatorKind {
                 flex_force_n: 1.6,
                 flex_rad: 10.0_f64.to_radians(),
                 flex_rate_rad_s: 20.0_f64.to_radians(),
+                centring_rad_per_n_s: 4.0_f64.to_radians(),
             },
             OperatorKind::Novice => OperatorProfile {
                 feed_speed_m_s: 0.024,
                 speed_noise_frac: 0.7,
-                max_lead_m: 0.030,
+                max_lead_m: 0.015,
                 comfort_force_n: 5.0,
                 back_off_m: 0.008,
                 reaction_delay_steps: 5,
@@ -99,6 +101,7 @@ impl OperatorKind {
                 flex_force_n: 3.5,
                 flex_rad: 6.0_f64.to_radians(),
                 flex_rate_rad_s: 6.0_f64.to_radians(),
+                centring_rad_per_n_s: 0.0,
             },
         }
     }
@@ -156,6 +159,9 @@ pub struct OperatorProfile {
     /// How fast the flex grows while a channel is above `flex_force_n`, rad/s
     /// (it relaxes at a third of this rate once the channels fall back).
     pub flex_rate_rad_s: f64,
+    /// How fast the operator turns the wrist against the nostril's vertical
+    /// monitor Fz to keep the tube centred in the ring, rad/(N·s) (0: never).
+    pub centring_rad_per_n_s: f64,
 }
 
 /// Anything that chooses the next increment from the phantom's state: the
@@ -177,6 +183,8 @@ pub struct ScriptedOperator {
     height_offset_m: f64,
     felt: VecDeque<[f64; 5]>,
     flex_rad: f64,
+    centring_rad: f64,
+    aim_m: f64,
     best_insertion_m: f64,
     stuck_s: f64,
 }
@@ -199,6 +207,8 @@ impl ScriptedOperator {
             height_offset_m: 0.0,
             felt: VecDeque::new(),
             flex_rad: 0.0,
+            centring_rad: 0.0,
+            aim_m: 0.0,
             best_insertion_m: f64::NEG_INFINITY,
             stuck_s: 0.0,
         }
@@ -231,6 +241,11 @@ impl ScriptedOperator {
         } else {
             self.flex_rad = (self.flex_rad - p.flex_rate_rad_s * dt / 3.0).max(0.0);
         }
+        // Keep the tube centred in the nostril: turn against Fz (a positive
+        // tilt presses the tube up into the ring), within the flex range.
+        let lim = p.flex_rad.max(1e-9);
+        self.centring_rad =
+            (self.centring_rad - p.centring_rad_per_n_s * monitors[2] * dt).clamp(-lim, lim);
         // A tube that stops advancing makes the operator push a little harder
         // and work the wrist to free the tip.
         if actual > self.best_insertion_m + 0.002 {
@@ -268,7 +283,8 @@ impl ScriptedOperator {
         self.height_offset_m =
             a * self.height_offset_m + (1.0 - a * a).sqrt() * p.height_drift_m * h * 1.7;
         // The tilt grows once the curved tip is past the nostril.
-        let tilt = p.entry_tilt_rad * (actual / 0.06).clamp(0.0, 1.0) + self.flex_rad;
+        let tilt =
+            p.entry_tilt_rad * (actual / 0.06).clamp(0.0, 1.0) + self.flex_rad + self.centring_rad;
         let mut target = phantom.feed_pose_tilted(ell, tilt);
         let wiggle = if self.stuck_s > 0.8 {
             p.wiggle_rad * (std::f64::consts::PI * (self.stuck_s - 0.8)).sin()
@@ -277,6 +293,18 @@ impl ScriptedOperator {
         };
         target.theta_rad += self.wrist_offset_rad + wiggle;
         target.z_m += self.height_offset_m;
+        // Until the tip is in the nostril, the operator watches it and
+        // steers it onto the opening (an integral correction of the tip's
+        // height error, half of it per step, in the phantom's z direction).
+        if actual < 0.0 {
+            let tip = phantom.rod().tip();
+            let err_z = tip[1] - phantom.nostril_point()[1];
+            self.aim_m = (self.aim_m - 0.5 * err_z).clamp(-0.03, 0.03);
+        }
+        let mount = phantom.config().phantom_in_base;
+        let (o, up) = (mount.to_base([0.0, 0.0]), mount.to_base([0.0, 1.0]));
+        target.x_m += (up[0] - o[0]) * self.aim_m;
+        target.z_m += (up[1] - o[1]) * self.aim_m;
         target
     }
 }

@@ -37,7 +37,7 @@ impl Default for SensorConfig {
     fn default() -> Self {
         Self {
             prosthesis_noise_n: 0.01,
-            fy_coupling: [0.35, 0.6],
+            fy_coupling: [0.45, 0.75],
             ee_noise_n: 0.02,
             ee_drift_n: 0.05,
             ee_drift_time_s: 20.0,
@@ -286,6 +286,9 @@ impl EpisodeParams {
         c.oesophagus_stiffness_n_per_m2 *= u(w);
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_a1e5_0000_0002);
         c.friction_coefficient = rng.random_range(r.friction[0]..=r.friction[1]);
+        // The nostril's friction varies with the same lubrication draw.
+        c.nostril_friction_coefficient *=
+            c.friction_coefficient / (0.5 * (r.friction[0] + r.friction[1])).max(1e-9);
         let fy_coupling =
             rng.random_range(config.sensors.fy_coupling[0]..=config.sensors.fy_coupling[1]);
         // Initial pose: the unloaded tube with its tip 12 mm in front of the

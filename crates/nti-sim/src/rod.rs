@@ -89,8 +89,12 @@ pub struct ContactConfig {
     pub oesophagus_stiffness_n_per_m2: f64,
     /// Penalty stiffness of the face (skin) per metre of tube, N/m².
     pub face_stiffness_n_per_m2: f64,
-    /// Coulomb friction coefficient (lubricated PVC on silicone/resin).
+    /// Coulomb friction coefficient of the lubricated tube on the printed
+    /// walls, the face and the oesophagus.
     pub friction_coefficient: f64,
+    /// Coulomb friction coefficient of the tube in the soft silicone nostril
+    /// ring (silicone grips PVC more than the printed resin does).
+    pub nostril_friction_coefficient: f64,
     /// Slip below which friction acts as a stiff spring (stick), metres.
     pub stick_slip_m: f64,
 }
@@ -99,16 +103,25 @@ impl Default for ContactConfig {
     fn default() -> Self {
         Self {
             rigid_stiffness_n_per_m2: 2.0e7,
-            nostril_stiffness_n_per_m2: 1.5e5,
+            nostril_stiffness_n_per_m2: 2.0e5,
             oesophagus_stiffness_n_per_m2: 4.0e5,
             face_stiffness_n_per_m2: 2.0e6,
             friction_coefficient: 0.25,
+            nostril_friction_coefficient: 0.5,
             stick_slip_m: 1.0e-4,
         }
     }
 }
 
 impl ContactConfig {
+    /// Friction coefficient against a wall of `kind`.
+    pub fn friction_for(&self, kind: WallKind) -> f64 {
+        match kind {
+            WallKind::Nostril => self.nostril_friction_coefficient,
+            _ => self.friction_coefficient,
+        }
+    }
+
     /// Stiffness per metre of tube for a wall of `kind`, N/m².
     pub fn stiffness_for(&self, kind: WallKind) -> f64 {
         match kind {
@@ -526,7 +539,7 @@ impl Rod {
         let q = self.prev_pos[k];
         let u = (p[0] - q[0]) * t[0] + (p[1] - q[1]) * t[1];
         let x = u / c.stick_slip_m;
-        let f = -c.friction_coefficient * lam * x / (1.0 + x * x).sqrt();
+        let f = -c.friction_for(self.prev_kind[k][w]) * lam * x / (1.0 + x * x).sqrt();
         [f * t[0], f * t[1]]
     }
 
@@ -603,7 +616,7 @@ impl Rod {
                 let q = self.prev_pos[k];
                 let u = (p[0] - q[0]) * t[0] + (p[1] - q[1]) * t[1];
                 let eps = c.stick_slip_m;
-                let mu_l = c.friction_coefficient * lam;
+                let mu_l = c.friction_for(self.prev_kind[k][w]) * lam;
                 let x = u / eps;
                 let qq = (1.0 + x * x).sqrt();
                 energy += mu_l * eps * (qq - 1.0);
