@@ -192,15 +192,54 @@ fn experienced_operator_succeeds_in_paper_ranges_on_a_few_seeds() {
     }
 }
 
-/// The full statistics of PHANTOM.md: 50 seeded episodes per operator
-/// (`cargo test -p nti-sim --release -- --ignored fifty`).
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    sum / n.max(1) as f64
+}
+
+/// PHANTOM.md's statistics for the experienced operator over 50 seeded
+/// episodes (no rendering): at least 90 % success, mean time 8–14 s, every
+/// channel's mean peak in the paper's range of about 1–4 N with the nostril's
+/// Fx the largest nostril channel, and at least half of the episodes kept by
+/// the paper's 70 % training filter.
+#[test]
+fn fifty_experienced_episodes_land_in_the_paper_ranges() {
+    let (rate, recs) = success_rate(OperatorKind::Experienced, 1..51);
+    assert!(rate >= 0.9, "experienced success {rate}");
+    let ok: Vec<_> = recs.iter().filter(|r| r.outcome.success).collect();
+    let time = mean(ok.iter().map(|r| r.outcome.duration_s));
+    assert!((8.0..=14.0).contains(&time), "mean time {time} s");
+    let peak = |c: Channel| mean(ok.iter().map(|r| r.outcome.metrics.channel(c).peak_n));
+    for c in Channel::ALL {
+        assert!(
+            (0.8..=4.0).contains(&peak(c)),
+            "{c}: mean peak {} N",
+            peak(c)
+        );
+    }
+    assert!(
+        peak(Channel::Fx) > peak(Channel::Fy) && peak(Channel::Fx) > peak(Channel::Fz),
+        "Fx {} N is the largest nostril channel (Fy {}, Fz {})",
+        peak(Channel::Fx),
+        peak(Channel::Fy),
+        peak(Channel::Fz)
+    );
+    let kept = ok
+        .iter()
+        .filter(|r| r.outcome.assessment.passes_filter)
+        .count();
+    assert!(kept * 2 >= recs.len(), "kept {kept} of {}", recs.len());
+}
+
+/// The novice over the same 50 seeds succeeds visibly less than the
+/// experienced operator (about 140 s in the test profile: run with
+/// `cargo test -p nti-sim --release -- --ignored fifty`).
 #[test]
 #[ignore]
-fn fifty_episodes_experienced_succeeds_ninety_percent_and_novice_less() {
+fn fifty_episodes_novice_succeeds_visibly_less_than_experienced() {
     let (exp, _) = success_rate(OperatorKind::Experienced, 1..51);
     let (nov, _) = success_rate(OperatorKind::Novice, 1..51);
-    assert!(exp >= 0.9, "experienced {exp}");
-    assert!(nov < exp - 0.1, "novice {nov} vs experienced {exp}");
+    assert!(nov < exp - 0.2, "novice {nov} vs experienced {exp}");
 }
 
 #[test]
