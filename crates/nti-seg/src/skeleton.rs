@@ -145,8 +145,8 @@ impl Skeletonizer {
 }
 
 /// The thinning with its buffers kept between frames: a zero-padded copy of
-/// the image (so that every pixel has eight readable neighbours), a flag per
-/// pixel for "in the candidate list", and the candidate lists. Clearing
+/// the image (so that every pixel has eight readable neighbours) whose bytes
+/// also say whether a pixel is in the candidate list, and the candidate lists. Clearing
 /// after a frame touches only the pixels the frame set.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct Thinner {
@@ -154,15 +154,24 @@ pub(crate) struct Thinner {
     height: usize,
     /// Padded row length, `width + 2`.
     pw: usize,
-    /// Padded image, `pw * (height + 2)` bytes, 0/1.
-    pub(crate) buf: Vec<u8>,
-    listed: Vec<u8>,
+    /// Padded image, `pw * (height + 2)` bytes: 0 on the background, an odd
+    /// state on the foreground (bit 0 is the pixel; see the `FG_*` states).
+    buf: Vec<u8>,
     candidates: Vec<usize>,
     next: Vec<usize>,
     removed: Vec<usize>,
     /// Every padded index set since the last reset (the runs loaded).
     loaded: Vec<(usize, usize)>,
 }
+
+/// Foreground, not in the candidate list.
+const FG: u8 = 1;
+/// Listed; its neighbourhood changed since it was last evaluated.
+const FG_LISTED: u8 = 3;
+/// Listed; survived one evaluation with its neighbourhood unchanged.
+const FG_SURVIVED: u8 = 5;
+/// Listed, neighbourhood changed in this sub-iteration (transient mark).
+const FG_CHANGED: u8 = 7;
 
 impl Thinner {
     /// Empties the image and sizes it to `width x height`.
@@ -174,14 +183,10 @@ impl Thinner {
             self.pw = w + 2;
             self.buf.clear();
             self.buf.resize(self.pw * (h + 2), 0);
-            self.listed.clear();
-            self.listed.resize(self.pw * (h + 2), 0);
         } else {
+            // Every pixel a frame sets lies in one of its loaded runs.
             for &(a, b) in &self.loaded {
                 self.buf[a..b].fill(0);
-            }
-            for &p in &self.candidates {
-                self.listed[p] = 0;
             }
         }
         self.loaded.clear();
@@ -198,7 +203,7 @@ impl Thinner {
     pub(crate) fn add_run(&mut self, y: u32, x0: u32, x1: u32) {
         let a = self.index(x0, y);
         let b = a + (x1 - x0) as usize;
-        self.buf[a..b].fill(1);
+        self.buf[a..b].fill(FG);
         self.loaded.push((a, b));
     }
 
@@ -209,14 +214,14 @@ impl Thinner {
         let up = &buf[p - pw - 1..p - pw + 2];
         let mid = &buf[p - 1..p + 2];
         let down = &buf[p + pw - 1..p + pw + 2];
-        up[0]
-            | up[1] << 1
-            | up[2] << 2
-            | mid[2] << 3
-            | down[2] << 4
-            | down[1] << 5
-            | down[0] << 6
-            | mid[0] << 7
+        (up[0] & 1)
+            | (up[1] & 1) << 1
+            | (up[2] & 1) << 2
+            | (mid[2] & 1) << 3
+            | (down[2] & 1) << 4
+            | (down[1] & 1) << 5
+            | (down[0] & 1) << 6
+            | (mid[0] & 1) << 7
     }
 
     /// Thins the loaded image in place (see [`skeletonize`]).
@@ -226,7 +231,6 @@ impl Thinner {
         // Neighbour offsets in the padded buffer, in weight order 1, 2, ..., 128.
         let offsets: [isize; 8] = [-pw_i - 1, -pw_i, -pw_i + 1, 1, pw_i + 1, pw_i, pw_i - 1, -1];
         let buf = &mut self.buf;
-        let listed = &mut self.listed;
         let candidates = &mut self.candidates;
         let next = &mut self.next;
         let removed = &mut self.removed;
@@ -236,16 +240,15 @@ impl Thinner {
             // The run's two ends have a background neighbour; inside it, a
             // pixel is interior when the rows above and below are set at
             // x - 1, x, x + 1.
-            let up = &buf[a - pw - 1..b - pw + 1];
-            let down = &buf[a + pw - 1..b + pw + 1];
-            for (i, p) in (a..b).enumerate() {
-                let interior =
-                    (up[i] & up[i + 1] & up[i + 2] & down[i] & down[i + 1] & down[i + 2]) != 0
-                        && p != a
-                        && p + 1 != b;
+            for p in a..b {
+                let up = &buf[p - pw - 1..p - pw + 2];
+                let down = &buf[p + pw - 1..p + pw + 2];
+                let interior = (up[0] & up[1] & up[2] & down[0] & down[1] & down[2] & 1) != 0
+                    && p != a
+                    && p + 1 != b;
                 if !interior {
                     candidates.push(p);
-                    listed[p] = 1;
+                    buf[p] = FG_LISTED;
                 }
             }
         }
@@ -264,39 +267,44 @@ impl Thinner {
                 removed.truncate(n_removed);
                 for &p in removed.iter() {
                     buf[p] = 0;
-                    listed[p] = 0;
                 }
                 removed_this_iteration += removed.len();
-                // `listed` is 1 + the number of sub-iterations a listed
-                // pixel has survived since its neighbourhood last changed.
-                for &p in candidates.iter() {
-                    if buf[p] != 0 {
-                        listed[p] += 1;
-                    }
-                }
+                // Neighbours of removed pixels: list the unlisted ones, mark
+                // every one as changed.
                 next.clear();
                 for &p in removed.iter() {
                     for off in offsets {
                         let q = p.wrapping_add_signed(off);
-                        if buf[q] != 0 {
-                            if listed[q] == 0 {
+                        match buf[q] {
+                            FG => {
                                 next.push(q);
+                                buf[q] = FG_CHANGED;
                             }
-                            listed[q] = 1;
+                            FG_LISTED | FG_SURVIVED => buf[q] = FG_CHANGED,
+                            _ => {}
                         }
                     }
                 }
+                let newly_listed = next.len();
                 // A pixel that survived both sub-iterations with the same
                 // neighbourhood has an entry of 0 for its code and stays
                 // until a neighbour goes, which lists it again: drop it.
                 for &p in candidates.iter() {
-                    if buf[p] != 0 {
-                        if listed[p] >= 3 {
-                            listed[p] = 0;
-                        } else {
+                    match buf[p] {
+                        FG_CHANGED => {
+                            buf[p] = FG_LISTED;
                             next.push(p);
                         }
+                        FG_LISTED => {
+                            buf[p] = FG_SURVIVED;
+                            next.push(p);
+                        }
+                        FG_SURVIVED => buf[p] = FG,
+                        _ => {} // removed
                     }
+                }
+                for &q in &next[..newly_listed] {
+                    buf[q] = FG_LISTED;
                 }
                 std::mem::swap(candidates, next);
             }
@@ -316,7 +324,10 @@ impl Thinner {
     pub(crate) fn write_to(&self, out: &mut [u8]) {
         let (w, pw) = (self.width, self.pw);
         for (y, row) in out.chunks_exact_mut(w).enumerate() {
-            row.copy_from_slice(&self.buf[(y + 1) * pw + 1..(y + 1) * pw + 1 + w]);
+            let src = &self.buf[(y + 1) * pw + 1..(y + 1) * pw + 1 + w];
+            for (o, &v) in row.iter_mut().zip(src) {
+                *o = v & 1;
+            }
         }
     }
 }
