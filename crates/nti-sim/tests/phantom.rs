@@ -232,7 +232,7 @@ fn fifty_experienced_episodes_land_in_the_paper_ranges() {
 }
 
 /// The novice over the same 50 seeds succeeds visibly less than the
-/// experienced operator (about 140 s in the test profile: run with
+/// experienced operator (about 90 s even in release, so ignored: run with
 /// `cargo test -p nti-sim --release -- --ignored fifty`).
 #[test]
 #[ignore]
