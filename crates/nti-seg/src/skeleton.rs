@@ -230,7 +230,9 @@ impl Thinner {
         let pw_i = pw as isize;
         // Neighbour offsets in the padded buffer, in weight order 1, 2, ..., 128.
         let offsets: [isize; 8] = [-pw_i - 1, -pw_i, -pw_i + 1, 1, pw_i + 1, pw_i, pw_i - 1, -1];
-        let buf = &mut self.buf;
+        // A slice, not the Vec: its pointer and length stay in registers
+        // across the pushes below.
+        let buf: &mut [u8] = &mut self.buf;
         let candidates = &mut self.candidates;
         let next = &mut self.next;
         let removed = &mut self.removed;
@@ -259,10 +261,14 @@ impl Thinner {
                 removed.clear();
                 removed.resize(candidates.len(), 0);
                 let mut n_removed = 0usize;
-                for &p in candidates.iter() {
-                    removed[n_removed] = p;
-                    n_removed +=
-                        usize::from(REMOVAL_TABLE[Self::code(buf, pw, p) as usize] & class != 0);
+                {
+                    let slots: &mut [usize] = removed;
+                    for &p in candidates.iter() {
+                        slots[n_removed] = p;
+                        n_removed += usize::from(
+                            REMOVAL_TABLE[Self::code(buf, pw, p) as usize] & class != 0,
+                        );
+                    }
                 }
                 removed.truncate(n_removed);
                 for &p in removed.iter() {
