@@ -146,7 +146,10 @@ impl Skeletonizer {
 
 /// The thinning with its buffers kept between frames: a zero-padded copy of
 /// the image (so that every pixel has eight readable neighbours) whose bytes
-/// also say whether a pixel is in the candidate list, and the candidate lists. Clearing
+/// also say whether a pixel is in the candidate list, the neighbourhood code
+/// of every pixel (computed once when loaded, then updated as neighbours go:
+/// a removal clears one bit in each of its eight neighbours' codes, so an
+/// evaluation is one table lookup), and the candidate lists. Clearing
 /// after a frame touches only the pixels the frame set.
 #[derive(Debug, Default, Clone)]
 pub(crate) struct Thinner {
@@ -157,6 +160,9 @@ pub(crate) struct Thinner {
     /// Padded image, `pw * (height + 2)` bytes: 0 on the background, an odd
     /// state on the foreground (bit 0 is the pixel; see the `FG_*` states).
     buf: Vec<u8>,
+    /// Neighbourhood code of every foreground pixel, kept up to date as
+    /// pixels go (entries off the foreground are meaningless).
+    codes: Vec<u8>,
     candidates: Vec<usize>,
     next: Vec<usize>,
     removed: Vec<usize>,
@@ -183,6 +189,8 @@ impl Thinner {
             self.pw = w + 2;
             self.buf.clear();
             self.buf.resize(self.pw * (h + 2), 0);
+            self.codes.clear();
+            self.codes.resize(self.pw * (h + 2), 0);
         } else {
             // Every pixel a frame sets lies in one of its loaded runs.
             for &(a, b) in &self.loaded {
@@ -233,22 +241,17 @@ impl Thinner {
         // A slice, not the Vec: its pointer and length stay in registers
         // across the pushes below.
         let buf: &mut [u8] = &mut self.buf;
+        let codes: &mut [u8] = &mut self.codes;
         let candidates = &mut self.candidates;
         let next = &mut self.next;
         let removed = &mut self.removed;
         // Only contour pixels can be removed: a pixel whose eight
         // neighbours are all set has code 255, which is never removable.
         for &(a, b) in &self.loaded {
-            // The run's two ends have a background neighbour; inside it, a
-            // pixel is interior when the rows above and below are set at
-            // x - 1, x, x + 1.
             for p in a..b {
-                let up = &buf[p - pw - 1..p - pw + 2];
-                let down = &buf[p + pw - 1..p + pw + 2];
-                let interior = (up[0] & up[1] & up[2] & down[0] & down[1] & down[2] & 1) != 0
-                    && p != a
-                    && p + 1 != b;
-                if !interior {
+                let c = Self::code(buf, pw, p);
+                codes[p] = c;
+                if c != 255 {
                     candidates.push(p);
                     buf[p] = FG_LISTED;
                 }
@@ -265,9 +268,7 @@ impl Thinner {
                     let slots: &mut [usize] = removed;
                     for &p in candidates.iter() {
                         slots[n_removed] = p;
-                        n_removed += usize::from(
-                            REMOVAL_TABLE[Self::code(buf, pw, p) as usize] & class != 0,
-                        );
+                        n_removed += usize::from(REMOVAL_TABLE[codes[p] as usize] & class != 0);
                     }
                 }
                 removed.truncate(n_removed);
@@ -275,12 +276,14 @@ impl Thinner {
                     buf[p] = 0;
                 }
                 removed_this_iteration += removed.len();
-                // Neighbours of removed pixels: list the unlisted ones, mark
-                // every one as changed.
+                // Neighbours of removed pixels: update their codes, list the
+                // unlisted ones, mark every one as changed.
                 next.clear();
                 for &p in removed.iter() {
-                    for off in offsets {
+                    for (k, off) in offsets.into_iter().enumerate() {
                         let q = p.wrapping_add_signed(off);
+                        // p is q's neighbour in the opposite direction.
+                        codes[q] &= !(1u8 << ((k + 4) & 7));
                         match buf[q] {
                             FG => {
                                 next.push(q);
