@@ -17,4 +17,6 @@ rm -rf testdata/models/racct-small
 cargo run --release --example train_racct -- --data "$work/demos" --out testdata/models/racct-small \
   --variant racct --preset small --steps "$steps" --seed 0 --filter-fraction 0.7
 # Keep what loading needs (weights, config, statistics) and the loss curve.
+rm -rf testdata/models/racct-small/checkpoints testdata/models/racct-small/optimizer.safetensors \
+  testdata/models/racct-small/train_state.json
 ls -la testdata/models/racct-small
