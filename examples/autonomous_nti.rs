@@ -198,6 +198,7 @@ fn run(args: Args) -> Result<(), String> {
             .map_err(|e| e.to_string())?;
         }
         let lat: Vec<f64> = log.steps.iter().map(|s| s.decide_s * 1e3).collect();
+        let confidence: Vec<f64> = log.steps.iter().map(|s| f64::from(s.confidence)).collect();
         let duration_s = metrics.as_ref().map_or(0.0, |m| m.duration_s);
         if args.json {
             let per = |f: &dyn Fn(&nti_forces::ChannelMetrics) -> f64| {
@@ -216,6 +217,7 @@ fn run(args: Args) -> Result<(), String> {
                     "duration_s": duration_s, "steps": log.steps.len(), "retract_steps": log.retract_steps,
                     "peak_n": per(&|c| c.peak_n), "log_impulse": per(&|c| c.log_impulse),
                     "latency_p50_ms": quantile(&lat, 0.5), "latency_p99_ms": quantile(&lat, 0.99),
+                    "confidence_p50": quantile(&confidence, 0.5), "confidence_min": confidence.iter().copied().fold(f64::INFINITY, f64::min),
                 })
             );
         } else {
