@@ -23,11 +23,9 @@ use nti::policy::{
     PolicyConfig, Variant,
 };
 use nti::safety_layer::{SafetyLayer, SafetyLayerConfig, StepObservation};
-use nti::sim::{
-    run_episode, CameraConfig, EpisodeOptions, OperatorKind, PhantomConfig, ScriptedOperator,
-};
-use nti::system::quantile;
-use nti_core::{Force3, IncrementLimits, PlanarPose, PoseIncrement};
+use nti::sim::{CameraConfig, OperatorKind, PhantomConfig, ScriptedOperator};
+use nti::system::{policy_increment, quantile, record_episode};
+use nti_core::{Force3, IncrementLimits, PlanarPose};
 use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -67,13 +65,13 @@ struct Times {
 
 fn frames(seed: u64, n: usize) -> Result<Vec<Input>, String> {
     let mut operator = ScriptedOperator::new(OperatorKind::Experienced, seed);
-    let options = EpisodeOptions {
-        render: true,
-        keep_shapes: false,
-        camera: CameraConfig::default(),
-    };
-    let record = run_episode(&PhantomConfig::default(), seed, &mut operator, &options)
-        .map_err(|e| e.to_string())?;
+    let record = record_episode(
+        &PhantomConfig::default(),
+        &CameraConfig::default(),
+        &mut operator,
+        seed,
+    )
+    .map_err(|e| e.to_string())?;
     let inputs: Vec<Input> = record
         .steps
         .into_iter()
@@ -109,8 +107,9 @@ fn time_steps(
         let perceived = perception.perceive(&input.frame);
         let t1 = Instant::now();
         let [_, h, w] = perception.image_shape();
+        let tube_found = perceived.tube_found();
         let image = if channels == 1 {
-            perceived.image.clone()
+            perceived.image
         } else {
             perceived.image.repeat(channels)
         };
@@ -124,15 +123,10 @@ fn time_steps(
         let _decision = layer.check(&StepObservation {
             ee_force: input.ee_force,
             confidence: Some(f64::from(act.confidence)),
-            tube_found: perceived.tube_found(),
+            tube_found,
             state_age_s: 0.0,
         });
-        let increment = PoseIncrement::new(
-            f64::from(act.action.first().copied().unwrap_or(0.0)),
-            f64::from(act.action.get(1).copied().unwrap_or(0.0)),
-            f64::from(act.action.get(2).copied().unwrap_or(0.0)),
-        )
-        .clamped(&limits);
+        let increment = policy_increment(&act.action).clamped(&limits);
         let command = input.pose.compose(&increment);
         std::hint::black_box(command);
         let t3 = Instant::now();

@@ -104,12 +104,8 @@ pub struct OperatorConsole {
 /// (rounded to the nearest cell; negative, NaN and over-range values are
 /// clamped to the ends).
 pub fn bar_fill(force_n: f64, full_scale_n: f64, cells: usize) -> usize {
-    if !(force_n.is_finite() && full_scale_n > 0.0) || force_n <= 0.0 {
-        return if force_n.is_infinite() && force_n > 0.0 {
-            cells
-        } else {
-            0
-        };
+    if !(force_n > 0.0 && full_scale_n > 0.0) {
+        return 0;
     }
     ((force_n / full_scale_n).min(1.0) * cells as f64).round() as usize
 }
@@ -262,7 +258,6 @@ pub struct HumanOperator<D: TeleopDevice> {
     next_tick: Option<Instant>,
     message: String,
     quit: Option<String>,
-    faults: usize,
 }
 
 impl<D: TeleopDevice> HumanOperator<D> {
@@ -290,7 +285,6 @@ impl<D: TeleopDevice> HumanOperator<D> {
             next_tick: None,
             message: String::new(),
             quit: None,
-            faults: 0,
         })
     }
 
@@ -314,16 +308,6 @@ impl<D: TeleopDevice> HumanOperator<D> {
         if self.quit.is_none() {
             self.quit = Some(why.to_string());
         }
-    }
-
-    /// Readings the mapper could not use so far (stale, malformed...).
-    pub fn faults(&self) -> usize {
-        self.faults
-    }
-
-    /// The device (to reach its own state).
-    pub fn device_mut(&mut self) -> &mut D {
-        &mut self.device
     }
 
     /// Draw a final screen with `message` (the episode's result).
@@ -379,10 +363,7 @@ impl<D: TeleopDevice> Controller for HumanOperator<D> {
                 self.quit = Some(why.clone());
                 format!("stopped: {why}")
             }
-            MapStatus::Fault(e) => {
-                self.faults += 1;
-                format!("input fault: {e}")
-            }
+            MapStatus::Fault(e) => format!("input fault: {e}"),
         };
         // A terminal that cannot be drawn on must not stop the robot's loop:
         // the step still goes out, the picture is simply missing.

@@ -309,14 +309,7 @@ pub fn run_autonomous_trial(
         };
         let decision = layer.check(&check);
         let increment = match decision {
-            Decision::Continue => {
-                let raw = PoseIncrement::new(
-                    f64::from(act.action.first().copied().unwrap_or(0.0)),
-                    f64::from(act.action.get(1).copied().unwrap_or(0.0)),
-                    f64::from(act.action.get(2).copied().unwrap_or(0.0)),
-                );
-                raw.clamped(&config.limits)
-            }
+            Decision::Continue => policy_increment(&act.action).clamped(&config.limits),
             Decision::Halt(_) => PoseIncrement::ZERO,
         };
         let log = StepLog {
@@ -391,6 +384,13 @@ fn retract(
     let _ = arm.hold();
     drain_forces(forces, samples, config.max_force_samples_per_step)?;
     Ok(n)
+}
+
+/// The policy's action `[dx, dz, dθ]` (metres, radians) as an increment;
+/// missing components are zero. Not yet clamped.
+pub fn policy_increment(action: &[f32]) -> PoseIncrement {
+    let component = |i: usize| f64::from(action.get(i).copied().unwrap_or(0.0));
+    PoseIncrement::new(component(0), component(1), component(2))
 }
 
 /// Read the samples that arrived since the last call: stop at the end of
