@@ -114,14 +114,39 @@
 //! | novice | 0.54 | 16.3 | 2.00 / 2.38 / 3.45 / 1.25 / 2.33 | 0.12 / 0.47 / 1.11 / 0.01 / 0.21 | 0.04 |
 //! | paper, experienced teleoperation | 1.00 | 9.87 | 2.14 / 1.12 / 1.36 / 1.97 / 2.28 | 0.30 / 0.00 / 0.04 / 0.08 / 0.33 | |
 //!
-//! Not reached: wrist rotation does not steer the tip at the fork. Turning
-//! the wrist by ±20° (about the clamp or about the nostril) moves the tip
-//! 30 mm above the fork by less than 0.5 mm, because the 1.5 mm of play in
-//! the nasal passage takes the moment as a contact couple (F1 and Fz change
-//! by about ±1 N instead). Every tip reaches the fork on the posterior wall
-//! (2–5 mm behind the pharynx centreline) and the septum's cap deflects it
-//! into the trachea; the presets show no oesophageal failures, and the rare
-//! experienced failure is a tip jammed on the cap's oesophageal side.
+//! # Where the phantom departs from PHANTOM.md: the wrist cannot steer the tip
+//!
+//! PHANTOM.md expects the operator to keep the tip out of the oesophagus by
+//! flexing it anteriorly with the wrist (rotation about y). With the
+//! specified tube in the specified airway this does not happen, and the
+//! cause is the tube, not the nasal passage: the tube (EI 0.005 N·m², a 50°
+//! preform over its distal 130 mm) must turn 90° through the nasopharyngeal
+//! bend, is straighter than the bend, and so rides the posterior pharyngeal
+//! wall down to the fork. Holding the outside tube turned by ±7° about the
+//! nostril moves the tip 10 mm above the fork by at most 0.4 mm, and the
+//! same is true with the nasal passage opened to 14 mm half-width and a
+//! loose nostril, where nothing holds the tube's direction before the bend
+//! (seeds 1–6, flex and centring switched off; the test
+//! `the_posterior_wall_not_the_wrist_sets_the_tip_path_at_the_fork`). A
+//! wrist moment is also far too small to lift the tube off that wall: about
+//! EI·Δθ/L ≈ 0.01 N·m against the 1–2 N with which the bend presses it there.
+//! A real tube is steered into the trachea by turning it about its own axis
+//! (which turns the plane of its preform), by a directional-tip tube or by
+//! the patient's head position; none of these is a motion in the x-z plane,
+//! so the 2-D, 3-DoF phantom has no steering of the tip, and the wrist's
+//! effect is on the forces (it moves load between F1, Fz and the ring).
+//!
+//! Which branch a tip takes is therefore set by the anatomy: the tip arrives
+//! 1–5 mm behind the pharynx centreline, and with the default septum apex
+//! 3.5 mm behind it the apex's cap deflects every tip into the trachea, so
+//! the presets show no oesophageal failures. Where the apex lies anterior of
+//! the tip's path and the oesophageal inlet is open
+//! ([`AirwayConfig::septum_offset_m`] = −1 mm, `oesophagus_half_width_m` =
+//! 4.5 mm), the wall-riding tip goes down the oesophagus and the episode
+//! ends with [`FailureMode::Oesophagus`] (the test
+//! `a_wall_riding_tip_goes_down_an_oesophagus_that_opens_behind_it`). Between
+//! these (apex at +1 to +2 mm) the tip jams on the cap and the episode ends
+//! in a timeout or a force abort, so a mixed default was not adopted.
 #![deny(missing_docs)]
 
 pub mod airway;

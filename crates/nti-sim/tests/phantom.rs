@@ -202,9 +202,18 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 /// channel's mean peak in the paper's range of about 1–4 N with the nostril's
 /// Fx the largest nostril channel, and at least half of the episodes kept by
 /// the paper's 70 % training filter.
+/// The experienced operator's 50 seeded episodes, run once for the tests
+/// that need them.
+fn fifty_experienced() -> &'static (f64, Vec<nti_sim::EpisodeRecord>) {
+    static RUNS: std::sync::OnceLock<(f64, Vec<nti_sim::EpisodeRecord>)> =
+        std::sync::OnceLock::new();
+    RUNS.get_or_init(|| success_rate(OperatorKind::Experienced, 1..51))
+}
+
 #[test]
 fn fifty_experienced_episodes_land_in_the_paper_ranges() {
-    let (rate, recs) = success_rate(OperatorKind::Experienced, 1..51);
+    let (rate, recs) = fifty_experienced();
+    let rate = *rate;
     assert!(rate >= 0.9, "experienced success {rate}");
     let ok: Vec<_> = recs.iter().filter(|r| r.outcome.success).collect();
     let time = mean(ok.iter().map(|r| r.outcome.duration_s));
@@ -232,13 +241,11 @@ fn fifty_experienced_episodes_land_in_the_paper_ranges() {
 }
 
 /// The novice over the same 50 seeds succeeds visibly less than the
-/// experienced operator (about 90 s even in release, so ignored: run with
-/// `cargo test -p nti-sim --release -- --ignored fifty`).
+/// experienced operator.
 #[test]
-#[ignore]
 fn fifty_episodes_novice_succeeds_visibly_less_than_experienced() {
-    let (exp, _) = success_rate(OperatorKind::Experienced, 1..51);
     let (nov, _) = success_rate(OperatorKind::Novice, 1..51);
+    let exp = fifty_experienced().0;
     assert!(nov < exp - 0.2, "novice {nov} vs experienced {exp}");
 }
 
@@ -311,4 +318,90 @@ fn a_bad_configuration_is_refused_with_its_name() {
     cfg.tube.bending_stiffness_nm2 = f64::NAN;
     let e = Phantom::new(cfg, 1).unwrap_err().to_string();
     assert!(e.contains("bending_stiffness"), "{e}");
+}
+
+/// Where the tip passes 10 mm above the fork, as its offset from the pharynx
+/// centreline (metres, positive posterior), for the experienced operator
+/// with its force-driven wrist corrections (flex, centring) switched off and
+/// the whole outside tube held turned about the nostril by `tilt_rad`.
+fn tip_offset_above_the_fork(config: &PhantomConfig, seed: u64, tilt_rad: f64) -> f64 {
+    let mut profile = OperatorKind::Experienced.profile();
+    profile.entry_tilt_rad = tilt_rad;
+    profile.centring_rad_per_n_s = 0.0;
+    profile.flex_force_n = f64::INFINITY;
+    let mut op = ScriptedOperator::with_profile(OperatorKind::Experienced, profile, seed);
+    let mut p = Phantom::new(*config, seed).unwrap();
+    let air = p.airway().config;
+    for _ in 0..250 {
+        let tip = p.rod().tip();
+        if tip[1] <= air.fork_z_m + 0.010 {
+            return tip[0] - air.pharynx_x_m();
+        }
+        let inc = op.act(&p);
+        p.step(inc).unwrap();
+    }
+    panic!("seed {seed}: the tip did not reach the fork in 25 s");
+}
+
+/// The physics behind the phantom's one departure from PHANTOM.md's
+/// narrative (the wrist cannot flex the tip away from the oesophagus): the
+/// tube (EI 0.005 N·m², a 50° preform) must turn 90° through the
+/// nasopharyngeal bend, is straighter than the bend and so rides the
+/// posterior pharyngeal wall down to the fork whatever the wrist does.
+/// Holding the tube turned by ±7° about the nostril, even with a nasal
+/// passage opened to 14 mm half-width so that it cannot hold the tube's
+/// direction, moves the tip above the fork by less than 1 mm.
+#[test]
+fn the_posterior_wall_not_the_wrist_sets_the_tip_path_at_the_fork() {
+    let mut open = PhantomConfig::default();
+    open.airway.nasal_half_width_m = 0.014;
+    open.airway.nostril_half_width_m = 0.0046;
+    for config in [PhantomConfig::default(), open] {
+        for seed in [1, 4] {
+            let down = tip_offset_above_the_fork(&config, seed, 0.12);
+            let up = tip_offset_above_the_fork(&config, seed, -0.12);
+            assert!(
+                (down - up).abs() < 1e-3,
+                "seed {seed}: tilt moved the tip by {:.2} mm",
+                (down - up) * 1e3
+            );
+            assert!(
+                down > 0.0 && up > 0.0,
+                "the tip runs posterior: {down} {up}"
+            );
+        }
+    }
+}
+
+/// "A tube tip that slides along the posterior wall goes into the
+/// oesophagus": with an anatomy whose septum apex lies 1 mm anterior of the
+/// pharynx centreline and an oesophageal inlet opened to 4.5 mm half-width,
+/// the wall-riding tip of the experienced operator goes down the oesophagus
+/// and the episode ends with that failure, not a success or a timeout.
+#[test]
+fn a_wall_riding_tip_goes_down_an_oesophagus_that_opens_behind_it() {
+    let mut config = PhantomConfig::default();
+    config.airway.septum_offset_m = -0.001;
+    config.airway.oesophagus_half_width_m = 0.0045;
+    for seed in [1, 2, 3] {
+        let mut op = ScriptedOperator::new(OperatorKind::Experienced, seed);
+        let rec = run_episode(&config, seed, &mut op, &no_render()).unwrap();
+        assert_eq!(
+            rec.outcome.failure,
+            Some(nti_sim::FailureMode::Oesophagus),
+            "seed {seed}: {:?}",
+            rec.outcome
+        );
+        assert!(!rec.outcome.success);
+    }
+    // The same seeds on the default anatomy enter the trachea.
+    for seed in [1, 2, 3] {
+        let mut op = ScriptedOperator::new(OperatorKind::Experienced, seed);
+        let rec = run_episode(&PhantomConfig::default(), seed, &mut op, &no_render()).unwrap();
+        assert!(
+            rec.outcome.success,
+            "seed {seed}: {:?}",
+            rec.outcome.failure
+        );
+    }
 }
