@@ -114,11 +114,11 @@ impl ForceTrace {
         let channels = self
             .columns()
             .map(|(name, f)| {
-                let impulse_ns = impulse_above_threshold_ns(t, f, config.impulse_threshold_n);
+                let (impulse_ns, peak_n) = impulse_and_peak(t, f, config.impulse_threshold_n);
                 NamedChannelMetrics {
                     name: name.to_string(),
                     metrics: ChannelMetrics {
-                        peak_n: peak_abs_n(f),
+                        peak_n,
                         impulse_ns,
                         log_impulse: config.log_impulse.apply(impulse_ns),
                     },
@@ -132,11 +132,34 @@ impl ForceTrace {
     }
 }
 
+/// Independent accumulators (SIMD lanes) of the vectorised loops below.
+const LANES: usize = 4;
+
+/// Segments per block of [`impulse_and_peak`]; a multiple of [`LANES`].
+const BLOCK: usize = 64;
+
 /// The largest |F| of a series, newtons (0 for an empty series). With
 /// linear interpolation between samples the maximum of |F| is always at a
-/// sample, so this is exact.
+/// sample, so this is exact. NaN values are ignored, as by [`f64::max`].
 pub fn peak_abs_n(forces_n: &[f64]) -> f64 {
-    forces_n.iter().fold(0.0_f64, |m, f| m.max(f.abs()))
+    // One running maximum per lane; `if a > m` (false for NaN) compiles to a
+    // vector max, where a fold over `f64::max` stays one serial chain. The
+    // maximum is exact, so the lane order does not change the result.
+    let mut lanes = [0.0_f64; LANES];
+    let chunks = forces_n.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (m, f) in lanes.iter_mut().zip(chunk) {
+            let a = f.abs();
+            if a > *m {
+                *m = a;
+            }
+        }
+    }
+    lanes
+        .into_iter()
+        .chain(rest.iter().map(|f| f.abs()))
+        .fold(0.0_f64, f64::max)
 }
 
 /// `∫ max(|F(t)| − F_th, 0) dt` for a series sampled at `times_s`, with F
@@ -145,10 +168,126 @@ pub fn peak_abs_n(forces_n: &[f64]) -> f64 {
 /// Exact for the piecewise-linear signal: a segment where F changes sign is
 /// split at its zero, and each piece where |F| is linear is integrated
 /// exactly, including the crossing points of the threshold (not a
-/// sample-and-hold sum). `times_s` and `forces_n` must have equal length.
+/// sample-and-hold sum). `times_s` and `forces_n` must have equal length;
+/// extra values of the longer one are ignored.
 pub fn impulse_above_threshold_ns(times_s: &[f64], forces_n: &[f64], threshold_n: f64) -> f64 {
+    impulse_and_peak(times_s, forces_n, threshold_n).0
+}
+
+/// [`impulse_above_threshold_ns`] and [`peak_abs_n`] of a series in one
+/// pass: `(impulse_ns, peak_n)`.
+///
+/// The segments are taken in blocks of [`BLOCK`]. A block whose forces all
+/// lie within `±threshold_n` adds nothing; one whose forces are all at or
+/// above `threshold_n`, or all at or below `−threshold_n`, is a sum of
+/// trapezoids with no threshold or zero crossing. Both cases, and the range
+/// that tells them apart, are computed without branches, so they vectorise.
+/// Only the other blocks (those where F crosses the threshold or zero, a
+/// few per cent of a contact trace) and the last, partial block are
+/// integrated segment by segment with the exact case split. Each segment's
+/// value is the same as there; only the order of the additions differs.
+fn impulse_and_peak(times_s: &[f64], forces_n: &[f64], threshold_n: f64) -> (f64, f64) {
     let n = times_s.len().min(forces_n.len());
     let (t, f) = (&times_s[..n], &forces_n[..n]);
+    let full = n.saturating_sub(1) / BLOCK * BLOCK;
+    let (mut impulse_ns, mut peak_n) = (0.0, 0.0_f64);
+    for start in (0..full).step_by(BLOCK) {
+        // Block `start` spans the samples start..=start + BLOCK.
+        let tb = t[start..=start + BLOCK]
+            .try_into()
+            .expect("BLOCK + 1 times");
+        let fb = f[start..=start + BLOCK]
+            .try_into()
+            .expect("BLOCK + 1 forces");
+        let range = ForceRange::of(fb);
+        impulse_ns += block_excess_ns(tb, fb, &range, threshold_n);
+        peak_n = peak_n.max(range.hi.max(-range.lo));
+    }
+    impulse_ns += exact_excess_ns(&t[full..], &f[full..], threshold_n);
+    (impulse_ns, peak_n.max(peak_abs_n(&f[full..])))
+}
+
+/// The range of the forces of one block.
+struct ForceRange {
+    /// The smallest force (NaN ignored; `+inf` if all are NaN).
+    lo: f64,
+    /// The largest force (NaN ignored; `-inf` if all are NaN).
+    hi: f64,
+    /// Whether their sum is finite, that is no force is NaN (nor so large
+    /// that the sum overflows).
+    finite: bool,
+}
+
+impl ForceRange {
+    /// The range of `f`, one running minimum, maximum and sum per lane.
+    #[inline]
+    fn of(f: &[f64; BLOCK + 1]) -> Self {
+        let (mut lo, mut hi, mut sum) = (
+            [f64::INFINITY; LANES],
+            [f64::NEG_INFINITY; LANES],
+            [0.0; LANES],
+        );
+        for k in (0..BLOCK).step_by(LANES) {
+            for l in 0..LANES {
+                let x = f[k + l];
+                // Select forms (false for NaN) that compile to vector min/max.
+                if x < lo[l] {
+                    lo[l] = x;
+                }
+                if x > hi[l] {
+                    hi[l] = x;
+                }
+                sum[l] += x;
+            }
+        }
+        let last = f[BLOCK];
+        Self {
+            lo: lo.into_iter().fold(last, f64::min),
+            hi: hi.into_iter().fold(last, f64::max),
+            finite: (sum.iter().sum::<f64>() + last).is_finite(),
+        }
+    }
+}
+
+/// The impulse above `th` of the segments of one block with forces in
+/// `range`, newton-seconds.
+#[inline]
+fn block_excess_ns(t: &[f64; BLOCK + 1], f: &[f64; BLOCK + 1], range: &ForceRange, th: f64) -> f64 {
+    // With th > 0, a block wholly above th (or below -th) keeps one sign.
+    if range.finite && th > 0.0 {
+        if range.lo >= -th && range.hi <= th {
+            // |F| <= th at every sample, so on every segment: nothing to add.
+            return 0.0;
+        }
+        if range.lo >= th || range.hi <= -th {
+            let sum = block_trapezoids_ns(t, f, th);
+            // A non-finite time step is left to the exact path below.
+            if sum.is_finite() {
+                return sum;
+            }
+        }
+    }
+    exact_excess_ns(t, f, th)
+}
+
+/// `Σ ½ (|f₀| + |f₁| − 2 th) Δt` over the segments of a block, the exact
+/// impulse when every |F| is at or above `th` on one side of zero.
+#[inline]
+fn block_trapezoids_ns(t: &[f64; BLOCK + 1], f: &[f64; BLOCK + 1], th: f64) -> f64 {
+    let mut sums = [0.0_f64; LANES];
+    for k in (0..BLOCK).step_by(LANES) {
+        for (l, sum) in sums.iter_mut().enumerate() {
+            let i = k + l;
+            *sum += 0.5 * (f[i].abs() + f[i + 1].abs() - 2.0 * th) * (t[i + 1] - t[i]);
+        }
+    }
+    sums.iter().sum()
+}
+
+/// The impulse above `threshold_n` of the segments between consecutive
+/// samples of `t` and `f` (equal lengths), each integrated exactly with the
+/// full case split; newton-seconds.
+fn exact_excess_ns(t: &[f64], f: &[f64], threshold_n: f64) -> f64 {
     let mut total = 0.0;
     for (tw, fw) in t.windows(2).zip(f.windows(2)) {
         let (a0, a1) = (fw[0].abs(), fw[1].abs());
@@ -323,6 +462,132 @@ mod tests {
         };
         let m = trace_with(Channel::Fx, vec![0.0, 2.0], vec![2.5, 2.5]).metrics(&cfg);
         assert!((m.channel(Channel::Fx).log_impulse - 2.0_f64.ln()).abs() < 1e-15);
+    }
+
+    /// The impulse by a plain method: each segment is cut where F crosses
+    /// 0, `th` or `-th`; on each piece the integrand is linear, so its value
+    /// at the piece's midpoint times the piece's length is exact.
+    fn reference_impulse(t: &[f64], f: &[f64], th: f64) -> f64 {
+        let mut total = 0.0;
+        for i in 1..t.len().min(f.len()) {
+            let (f0, f1, dt) = (f[i - 1], f[i], t[i] - t[i - 1]);
+            let mut cuts = vec![0.0, 1.0];
+            for level in [0.0, th, -th] {
+                if (f0 - level) * (f1 - level) < 0.0 {
+                    cuts.push((level - f0) / (f1 - f0));
+                }
+            }
+            cuts.sort_by(f64::total_cmp);
+            for w in cuts.windows(2) {
+                let fm = f0 + (f1 - f0) * (0.5 * (w[0] + w[1]));
+                total += (fm.abs() - th).max(0.0) * (w[1] - w[0]) * dt;
+            }
+        }
+        total
+    }
+
+    /// A small deterministic generator (xorshift64*), uniform in [0, 1).
+    struct Rng(u64);
+
+    impl Rng {
+        fn next(&mut self) -> f64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// Check the impulse and peak of `(t, f)` against the reference, the
+    /// segment-by-segment loop and a plain fold.
+    fn check(t: &[f64], f: &[f64], th: f64, what: &str) {
+        let expected = reference_impulse(t, f, th);
+        let (impulse, peak) = impulse_and_peak(t, f, th);
+        assert_eq!(impulse, impulse_above_threshold_ns(t, f, th), "{what}");
+        let n = t.len().min(f.len());
+        let serial = exact_excess_ns(&t[..n], &f[..n], th);
+        for (name, other) in [("reference", expected), ("serial", serial)] {
+            assert!(
+                (impulse - other).abs() <= 1e-12 * other.abs(),
+                "{what}: {impulse} vs {name} {other}"
+            );
+        }
+        let plain = f[..n].iter().fold(0.0_f64, |m, x| m.max(x.abs()));
+        assert_eq!(peak, plain, "{what}");
+        assert_eq!(peak_abs_n(&f[..n]), plain, "{what}");
+    }
+
+    #[test]
+    fn blockwise_impulse_matches_reference_on_random_traces() {
+        let th = 1.5_f64;
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        for case in 0..300 {
+            let n = 1 + (rng.next() * 700.0) as usize;
+            let mut t = vec![0.0; n];
+            for i in 1..n {
+                // Uneven steps, some of them zero.
+                let dt = if rng.next() < 0.02 {
+                    0.0
+                } else {
+                    1e-4 + 2e-3 * rng.next()
+                };
+                t[i] = t[i - 1] + dt;
+            }
+            let (amp, w, bias) = (4.0 * rng.next(), 20.0 * rng.next(), 2.0 * rng.next() - 1.0);
+            let mut f: Vec<f64> = t
+                .iter()
+                .map(|&x| bias + amp * (w * x).sin() + 0.2 * (rng.next() - 0.5))
+                .collect();
+            // Some samples exactly at the threshold, some sign flips.
+            for v in f.iter_mut() {
+                let r = rng.next();
+                if r < 0.03 {
+                    *v = th.copysign(*v);
+                } else if r < 0.04 {
+                    *v = -*v;
+                }
+            }
+            check(&t, &f, th, &format!("case {case} (n = {n})"));
+        }
+    }
+
+    #[test]
+    fn blockwise_impulse_edge_cases() {
+        let th = 1.5;
+        let t: Vec<f64> = (0..300).map(|i| i as f64 * 1e-3).collect();
+        let wave = |a: f64, b: f64| -> Vec<f64> {
+            (0..300).map(|i| a + b * (i as f64 * 0.05).sin()).collect()
+        };
+        check(&t, &wave(0.0, 1.4), th, "all below");
+        check(&t, &wave(3.0, 1.4), th, "all above");
+        check(&t, &wave(-3.0, 1.4), th, "all above, negative");
+        check(&t, &vec![th; 300], th, "all at the threshold");
+        check(&t, &vec![-th; 300], th, "all at minus the threshold");
+        let alternating: Vec<f64> = (0..300)
+            .map(|i| if i % 2 == 0 { th } else { -th })
+            .collect();
+        check(&t, &alternating, th, "alternating between +-th");
+        let touching: Vec<f64> = (0..300)
+            .map(|i| if i % 3 == 0 { th } else { 2.0 })
+            .collect();
+        check(&t, &touching, th, "above, touching the threshold");
+        let flips: Vec<f64> = (0..300)
+            .map(|i| if i % 100 == 0 { -2.0 } else { 2.0 })
+            .collect();
+        check(&t, &flips, th, "above with single sign flips");
+        check(&t[..1], &[4.0], th, "single sample");
+        check(&[], &[], th, "empty");
+        check(&t, &wave(3.0, 1.0)[..150], th, "unequal lengths");
+        let mut flat = vec![1.0; 300];
+        flat[200..].fill(5.0);
+        let steps = vec![2.0; 300];
+        check(&flat, &steps, th, "zero time steps");
+        let mut stalled = t.clone();
+        stalled[70..140].fill(0.07);
+        check(&stalled, &wave(3.0, 1.0), th, "a block of zero time steps");
+        for th in [0.0, -1.0, 1e-300] {
+            check(&t, &wave(0.5, 2.0), th, &format!("threshold {th}"));
+        }
     }
 
     #[test]
