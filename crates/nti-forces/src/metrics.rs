@@ -185,7 +185,8 @@ pub fn impulse_above_threshold_ns(times_s: &[f64], forces_n: &[f64], threshold_n
 /// Only the other blocks (those where F crosses the threshold or zero, a
 /// few per cent of a contact trace) and the last, partial block are
 /// integrated segment by segment with the exact case split. Each segment's
-/// value is the same as there; only the order of the additions differs.
+/// term is computed as there; only the order of the additions differs (a
+/// relative difference of the order of 1e-16).
 fn impulse_and_peak(times_s: &[f64], forces_n: &[f64], threshold_n: f64) -> (f64, f64) {
     let n = times_s.len().min(forces_n.len());
     let (t, f) = (&times_s[..n], &forces_n[..n]);
@@ -201,7 +202,12 @@ fn impulse_and_peak(times_s: &[f64], forces_n: &[f64], threshold_n: f64) -> (f64
             .expect("BLOCK + 1 forces");
         let range = ForceRange::of(fb);
         impulse_ns += block_excess_ns(tb, fb, &range, threshold_n);
-        peak_n = peak_n.max(range.hi.max(-range.lo));
+        // A strict comparison keeps +0 for a block of zeros (and ignores
+        // the infinite range of an all-NaN block), as `peak_abs_n` does.
+        let block_peak = range.hi.max(-range.lo);
+        if block_peak > peak_n {
+            peak_n = block_peak;
+        }
     }
     impulse_ns += exact_excess_ns(&t[full..], &f[full..], threshold_n);
     (impulse_ns, peak_n.max(peak_abs_n(&f[full..])))
@@ -513,8 +519,8 @@ mod tests {
             );
         }
         let plain = f[..n].iter().fold(0.0_f64, |m, x| m.max(x.abs()));
-        assert_eq!(peak, plain, "{what}");
-        assert_eq!(peak_abs_n(&f[..n]), plain, "{what}");
+        assert_eq!(peak.to_bits(), plain.to_bits(), "{what}: {peak} vs {plain}");
+        assert_eq!(peak_abs_n(&f[..n]).to_bits(), plain.to_bits(), "{what}");
     }
 
     #[test]
@@ -563,6 +569,7 @@ mod tests {
         check(&t, &wave(-3.0, 1.4), th, "all above, negative");
         check(&t, &vec![th; 300], th, "all at the threshold");
         check(&t, &vec![-th; 300], th, "all at minus the threshold");
+        check(&t, &vec![-0.0; 300], th, "all negative zero");
         let alternating: Vec<f64> = (0..300)
             .map(|i| if i % 2 == 0 { th } else { -th })
             .collect();
