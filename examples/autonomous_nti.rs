@@ -21,7 +21,7 @@ use clap::Parser;
 use nti::perception::{Perceived, Perception, PerceptionConfig};
 use nti::system::{
     quantile, run_autonomous_trial, run_phantom_trial, trial_metrics, StepLog, TrialConfig,
-    TrialEnd, TrialLog,
+    TrialLog,
 };
 use nti_core::Channel;
 use nti_forces::{
@@ -79,15 +79,6 @@ fn default_checkpoint() -> PathBuf {
 
 fn mkdir(p: &Path) -> Result<(), String> {
     std::fs::create_dir_all(p).map_err(|e| format!("{}: {e}", p.display()))
-}
-
-fn end_text(end: &TrialEnd) -> String {
-    match end {
-        TrialEnd::Success => "success".into(),
-        TrialEnd::Failure(r) => format!("failure: {r}"),
-        TrialEnd::Halted(r) => format!("halted by the safety layer: {r}"),
-        TrialEnd::StepLimit => "step limit".into(),
-    }
 }
 
 struct Progress {
@@ -187,7 +178,7 @@ fn run(args: Args) -> Result<(), String> {
         progress.bar.finish_and_clear();
         let metrics = trial_metrics(&log);
         if let Ok(trace) = ForceTrace::from_samples(&log.samples) {
-            let title = format!("trial {} (seed {seed}): {}", i + 1, end_text(&log.end));
+            let title = format!("trial {} (seed {seed}): {}", i + 1, log.end);
             plot_force_trace(
                 &trace,
                 1.5,
@@ -213,7 +204,7 @@ fn run(args: Args) -> Result<(), String> {
             println!(
                 "{}",
                 json!({
-                    "trial": i + 1, "seed": seed, "success": log.end.is_success(), "end": end_text(&log.end),
+                    "trial": i + 1, "seed": seed, "success": log.end.is_success(), "end": log.end.to_string(),
                     "duration_s": duration_s, "steps": log.steps.len(), "retract_steps": log.retract_steps,
                     "peak_n": per(&|c| c.peak_n), "log_impulse": per(&|c| c.log_impulse),
                     "latency_p50_ms": quantile(&lat, 0.5), "latency_p99_ms": quantile(&lat, 0.99),
@@ -230,7 +221,7 @@ fn run(args: Args) -> Result<(), String> {
             println!(
                 "trial {:>2} seed {seed}: {:<40} {:5.1} s  {:3} steps  max peak {:4.2} N  decide p50 {:.1} ms",
                 i + 1,
-                end_text(&log.end),
+                log.end,
                 duration_s,
                 log.steps.len(),
                 peak,

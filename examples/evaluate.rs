@@ -7,7 +7,10 @@
 //!    variants (ACT, ACCT, RACT, RACCT, small preset) are trained on the same episodes.
 //! 3. Each variant intubates autonomously, with the same seeds as every other group.
 //! 4. The table (Markdown and CSV, means with n and std) beside the paper's Table I, and
-//!    the radar chart, are written to the output directory.
+//!    the radar chart, are written to the output directory, with `trials.jsonl`: one
+//!    JSON object per trial (group, seed, success, how it ended, duration, per-channel
+//!    peak and ln(1 + I), and for the policies the median and least confidence), so a
+//!    failure can be traced without rerunning it.
 //!
 //! Seeds are fixed, so a run is reproducible. `--quick` uses fewer demonstrations,
 //! training steps and trials, for minutes instead of the better part of an hour.
@@ -15,8 +18,9 @@
 use clap::Parser;
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::{
-    collect_episode, run_phantom_trial, training_episodes, trial_metrics, TrialConfig,
+    collect_episode, quantile, run_phantom_trial, training_episodes, trial_metrics, TrialConfig,
 };
+use nti_core::Channel;
 use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, FilterConfig};
 use nti_forces::{
     plot_radar, read_reference_csv, EvaluationTable, RadarSeries, SafetyThresholds, Trial,
@@ -25,6 +29,8 @@ use nti_policy::{PolicyConfig, TrainConfig, Trainer, Variant};
 use nti_sim::{
     run_episode, CameraConfig, EpisodeOptions, OperatorKind, PhantomConfig, ScriptedOperator,
 };
+use serde_json::json;
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -67,6 +73,36 @@ fn name(v: Variant) -> &'static str {
     }
 }
 
+/// One line of `trials.jsonl`.
+fn trial_line(
+    group: &str,
+    seed: u64,
+    end: &str,
+    success: bool,
+    metrics: Option<&nti_forces::TraceMetrics>,
+    confidence: &[f64],
+) -> serde_json::Value {
+    let per = |f: &dyn Fn(&nti_forces::ChannelMetrics) -> f64| {
+        let mut o = serde_json::Map::new();
+        if let Some(m) = metrics {
+            for c in Channel::ALL {
+                o.insert(c.name().into(), json!(f(m.channel(c))));
+            }
+        }
+        serde_json::Value::Object(o)
+    };
+    let mut line = json!({
+        "group": group, "seed": seed, "success": success, "end": end,
+        "duration_s": metrics.map(|m| m.duration_s),
+        "peak_n": per(&|c| c.peak_n), "log_impulse": per(&|c| c.log_impulse),
+    });
+    if !confidence.is_empty() {
+        line["confidence_p50"] = json!(quantile(confidence, 0.5));
+        line["confidence_min"] = json!(confidence.iter().copied().fold(f64::INFINITY, f64::min));
+    }
+    line
+}
+
 fn run(args: Args) -> Result<(), String> {
     let started = Instant::now();
     let trials = args.trials.unwrap_or(if args.quick { 5 } else { 20 });
@@ -80,6 +116,15 @@ fn run(args: Args) -> Result<(), String> {
     let camera = CameraConfig::default();
     std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
     let mut all: Vec<Trial> = Vec::new();
+    let lines_path = args.out.join("trials.jsonl");
+    let mut lines = std::io::BufWriter::new(
+        std::fs::File::create(&lines_path).map_err(|e| format!("{}: {e}", lines_path.display()))?,
+    );
+    let mut write_line = |line: serde_json::Value| -> Result<(), String> {
+        writeln!(lines, "{line}")
+            .and_then(|()| lines.flush())
+            .map_err(|e| format!("{}: {e}", lines_path.display()))
+    };
 
     // 1. Operator groups, on the same seeds as the policies.
     for kind in [
@@ -95,6 +140,18 @@ fn run(args: Args) -> Result<(), String> {
                 ..Default::default()
             };
             let rec = run_episode(&phantom, seed, &mut op, &options).map_err(|e| e.to_string())?;
+            let end = match rec.outcome.failure {
+                None => "success".to_string(),
+                Some(f) => format!("failure: {f:?}"),
+            };
+            write_line(trial_line(
+                kind.name(),
+                seed,
+                &end,
+                rec.outcome.success,
+                Some(&rec.outcome.metrics),
+                &[],
+            ))?;
             all.push(Trial {
                 group: kind.name().into(),
                 success: rec.outcome.success,
@@ -185,7 +242,17 @@ fn run(args: Args) -> Result<(), String> {
             )
             .map_err(|e| e.to_string())?;
             ok += usize::from(log.end.is_success());
-            if let Some(metrics) = trial_metrics(&log) {
+            let confidence: Vec<f64> = log.steps.iter().map(|s| f64::from(s.confidence)).collect();
+            let metrics = trial_metrics(&log);
+            write_line(trial_line(
+                name(variant),
+                seed,
+                &log.end.to_string(),
+                log.end.is_success(),
+                metrics.as_ref(),
+                &confidence,
+            ))?;
+            if let Some(metrics) = metrics {
                 all.push(Trial {
                     group: name(variant).into(),
                     success: log.end.is_success(),

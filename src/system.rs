@@ -203,6 +203,21 @@ impl TrialEnd {
     }
 }
 
+/// In words, for logs and reports: `success`, `failure: Oesophagus`,
+/// `halted by the safety layer: …`, `step limit`.
+impl std::fmt::Display for TrialEnd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Padded as a whole, so `{:<40}` lines up a table of trials.
+        let text = match self {
+            TrialEnd::Success => "success".to_string(),
+            TrialEnd::Failure(r) => format!("failure: {r}"),
+            TrialEnd::Halted(r) => format!("halted by the safety layer: {r}"),
+            TrialEnd::StepLimit => "step limit".to_string(),
+        };
+        f.pad(&text)
+    }
+}
+
 /// One control step of a trial.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StepLog {
@@ -464,4 +479,20 @@ pub fn quantile(values: &[f64], q: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     let rank = ((q.clamp(0.0, 1.0) * v.len() as f64).ceil() as usize).clamp(1, v.len());
     v[rank - 1]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_trial_end_reads_as_words_and_pads_as_a_whole() {
+        assert_eq!(TrialEnd::Success.to_string(), "success");
+        assert_eq!(
+            TrialEnd::Failure("Oesophagus".into()).to_string(),
+            "failure: Oesophagus"
+        );
+        assert_eq!(format!("{:<12}|", TrialEnd::StepLimit), "step limit  |");
+        assert_eq!(format!("{:>9}", TrialEnd::Success), "  success");
+    }
 }
