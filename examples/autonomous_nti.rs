@@ -192,21 +192,18 @@ fn run(args: Args) -> Result<(), String> {
         let confidence: Vec<f64> = log.steps.iter().map(|s| f64::from(s.confidence)).collect();
         let duration_s = metrics.as_ref().map_or(0.0, |m| m.duration_s);
         if args.json {
-            let per = |f: &dyn Fn(&nti_forces::ChannelMetrics) -> f64| {
-                let mut o = serde_json::Map::new();
-                if let Some(m) = &metrics {
-                    for c in Channel::ALL {
-                        o.insert(c.name().into(), json!(f(m.channel(c))));
-                    }
-                }
-                serde_json::Value::Object(o)
+            let per = |f: fn(&nti_forces::ChannelMetrics) -> f64| {
+                metrics
+                    .as_ref()
+                    .map(|m| m.per_channel(f))
+                    .unwrap_or_default()
             };
             println!(
                 "{}",
                 json!({
                     "trial": i + 1, "seed": seed, "success": log.end.is_success(), "end": log.end.to_string(),
                     "duration_s": duration_s, "steps": log.steps.len(), "retract_steps": log.retract_steps,
-                    "peak_n": per(&|c| c.peak_n), "log_impulse": per(&|c| c.log_impulse),
+                    "peak_n": per(|c| c.peak_n), "log_impulse": per(|c| c.log_impulse),
                     "latency_p50_ms": quantile(&lat, 0.5), "latency_p99_ms": quantile(&lat, 0.99),
                     "confidence_p50": quantile(&confidence, 0.5), "confidence_min": confidence.iter().copied().fold(f64::INFINITY, f64::min),
                 })

@@ -19,11 +19,12 @@ use clap::Parser;
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::{
     collect_episode, quantile, run_phantom_trial, training_episodes, trial_metrics, TrialConfig,
+    TrialEnd,
 };
-use nti_core::Channel;
 use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, FilterConfig};
 use nti_forces::{
-    plot_radar, read_reference_csv, EvaluationTable, RadarSeries, SafetyThresholds, Trial,
+    plot_radar, read_reference_csv, ChannelMetrics, EvaluationTable, RadarSeries, SafetyThresholds,
+    TraceMetrics, Trial,
 };
 use nti_policy::{PolicyConfig, TrainConfig, Trainer, Variant};
 use nti_sim::{
@@ -77,24 +78,15 @@ fn name(v: Variant) -> &'static str {
 fn trial_line(
     group: &str,
     seed: u64,
-    end: &str,
-    success: bool,
-    metrics: Option<&nti_forces::TraceMetrics>,
+    end: &TrialEnd,
+    metrics: Option<&TraceMetrics>,
     confidence: &[f64],
 ) -> serde_json::Value {
-    let per = |f: &dyn Fn(&nti_forces::ChannelMetrics) -> f64| {
-        let mut o = serde_json::Map::new();
-        if let Some(m) = metrics {
-            for c in Channel::ALL {
-                o.insert(c.name().into(), json!(f(m.channel(c))));
-            }
-        }
-        serde_json::Value::Object(o)
-    };
+    let per = |f: fn(&ChannelMetrics) -> f64| metrics.map(|m| m.per_channel(f)).unwrap_or_default();
     let mut line = json!({
-        "group": group, "seed": seed, "success": success, "end": end,
+        "group": group, "seed": seed, "success": end.is_success(), "end": end.to_string(),
         "duration_s": metrics.map(|m| m.duration_s),
-        "peak_n": per(&|c| c.peak_n), "log_impulse": per(&|c| c.log_impulse),
+        "peak_n": per(|c| c.peak_n), "log_impulse": per(|c| c.log_impulse),
     });
     if !confidence.is_empty() {
         line["confidence_p50"] = json!(quantile(confidence, 0.5));
@@ -140,15 +132,15 @@ fn run(args: Args) -> Result<(), String> {
                 ..Default::default()
             };
             let rec = run_episode(&phantom, seed, &mut op, &options).map_err(|e| e.to_string())?;
+            // Worded as the policies' trials, whose judge reports the same failure modes.
             let end = match rec.outcome.failure {
-                None => "success".to_string(),
-                Some(f) => format!("failure: {f:?}"),
+                None => TrialEnd::Success,
+                Some(f) => TrialEnd::Failure(format!("{f:?}")),
             };
             write_line(trial_line(
                 kind.name(),
                 seed,
                 &end,
-                rec.outcome.success,
                 Some(&rec.outcome.metrics),
                 &[],
             ))?;
@@ -247,8 +239,7 @@ fn run(args: Args) -> Result<(), String> {
             write_line(trial_line(
                 name(variant),
                 seed,
-                &log.end.to_string(),
-                log.end.is_success(),
+                &log.end,
                 metrics.as_ref(),
                 &confidence,
             ))?;

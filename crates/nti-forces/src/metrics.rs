@@ -89,6 +89,32 @@ impl TraceMetrics {
             .find(|c| c.name.eq_ignore_ascii_case(name))
             .map(|c| &c.metrics)
     }
+
+    /// One value of each prosthesis channel, keyed by its name (`Fx` … `F2`),
+    /// for reports and JSON.
+    ///
+    /// ```
+    /// use nti_forces::{ChannelMetrics, NamedChannelMetrics, TraceMetrics};
+    /// let channels = ["Fx", "Fy", "Fz", "F1", "F2"]
+    ///     .iter()
+    ///     .enumerate()
+    ///     .map(|(i, n)| NamedChannelMetrics {
+    ///         name: n.to_string(),
+    ///         metrics: ChannelMetrics { peak_n: i as f64, impulse_ns: 0.0, log_impulse: 0.0 },
+    ///     })
+    ///     .collect();
+    /// let m = TraceMetrics { duration_s: 1.0, channels };
+    /// assert_eq!(m.per_channel(|c| c.peak_n)["F2"], 4.0);
+    /// ```
+    pub fn per_channel(
+        &self,
+        value: impl Fn(&ChannelMetrics) -> f64,
+    ) -> std::collections::BTreeMap<&'static str, f64> {
+        Channel::ALL
+            .iter()
+            .map(|&c| (c.name(), value(self.channel(c))))
+            .collect()
+    }
 }
 
 impl ForceTrace {

@@ -197,11 +197,6 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
     sum / n.max(1) as f64
 }
 
-/// PHANTOM.md's statistics for the experienced operator over 50 seeded
-/// episodes (no rendering): at least 90 % success, mean time 8–14 s, every
-/// channel's mean peak in the paper's range of about 1–4 N with the nostril's
-/// Fx the largest nostril channel, and at least half of the episodes kept by
-/// the paper's 70 % training filter.
 /// The experienced operator's 50 seeded episodes, run once for the tests
 /// that need them.
 fn fifty_experienced() -> &'static (f64, Vec<nti_sim::EpisodeRecord>) {
@@ -210,6 +205,11 @@ fn fifty_experienced() -> &'static (f64, Vec<nti_sim::EpisodeRecord>) {
     RUNS.get_or_init(|| success_rate(OperatorKind::Experienced, 1..51))
 }
 
+/// PHANTOM.md's statistics for the experienced operator over 50 seeded
+/// episodes (no rendering): at least 90 % success, mean time 8–14 s, every
+/// channel's mean peak in the paper's range of about 1–4 N with the nostril's
+/// Fx the largest nostril channel, and at least half of the episodes kept by
+/// the paper's 70 % training filter.
 #[test]
 fn fifty_experienced_episodes_land_in_the_paper_ranges() {
     let (rate, recs) = fifty_experienced();
