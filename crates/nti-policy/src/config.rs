@@ -248,6 +248,7 @@ impl PolicyConfig {
 
     /// Checks that the sizes fit together; says which field is wrong.
     pub fn validate(&self) -> Result<(), PolicyError> {
+        crate::validate::config_bounds(self)?;
         let bad = |msg: String| Err(PolicyError::Config(msg));
         for (name, v) in [
             ("image_channels", self.image_channels),

@@ -62,6 +62,7 @@ mod nn;
 pub mod normalize;
 pub mod policy;
 pub mod train;
+pub mod validate;
 
 pub use config::{BackboneConfig, PolicyConfig, TrainConfig, Variant};
 pub use data::TrainingEpisode;
@@ -84,6 +85,14 @@ pub enum PolicyError {
     #[error("invalid input `{name}`: {reason}")]
     Input {
         /// The input's name (e.g. `observation.state`).
+        name: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The network produced an output that must not be acted on (NaN or infinite).
+    #[error("invalid output `{name}`: {reason}")]
+    Output {
+        /// The output's name (e.g. `action`).
         name: String,
         /// What is wrong with it.
         reason: String,

@@ -67,7 +67,7 @@ impl FeatureStats {
                 "{what} statistics entry {i} is not finite"
             )));
         }
-        Ok(())
+        crate::validate::feature_stats(what, &self.mean, &self.std)
     }
 }
 

@@ -176,6 +176,8 @@ impl ChunkingPolicy {
             .normalise(&mut img, cfg.image_height * cfg.image_width);
         let mut st = states.to_vec();
         self.stats.state.normalise(&mut st, 1);
+        crate::validate::normalised_input(&cfg.image_key, &img)?;
+        crate::validate::normalised_input(&cfg.state_key, &st)?;
         let dev = self.model.device();
         Ok((
             Tensor::from_vec(img, (batch, want[0], want[1], want[2]), dev)?,
@@ -207,6 +209,7 @@ impl ChunkingPolicy {
             Some(c) => Some(c.flatten_all()?.to_vec1::<f32>()?),
             None => None,
         };
+        crate::validate::finite_chunk(self.config(), &actions, confidence.as_deref())?;
         Ok(ChunkPrediction {
             batch,
             actions,
@@ -318,6 +321,7 @@ impl Policy for ChunkingPolicy {
             Some(c) => Some(c.flatten_all()?.to_vec1::<f32>()?),
             None => None,
         };
+        crate::validate::finite_chunk(self.config(), &actions, confidence.as_deref())?;
         let e = self.ensemble.push(&actions, confidence.as_deref())?;
         Ok(PolicyAction {
             action: e.action,
