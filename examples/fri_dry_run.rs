@@ -2,22 +2,32 @@
 //! client's real-time thread, the command guard, and a caller that drives a
 //! planar circle, then a JSON report.
 //!
+//! With `--client-only` there is no emulator: nti's client listens on
+//! `--bind`, answers whatever robot-side peer sends FRI monitoring messages
+//! there (a controller, or someone else's emulator), commands nothing but
+//! holding still, and prints what it received, decoded, rejected and sent.
+//!
 //! ```text
 //! cargo run --release --example fri_dry_run -- [--period-ms 1] [--seconds 10] [--json]
-//!     [--framing bare|crc] [--rt-priority 1..99]
+//!     [--fri-version 1.15|2.5|2.7] [--rt-priority 1..99]
+//! cargo run --release --example fri_dry_run -- --client-only --bind 0.0.0.0:30200
+//!     [--fri-version auto|1.15|2.5|2.7] [--period-ms 5] [--seconds 10] [--json]
 //! ```
 
 use nti_core::PlanarPose;
-use nti_iiwa::fri::{loopback_pair, EmulatorConfig, Framing, SessionState};
+use nti_iiwa::fri::{loopback_pair, run_holding, EmulatorConfig, FriConfig, FriVersion, SessionState};
 use nti_iiwa::{Arm, IiwaError};
+use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 struct Args {
     period_ms: u32,
     seconds: f64,
     json: bool,
-    framing: Framing,
+    version: Option<FriVersion>,
     rt_priority: Option<i32>,
+    client_only: bool,
+    bind: Option<SocketAddr>,
 }
 
 fn parse() -> Result<Args, String> {
@@ -25,9 +35,12 @@ fn parse() -> Result<Args, String> {
         period_ms: 1,
         seconds: 10.0,
         json: false,
-        framing: Framing::Bare,
+        version: None,
         rt_priority: None,
+        client_only: false,
+        bind: None,
     };
+    let mut period_given = false;
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut value = |name: &str| it.next().ok_or(format!("{name} needs a value"));
@@ -40,6 +53,7 @@ fn parse() -> Result<Args, String> {
                 if !(1..=10).contains(&a.period_ms) {
                     return Err(format!("--period-ms must be 1..=10, got {}", a.period_ms));
                 }
+                period_given = true;
             }
             "--seconds" => {
                 let v = value("--seconds")?;
@@ -50,12 +64,21 @@ fn parse() -> Result<Args, String> {
                     return Err("--seconds must be positive".into());
                 }
             }
-            "--framing" => {
-                a.framing = match value("--framing")?.as_str() {
-                    "bare" => Framing::Bare,
-                    "crc" => Framing::LengthCrc32,
-                    other => return Err(format!("--framing: '{other}', expected bare or crc")),
-                }
+            "--fri-version" => {
+                let v = value("--fri-version")?;
+                a.version = if v == "auto" {
+                    None
+                } else {
+                    Some(FriVersion::parse(&v).map_err(|e| format!("--fri-version: {e}"))?)
+                };
+            }
+            "--client-only" => a.client_only = true,
+            "--bind" => {
+                let v = value("--bind")?;
+                a.bind = Some(
+                    v.parse()
+                        .map_err(|_| format!("--bind: '{v}' is not an address like 127.0.0.1:30200"))?,
+                );
             }
             "--rt-priority" => {
                 let v = value("--rt-priority")?;
@@ -66,11 +89,24 @@ fn parse() -> Result<Args, String> {
             }
             "--json" => a.json = true,
             "--help" | "-h" => return Err(
-                "usage: fri_dry_run [--period-ms 1] [--seconds 10] [--json] [--framing bare|crc]"
+                "usage: fri_dry_run [--period-ms 1] [--seconds 10] [--json] \
+                 [--fri-version 1.15|2.5|2.7] [--rt-priority N]\n       \
+                 fri_dry_run --client-only --bind ADDR:PORT [--fri-version auto|1.15|2.5|2.7] \
+                 [--period-ms 5] [--seconds 10] [--json]"
                     .into(),
             ),
             other => return Err(format!("unknown argument '{other}' (try --help)")),
         }
+    }
+    if a.client_only {
+        if a.bind.is_none() {
+            return Err("--client-only needs --bind ADDR:PORT".into());
+        }
+        if !period_given {
+            a.period_ms = 5;
+        }
+    } else if a.bind.is_some() {
+        return Err("--bind is only for --client-only".into());
     }
     Ok(a)
 }
@@ -82,7 +118,7 @@ fn dist_mm(a: &PlanarPose, b: &PlanarPose) -> f64 {
 fn run(a: &Args) -> Result<serde_json::Value, IiwaError> {
     let emu = EmulatorConfig {
         period_s: a.period_ms as f64 * 1e-3,
-        framing: a.framing,
+        version: a.version.unwrap_or(FriVersion::V2_5),
         realtime_priority: a.rt_priority,
         ..EmulatorConfig::default()
     };
@@ -128,7 +164,7 @@ fn run(a: &Args) -> Result<serde_json::Value, IiwaError> {
     Ok(serde_json::json!({
         "period_ms": a.period_ms,
         "seconds": a.seconds,
-        "framing": format!("{:?}", a.framing),
+        "fri_version": e_version(&t),
         "monitoring_sent": e.monitoring_sent,
         "replies_sent": t.replies_sent,
         "replies_accepted_by_robot": e.replies_received,
@@ -154,6 +190,23 @@ fn run(a: &Args) -> Result<serde_json::Value, IiwaError> {
     }))
 }
 
+fn e_version(t: &nti_iiwa::fri::Telemetry) -> Option<&'static str> {
+    t.fri_version.map(|v| v.as_str())
+}
+
+/// `--client-only`: the client alone, holding still, against any peer.
+fn run_client_only(a: &Args) -> Result<serde_json::Value, IiwaError> {
+    let bind = a.bind.ok_or_else(|| IiwaError::Config("--bind missing".into()))?;
+    let mut cfg = FriConfig::new(bind);
+    cfg.bind_addr = bind;
+    cfg.learn_robot_addr = true;
+    cfg.version = a.version;
+    cfg.guard.cycle_s = a.period_ms as f64 * 1e-3;
+    cfg.realtime_priority = a.rt_priority;
+    let r = run_holding(cfg, Duration::from_secs_f64(a.seconds))?;
+    serde_json::to_value(&r).map_err(|e| IiwaError::Arm(e.to_string()))
+}
+
 fn main() {
     let args = match parse() {
         Ok(a) => a,
@@ -162,7 +215,12 @@ fn main() {
             std::process::exit(2);
         }
     };
-    match run(&args) {
+    let result = if args.client_only {
+        run_client_only(&args)
+    } else {
+        run(&args)
+    };
+    match result {
         Ok(report) => {
             if args.json {
                 println!("{report}");

@@ -119,6 +119,15 @@ pub enum ForceError {
     /// A force source could not deliver a sample.
     #[error("force source: {0}")]
     Source(String),
+    /// A metric of a trace (or an aggregate of metrics) is too large for an f64: an
+    /// error rather than an infinite value (which JSON would write as `null`).
+    #[error("{metric} of '{column}' overflows (input values too large to measure)")]
+    Overflow {
+        /// The column (`t` for the time, or a group name for aggregates).
+        column: String,
+        /// The metric (`impulse`, `duration`, ...).
+        metric: &'static str,
+    },
     /// A picture could not be drawn or written.
     #[error("plot: {0}")]
     Plot(String),

@@ -29,7 +29,7 @@ use crate::arm::{Arm, ArmState};
 use crate::kinematics::{Elbow, Lbr};
 use crate::IiwaError;
 use nti_core::{IncrementLimits, PlanarPose};
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::f64::consts::{PI, TAU};
 
 /// Bounds of the accepted planar target, base frame.
@@ -112,8 +112,11 @@ impl WorkspaceBox {
     }
 }
 
-/// Settings of the [`CommandGuard`].
+/// Settings of the [`CommandGuard`]. Every limit is finite and in the
+/// range [`GuardConfig::validate`] states; [`CommandGuard::new`] and
+/// deserialisation refuse anything else, naming the field.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(remote = "Self")]
 pub struct GuardConfig {
     /// Largest change of the target per caller step (paper: 3 mm, 1.5°).
     pub increment_limits: IncrementLimits,
@@ -153,6 +156,61 @@ impl Default for GuardConfig {
             cycle_s: 0.005,
             elbow: None,
         }
+    }
+}
+
+impl GuardConfig {
+    /// Check every limit: `increment_limits` translation in (0, 0.01] m and
+    /// rotation in (0, 0.1] rad, the workspace box finite with min ≤ max
+    /// (x and z in [-2, 2] m, θ in [-2π, 2π] rad), `joint_margin_rad` in
+    /// [0, 0.5], `velocity_scale` in (0, 1], `max_joint_acceleration_rad_s2`
+    /// in (0, 100], `smoothing_time_constant_s` in (0, 1] s,
+    /// `watchdog_timeout_s` in (0, 600] s, `cycle_s` in (0, 0.1] s. The
+    /// error names the first field out of range.
+    pub fn validate(&self) -> Result<(), IiwaError> {
+        // (field, value, lower end, lower end included, upper end)
+        let w = &self.workspace;
+        let fields = [
+            ("increment_limits.max_translation_m", self.increment_limits.max_translation_m, 0.0, false, 0.01),
+            ("increment_limits.max_rotation_rad", self.increment_limits.max_rotation_rad, 0.0, false, 0.1),
+            ("workspace.x_min_m", w.x_min_m, -2.0, true, 2.0),
+            ("workspace.x_max_m", w.x_max_m, -2.0, true, 2.0),
+            ("workspace.z_min_m", w.z_min_m, -2.0, true, 2.0),
+            ("workspace.z_max_m", w.z_max_m, -2.0, true, 2.0),
+            ("workspace.theta_min_rad", w.theta_min_rad, -TAU, true, TAU),
+            ("workspace.theta_max_rad", w.theta_max_rad, -TAU, true, TAU),
+            ("joint_margin_rad", self.joint_margin_rad, 0.0, true, 0.5),
+            ("velocity_scale", self.velocity_scale, 0.0, false, 1.0),
+            ("max_joint_acceleration_rad_s2", self.max_joint_acceleration_rad_s2, 0.0, false, 100.0),
+            ("smoothing_time_constant_s", self.smoothing_time_constant_s, 0.0, false, 1.0),
+            ("watchdog_timeout_s", self.watchdog_timeout_s, 0.0, false, 600.0),
+            ("cycle_s", self.cycle_s, 0.0, false, 0.1),
+        ];
+        for (field, v, lo, lo_included, hi) in fields {
+            let above = if lo_included { v >= lo } else { v > lo };
+            if !(v.is_finite() && above && v <= hi) {
+                return Err(IiwaError::Config(format!(
+                    "guard {field} = {v} is not in {}{lo}, {hi}] (finite values only)",
+                    if lo_included { '[' } else { '(' }
+                )));
+            }
+        }
+        w.check()
+    }
+}
+
+/// Validated on load: a file cannot widen or switch off a limit.
+impl<'de> Deserialize<'de> for GuardConfig {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let config = GuardConfig::deserialize(deserializer)?;
+        config.validate().map_err(serde::de::Error::custom)?;
+        Ok(config)
+    }
+}
+
+impl Serialize for GuardConfig {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        GuardConfig::serialize(self, serializer)
     }
 }
 
@@ -208,26 +266,7 @@ impl CommandGuard {
     /// A guard for `lbr` starting at the measured planar joints `q0`
     /// (A1, A3, A5, A7 within 1e-3 rad of 0) at time `now_s`.
     pub fn new(lbr: Lbr, cfg: GuardConfig, q0: [f64; 7], now_s: f64) -> Result<Self, IiwaError> {
-        cfg.workspace.check()?;
-        let positive = [
-            ("joint margin", cfg.joint_margin_rad, true),
-            ("velocity scale", cfg.velocity_scale, false),
-            ("acceleration", cfg.max_joint_acceleration_rad_s2, false),
-            (
-                "smoothing time constant",
-                cfg.smoothing_time_constant_s,
-                false,
-            ),
-            ("watchdog timeout", cfg.watchdog_timeout_s, false),
-            ("cycle", cfg.cycle_s, false),
-        ];
-        for (what, v, zero_ok) in positive {
-            if !(v.is_finite() && (v > 0.0 || (zero_ok && v == 0.0))) {
-                return Err(IiwaError::Config(format!(
-                    "{what} must be positive, got {v}"
-                )));
-            }
-        }
+        cfg.validate()?;
         if q0.iter().any(|v| !v.is_finite()) {
             return Err(IiwaError::NotFinite {
                 what: "initial joints",

@@ -6,7 +6,7 @@
 use nti_core::{Force3, PlanarPose};
 use nti_iiwa::fri::messages::*;
 use nti_iiwa::fri::{
-    loopback_pair, ConnectionQuality, EmulatorConfig, Faults, Framing, FriArm, FriConfig,
+    loopback_pair, ConnectionQuality, EmulatorConfig, Faults, FriArm, FriConfig, FriVersion,
     SessionState,
 };
 use nti_iiwa::Arm;
@@ -67,7 +67,7 @@ fn the_session_reaches_commanding_active_and_tracks_a_planar_trajectory() {
 #[test]
 fn lost_replies_lower_the_quality_and_the_client_reports_it() {
     let cfg = EmulatorConfig {
-        framing: Framing::LengthCrc32,
+        version: FriVersion::V2_7,
         ..emu(0.005)
     };
     let (emulator, arm) = loopback_pair(cfg, |c| c).unwrap();
@@ -243,7 +243,7 @@ fn the_pose_comes_from_the_message_when_the_robot_sends_one() {
     let tool = nti_iiwa::TcpOffset::straight(0.2);
     let cfg = EmulatorConfig {
         lbr: nti_iiwa::Lbr::iiwa7().with_tcp(tool),
-        send_cartesian_pose: true,
+        version: FriVersion::V2_5,
         ..emu(0.005)
     };
     let (_emulator, mut arm) = loopback_pair(cfg, |mut c| {

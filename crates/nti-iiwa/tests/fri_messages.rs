@@ -1,7 +1,7 @@
 //! Messages, framing and the packet handler, without a network.
 
 use nti_iiwa::fri::messages::*;
-use nti_iiwa::fri::{Framing, FriConfig, Handled, PacketHandler, SessionState};
+use nti_iiwa::fri::{Framing, FriConfig, FriVersion, Handled, PacketHandler, SessionState};
 use prost::Message;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -29,16 +29,24 @@ fn monitoring(seq: u32, state: SessionState, multiplier: u32) -> FriMonitoringMe
         }),
         ipo_data: Some(MessageIpoData {
             joint_position: Some(joint_values(&Q)),
-            tracking_performance: None,
+            ..Default::default()
         }),
         end_of_message_data: None,
     }
 }
 
-fn handler(framing: Framing) -> PacketHandler {
+fn handler(version: FriVersion) -> PacketHandler {
     let mut cfg = FriConfig::new(SocketAddr::from(([127, 0, 0, 1], 30200)));
-    cfg.framing = framing;
+    cfg.version = Some(version);
+    cfg.guard.cycle_s = 0.001; // the messages here announce 1 ms x 1
     PacketHandler::new(cfg)
+}
+
+fn handler_for(framing: Framing) -> PacketHandler {
+    handler(match framing {
+        Framing::Bare => FriVersion::V2_5,
+        Framing::LengthCrc32 => FriVersion::V2_7,
+    })
 }
 
 #[test]
@@ -53,16 +61,16 @@ fn a_monitoring_message_round_trips_through_protobuf() {
 }
 
 #[test]
-fn header_counters_are_fixed32_on_the_wire() {
-    // Field 1, wire type 5 (fixed32): key byte 0x0d, then 4 little-endian bytes.
+fn header_counters_are_uint32_varints_on_the_wire() {
+    // Field 1, wire type 0 (varint): key byte 0x08, then 0x245142 as a
+    // varint (0xc2 0xa2 0x91 0x01); counters 1 and 2 take one byte each.
     let h = MessageHeader {
         message_identifier: MONITOR_MESSAGE_ID,
         sequence_counter: 1,
         reflected_sequence_counter: 2,
     };
     let b = h.encode_to_vec();
-    assert_eq!(&b[..5], &[0x0d, 0x42, 0x51, 0x24, 0x00]);
-    assert_eq!(b.len(), 15);
+    assert_eq!(b, [0x08, 0xc2, 0xa2, 0x91, 0x01, 0x10, 0x01, 0x18, 0x02]);
 }
 
 #[test]
@@ -88,7 +96,7 @@ fn length_crc_framing_round_trips_and_detects_corruption() {
 
 #[test]
 fn replies_count_up_and_reflect_the_robot_sequence_counter() {
-    let mut h = handler(Framing::Bare);
+    let mut h = handler(FriVersion::V2_5);
     for (k, seq) in [100u32, 101, 102].into_iter().enumerate() {
         let m = monitoring(seq, SessionState::MonitoringWait, 1).encode_to_vec();
         assert_eq!(h.handle(&m), Handled::Reply);
@@ -102,7 +110,7 @@ fn replies_count_up_and_reflect_the_robot_sequence_counter() {
 
 #[test]
 fn the_receive_multiplier_sets_how_often_the_client_replies() {
-    let mut h = handler(Framing::Bare);
+    let mut h = handler(FriVersion::V2_5);
     let got: Vec<Handled> = (1..=6)
         .map(|seq| h.handle(&monitoring(seq, SessionState::MonitoringWait, 3).encode_to_vec()))
         .collect();
@@ -114,7 +122,7 @@ fn the_receive_multiplier_sets_how_often_the_client_replies() {
 
 #[test]
 fn while_commanding_waits_the_client_echoes_the_interpolator() {
-    let mut h = handler(Framing::LengthCrc32);
+    let mut h = handler(FriVersion::V2_7);
     let mut framed = Vec::new();
     let m = monitoring(1, SessionState::CommandingWait, 1).encode_to_vec();
     Framing::LengthCrc32.encode_into(&m, &mut framed);
@@ -129,7 +137,7 @@ fn while_commanding_waits_the_client_echoes_the_interpolator() {
 fn garbage_and_truncated_packets_are_malformed_never_a_panic() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     for framing in [Framing::Bare, Framing::LengthCrc32] {
-        let mut h = handler(framing);
+        let mut h = handler_for(framing);
         for _ in 0..5000 {
             let n = rng.random_range(0..200);
             let junk: Vec<u8> = (0..n).map(|_| rng.random()).collect();
@@ -154,7 +162,7 @@ fn garbage_and_truncated_packets_are_malformed_never_a_panic() {
 
 #[test]
 fn a_message_without_seven_finite_joints_is_malformed() {
-    let mut h = handler(Framing::Bare);
+    let mut h = handler(FriVersion::V2_5);
     let mut m = monitoring(1, SessionState::MonitoringWait, 1);
     m.monitor_data = Some(MessageMonitorData {
         measured_joint_position: Some(JointValues {
@@ -167,7 +175,7 @@ fn a_message_without_seven_finite_joints_is_malformed() {
 
 #[test]
 fn a_command_message_id_in_a_monitoring_slot_is_a_wrong_id() {
-    let mut h = handler(Framing::Bare);
+    let mut h = handler(FriVersion::V2_5);
     let mut m = monitoring(1, SessionState::MonitoringWait, 1);
     m.header.message_identifier = COMMAND_MESSAGE_ID;
     assert_eq!(h.handle(&m.encode_to_vec()), Handled::WrongId);

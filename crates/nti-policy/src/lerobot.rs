@@ -258,6 +258,7 @@ pub fn load_lerobot(dir: &Path) -> Result<ChunkingPolicy, PolicyError> {
         action: stats_for(&stats_tensors, &cfg.action_key, cfg.action_dim, dir)?,
     };
 
+    crate::validate::weights_cover(&cfg, tensors.values().map(|t| t.elem_count()).sum())?;
     let varmap = VarMap::new();
     let model = ChunkingModel::new(&cfg, &varmap, 0, &device)?;
     // LeRobot stores the fixed CVAE position table and (old versions) the normaliser

@@ -90,10 +90,12 @@ impl ChunkingPolicy {
     pub fn load_on(dir: &Path, device: &Device) -> Result<Self, PolicyError> {
         let cfg = checkpoint::load_config(dir)?;
         let stats = checkpoint::load_stats(dir)?;
-        let varmap = VarMap::new();
-        let model = ChunkingModel::new(&cfg, &varmap, 0, device)?;
+        stats.check(cfg.image_channels, cfg.state_dim, cfg.action_dim)?;
         let path = checkpoint::weights_path(dir);
         let tensors = checkpoint::load_tensors(&path, device)?;
+        crate::validate::weights_cover(&cfg, tensors.values().map(|t| t.elem_count()).sum())?;
+        let varmap = VarMap::new();
+        let model = ChunkingModel::new(&cfg, &varmap, 0, device)?;
         checkpoint::assign(&varmap, tensors, &path, &|_| false)?;
         Self::new(model, varmap, stats)
     }

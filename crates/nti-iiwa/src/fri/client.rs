@@ -1,8 +1,8 @@
 //! The FRI client: a dedicated real-time thread answers every monitoring
 //! message; [`FriArm`] is the caller's handle and implements [`Arm`].
 
-use super::framing::Framing;
 use super::messages::*;
+use super::version::FriVersion;
 use crate::arm::{Arm, ArmState};
 use crate::guard::{CommandGuard, GuardConfig, GuardOutput};
 use crate::kinematics::{project_planar, Lbr};
@@ -23,13 +23,29 @@ pub struct FriConfig {
     /// The robot controller's address; datagrams from anywhere else are
     /// dropped (and counted as foreign).
     pub robot_addr: SocketAddr,
+    /// Ignore [`FriConfig::robot_addr`] and take the sender of the first
+    /// valid monitoring message as the robot (for a client run against an
+    /// unknown robot-side peer); everything else is then foreign.
+    pub learn_robot_addr: bool,
     /// Local address to listen on (KUKA's default port is 30200).
     pub bind_addr: SocketAddr,
-    /// Datagram framing of the controller's FRI version.
-    pub framing: Framing,
+    /// The controller's FRI version (messages and framing); `None` takes
+    /// the version of the first monitoring datagram
+    /// ([`FriVersion::detect`]) and keeps it for the connection.
+    pub version: Option<FriVersion>,
+    /// Use the controller's `measuredCartesianPose` (FRI 2.x) as the pose of
+    /// [`ArmState`]; `false`, or a version without it, computes the pose
+    /// from the measured joints with [`FriConfig::lbr`]. The controller's
+    /// pose is of *its* configured tool: it must be nti's TCP
+    /// ([`Telemetry::pose_disagreement_max_mm`] shows any difference).
+    pub use_measured_cartesian_pose: bool,
     /// Arm kinematics (for the pose when the message has none, and forces).
     pub lbr: Lbr,
-    /// The command guard every target passes.
+    /// The command guard every target passes. Its
+    /// [`GuardConfig::cycle_s`] is this side's command period, the time
+    /// between two replies (the robot's send period × receive multiplier):
+    /// the guard steps with it, and a monitoring message announcing another
+    /// period is a fault that stops commanding.
     pub guard: GuardConfig,
     /// Damping λ of the force estimate from external torques.
     pub force_damping: f64,
@@ -46,8 +62,10 @@ impl FriConfig {
     pub fn new(robot_addr: SocketAddr) -> Self {
         Self {
             robot_addr,
+            learn_robot_addr: false,
             bind_addr: SocketAddr::from(([0, 0, 0, 0], 30200)),
-            framing: Framing::Bare,
+            version: None,
+            use_measured_cartesian_pose: true,
             lbr: Lbr::iiwa7(),
             guard: GuardConfig::default(),
             force_damping: 0.01,
@@ -60,6 +78,8 @@ impl FriConfig {
 /// Counters and timing of the client, as seen from the client.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Telemetry {
+    /// Datagrams received from any address.
+    pub datagrams_received: u64,
     /// Valid monitoring messages received.
     pub monitoring_received: u64,
     /// Command messages sent.
@@ -87,8 +107,21 @@ pub struct Telemetry {
     pub quality: Option<ConnectionQuality>,
     /// Last session state the robot reported.
     pub session_state: Option<SessionState>,
+    /// Valid monitoring messages per session state (IDLE first).
+    pub messages_per_state: [u64; 5],
     /// Whether the real-time thread runs under `SCHED_FIFO`.
     pub realtime: bool,
+    /// The FRI version spoken (configured or detected).
+    pub fri_version: Option<FriVersion>,
+    /// Last safety state the robot reported.
+    pub safety_state: Option<SafetyState>,
+    /// Monitoring messages that raised a fault (period mismatch, safety
+    /// stop, unsupported command mode); see [`FriArm::fault`].
+    pub faults: u64,
+    /// Largest distance between the controller's `measuredCartesianPose`
+    /// and nti's kinematics at the measured joints, millimetres (0 when the
+    /// version sends no pose).
+    pub pose_disagreement_max_mm: f64,
 }
 
 /// The latest measurements.
@@ -115,6 +148,39 @@ struct Shared {
     jitter_n: u64,
     period_us: f64,
     error: Option<String>,
+    fault: Option<String>,
+    robot_addr: Option<SocketAddr>,
+}
+
+impl Shared {
+    fn new(window: usize) -> Self {
+        Self {
+            pending_target: None,
+            hold_request: false,
+            stop_request: false,
+            stopped: false,
+            snapshot: None,
+            telemetry: Telemetry::default(),
+            latencies_us: Vec::with_capacity(window),
+            latency_next: 0,
+            jitter_sum_us: 0.0,
+            jitter_n: 0,
+            period_us: 1000.0,
+            error: None,
+            fault: None,
+            robot_addr: None,
+        }
+    }
+
+    /// Latches a fault: stops commanding until [`FriArm::restart`].
+    fn raise(&mut self, reason: String) {
+        self.telemetry.faults += 1;
+        self.pending_target = None;
+        self.stopped = true;
+        if self.fault.is_none() {
+            self.fault = Some(reason);
+        }
+    }
 }
 
 fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -146,20 +212,7 @@ impl FriArm {
         socket.set_read_timeout(Some(Duration::from_millis(20)))?;
         let local_addr = socket.local_addr()?;
         let window = cfg.latency_window.max(16);
-        let shared = Arc::new(Mutex::new(Shared {
-            pending_target: None,
-            hold_request: false,
-            stop_request: false,
-            stopped: false,
-            snapshot: None,
-            telemetry: Telemetry::default(),
-            latencies_us: Vec::with_capacity(window),
-            latency_next: 0,
-            jitter_sum_us: 0.0,
-            jitter_n: 0,
-            period_us: 1000.0,
-            error: None,
-        }));
+        let shared = Arc::new(Mutex::new(Shared::new(window)));
         let shutdown = Arc::new(AtomicBool::new(false));
         let mut rt = RtLoop::new(cfg, socket, shared.clone(), shutdown.clone(), window);
         let thread = std::thread::Builder::new()
@@ -225,11 +278,33 @@ impl FriArm {
         }
     }
 
-    /// Accept targets again after [`Arm::stop`].
+    /// Accept targets again after [`Arm::stop`] or a fault (a fault that
+    /// persists is raised again by the next monitoring message).
     pub fn restart(&mut self) {
         let mut s = lock(&self.shared);
         s.stopped = false;
         s.stop_request = false;
+        s.fault = None;
+    }
+
+    /// The robot's address: [`FriConfig::robot_addr`], or with
+    /// [`FriConfig::learn_robot_addr`] the first valid sender (`None`
+    /// before it).
+    pub fn robot_addr(&self) -> Option<SocketAddr> {
+        if self.cfg.learn_robot_addr {
+            lock(&self.shared).robot_addr
+        } else {
+            Some(self.cfg.robot_addr)
+        }
+    }
+
+    /// The fault that stopped commanding, if any: the robot announced a
+    /// command period other than [`GuardConfig::cycle_s`], reported a
+    /// safety stop, or expects a command mode other than joint positions.
+    /// While a fault is latched the client holds (the guard decelerates to
+    /// its setpoint and stays there) and [`Arm::command`] is refused.
+    pub fn fault(&self) -> Option<String> {
+        lock(&self.shared).fault.clone()
     }
 
     /// Stops the real-time thread (also done on drop).
@@ -285,6 +360,9 @@ impl Arm for FriArm {
             });
         }
         let mut s = lock(&self.shared);
+        if let Some(f) = &s.fault {
+            return Err(IiwaError::Session(format!("FRI fault: {f}")));
+        }
         if s.stopped || s.stop_request {
             return Err(IiwaError::Stopped);
         }
@@ -318,6 +396,7 @@ impl Arm for FriArm {
 #[derive(Debug)]
 pub struct PacketHandler {
     cfg: FriConfig,
+    version: Option<FriVersion>,
     guard: Option<CommandGuard>,
     sequence: u32,
     last_robot_seq: Option<u32>,
@@ -326,6 +405,7 @@ pub struct PacketHandler {
     payload: Vec<u8>,
     out: Vec<u8>,
     t0: Instant,
+    scratch: Option<Box<Shared>>,
 }
 
 /// What [`PacketHandler::handle`] made of one datagram.
@@ -342,9 +422,10 @@ pub enum Handled {
 }
 
 impl PacketHandler {
-    /// A handler with `cfg`'s framing, kinematics and guard.
+    /// A handler with `cfg`'s version, kinematics and guard.
     pub fn new(cfg: FriConfig) -> Self {
         Self {
+            version: cfg.version,
             cfg,
             guard: None,
             sequence: 0,
@@ -354,6 +435,7 @@ impl PacketHandler {
             payload: Vec::with_capacity(2048),
             out: Vec::with_capacity(2048),
             t0: Instant::now(),
+            scratch: None,
         }
     }
 
@@ -362,9 +444,59 @@ impl PacketHandler {
         &self.out
     }
 
+    /// The FRI version spoken: configured, or detected from the first
+    /// monitoring datagram; `None` before that.
+    pub fn version(&self) -> Option<FriVersion> {
+        self.version
+    }
+
+    /// The fault latched by [`PacketHandler::handle`], if any.
+    pub fn fault(&self) -> Option<&str> {
+        self.scratch.as_ref().and_then(|s| s.fault.as_deref())
+    }
+
+    /// The telemetry [`PacketHandler::handle`] has gathered.
+    pub fn telemetry(&self) -> Telemetry {
+        self.scratch
+            .as_ref()
+            .map(|s| s.telemetry)
+            .unwrap_or_default()
+    }
+
+    /// Offers a planar target to [`PacketHandler::handle`] (as
+    /// [`Arm::command`] does; refused silently while faulted or stopped).
+    pub fn set_target(&mut self, target: PlanarPose) {
+        let s = self
+            .scratch
+            .get_or_insert_with(|| Box::new(Shared::new(16)));
+        if s.fault.is_none() && !s.stopped {
+            s.pending_target = Some(target);
+        }
+    }
+
+    /// The joints of the last reply's command data, if it had any.
+    pub fn commanded_joints(&self) -> Option<[f64; 7]> {
+        self.scratch
+            .as_ref()
+            .and_then(|s| s.snapshot)
+            .and_then(|s| s.commanded)
+            .map(|c| c.joints_rad)
+    }
+
     /// Decodes one datagram, updates `shared`, and builds the reply.
     fn handle_with(&mut self, datagram: &[u8], shared: &mut Shared) -> Handled {
-        let payload = match self.cfg.framing.decode(datagram) {
+        let version = match self.version {
+            Some(v) => v,
+            None => match FriVersion::detect(datagram) {
+                Some(v) => {
+                    self.version = Some(v);
+                    v
+                }
+                None => return Handled::Malformed,
+            },
+        };
+        shared.telemetry.fri_version = Some(version);
+        let payload = match version.framing().decode(datagram) {
             Ok(p) => p,
             Err(_) => return Handled::Malformed,
         };
@@ -387,11 +519,38 @@ impl PacketHandler {
             .and_then(|c| SessionState::try_from(c.session_state).ok())
             .unwrap_or(SessionState::Idle);
         let quality = conn.and_then(|c| ConnectionQuality::try_from(c.quality).ok());
-        let period_s = conn.and_then(|c| c.send_period).unwrap_or(1).max(1) as f64 * 1e-3;
-        let multiplier = conn.and_then(|c| c.receive_multiplier).unwrap_or(1).max(1);
+        let multiplier = conn.and_then(|c| c.receive_multiplier).unwrap_or(1);
+        let cycle_s = self.cfg.guard.cycle_s;
+        // The robot's announced period only feeds the jitter figure and the
+        // consistency check; the guard steps with this side's cycle.
+        match conn.and_then(|c| c.send_period) {
+            Some(ms) => {
+                let announced_s = ms as f64 * 1e-3 * multiplier as f64;
+                if multiplier == 0 || (announced_s - cycle_s).abs() > 1e-6 {
+                    shared.raise(format!(
+                        "robot announces send period {ms} ms x receive multiplier \
+                         {multiplier}, this side is configured for {:.3} ms between commands",
+                        cycle_s * 1e3
+                    ));
+                }
+                if ms > 0 {
+                    shared.period_us = ms as f64 * 1e3;
+                }
+            }
+            None => shared.period_us = cycle_s * 1e6 / multiplier.max(1) as f64,
+        }
+        let multiplier = multiplier.max(1);
+        let safety = msg
+            .robot_info
+            .as_ref()
+            .and_then(|r| r.safety_state)
+            .map(|v| SafetyState::try_from(v).unwrap_or(SafetyState::SafetyStop0));
+        if let Some(sst) = safety.filter(|s| *s != SafetyState::NormalOperation) {
+            shared.raise(format!("robot reports safety state {sst:?}"));
+        }
         let seq = msg.header.sequence_counter;
-        shared.period_us = period_s * 1e6;
         let t = &mut shared.telemetry;
+        t.safety_state = safety;
         if let Some(last) = self.last_robot_seq {
             let gap = seq.wrapping_sub(last);
             if gap > 1 && gap < u32::MAX / 2 {
@@ -400,14 +559,35 @@ impl PacketHandler {
         }
         self.last_robot_seq = Some(seq);
         t.monitoring_received += 1;
+        t.messages_per_state[state as usize] += 1;
         t.session_state = Some(state);
         t.quality = quality;
         let now_s = self.t0.elapsed().as_secs_f64();
         let monitor = msg.monitor_data.as_ref();
         let external_torque = monitor.and_then(|m| joints7(&m.external_torque));
-        let pose_from_message = monitor
-            .and_then(|m| m.measured_cartesian_pose.as_ref())
-            .and_then(pose_of);
+        let measured_pose = if version.has_measured_cartesian_pose() {
+            monitor
+                .and_then(|m| m.measured_cartesian_pose.as_ref())
+                .and_then(pose_of)
+        } else {
+            None
+        };
+        if let Some(iso) = &measured_pose {
+            let fk = self.cfg.lbr.fk(&joints);
+            let d_mm = (fk.translation.vector - iso.translation.vector).norm() * 1e3;
+            if d_mm > t.pose_disagreement_max_mm {
+                t.pose_disagreement_max_mm = d_mm;
+            }
+        }
+        let pose_from_message = measured_pose
+            .filter(|_| self.cfg.use_measured_cartesian_pose)
+            .map(|iso| project_planar(&iso));
+
+        self.multiplier_count += 1;
+        let replying = self.multiplier_count >= multiplier;
+        if replying {
+            self.multiplier_count = 0;
+        }
 
         // Commanding: sync the guard when commanding starts, then stream it.
         let commanding = matches!(
@@ -416,11 +596,20 @@ impl PacketHandler {
         );
         let mut commanded = None;
         if commanding {
-            let ipo = msg
-                .ipo_data
-                .as_ref()
+            let ipo_data = msg.ipo_data.as_ref();
+            let ipo = ipo_data
                 .and_then(|i| joints7(&i.joint_position))
                 .unwrap_or(joints);
+            let mode = ipo_data.and_then(|i| i.client_command_mode);
+            if let Some(m) = mode.filter(|m| *m != ClientCommandMode::JointPosition as i32) {
+                let name = ClientCommandMode::try_from(m)
+                    .map(|m| format!("{m:?}"))
+                    .unwrap_or_else(|_| format!("unknown ({m})"));
+                shared.raise(format!(
+                    "robot application expects client command mode {name}; \
+                     nti commands joint positions only"
+                ));
+            }
             let entering = !matches!(
                 self.last_state,
                 SessionState::CommandingWait | SessionState::CommandingActive
@@ -428,33 +617,45 @@ impl PacketHandler {
             if entering || self.guard.is_none() {
                 self.guard = CommandGuard::new(self.cfg.lbr, self.cfg.guard, ipo, now_s).ok();
             }
-            if let Some(g) = self.guard.as_mut() {
-                if shared.stop_request {
-                    g.stop();
-                    shared.stop_request = false;
-                    shared.stopped = true;
-                }
-                if !shared.stopped && g.is_stopped() {
-                    g.restart(now_s); // FriArm::restart
-                }
-                if shared.hold_request {
-                    g.hold();
-                    shared.hold_request = false;
-                }
-                if state == SessionState::CommandingActive {
-                    if let Some(target) = shared.pending_target.take() {
-                        // A refused target (NaN, stopped) is simply not used.
-                        let _ = g.set_target(target, now_s);
+            let hold = GuardOutput {
+                joints_rad: ipo,
+                pose: self.cfg.lbr.fk_planar(&ipo),
+                flags: Default::default(),
+            };
+            match self.guard.as_mut() {
+                Some(g) => {
+                    if shared.stop_request {
+                        shared.stop_request = false;
+                        shared.stopped = true;
                     }
-                    commanded = Some(g.step(now_s, period_s * multiplier as f64));
-                } else {
-                    // Waiting: echo the interpolator to synchronise.
-                    commanded = Some(GuardOutput {
-                        joints_rad: ipo,
-                        pose: self.cfg.lbr.fk_planar(&ipo),
-                        flags: Default::default(),
-                    });
+                    if shared.stopped && !g.is_stopped() {
+                        g.stop();
+                    }
+                    if !shared.stopped && g.is_stopped() {
+                        g.restart(now_s); // FriArm::restart
+                    }
+                    if shared.hold_request {
+                        g.hold();
+                        shared.hold_request = false;
+                    }
+                    if state == SessionState::CommandingActive {
+                        if let Some(target) = shared.pending_target.take() {
+                            // A refused target (NaN, stopped) is simply not used.
+                            let _ = g.set_target(target, now_s);
+                        }
+                        commanded = Some(if replying {
+                            g.step(now_s, cycle_s)
+                        } else {
+                            g.last_output()
+                        });
+                    } else {
+                        // Waiting: echo the interpolator to synchronise.
+                        commanded = Some(hold);
+                    }
                 }
+                // No guard (the robot is not in the plane the guard works
+                // in): never move, keep the interpolator where it is.
+                None => commanded = Some(hold),
             }
         } else {
             self.guard = None;
@@ -468,11 +669,9 @@ impl PacketHandler {
             commanded,
         });
 
-        self.multiplier_count += 1;
-        if self.multiplier_count < multiplier {
+        if !replying {
             return Handled::NoReply;
         }
-        self.multiplier_count = 0;
         self.sequence = self.sequence.wrapping_add(1);
         let reply = FriCommandMessage {
             header: MessageHeader {
@@ -490,57 +689,45 @@ impl PacketHandler {
         if reply.encode(&mut self.payload).is_err() {
             return Handled::Malformed;
         }
-        self.cfg.framing.encode_into(&self.payload, &mut self.out);
+        version.framing().encode_into(&self.payload, &mut self.out);
         Handled::Reply
     }
 
-    /// Handles one datagram without a connection (for benchmarks and tests):
-    /// returns what it made of it; the reply is in [`PacketHandler::reply`].
+    /// Handles one datagram without a connection (for benchmarks, tests and
+    /// fuzzing): returns what it made of it; the reply is in
+    /// [`PacketHandler::reply`], faults in [`PacketHandler::fault`].
     pub fn handle(&mut self, datagram: &[u8]) -> Handled {
-        let mut scratch = Shared {
-            pending_target: None,
-            hold_request: false,
-            stop_request: false,
-            stopped: false,
-            snapshot: None,
-            telemetry: Telemetry::default(),
-            latencies_us: Vec::new(),
-            latency_next: 0,
-            jitter_sum_us: 0.0,
-            jitter_n: 0,
-            period_us: 1000.0,
-            error: None,
-        };
-        self.handle_with(datagram, &mut scratch)
+        let mut scratch = self
+            .scratch
+            .take()
+            .unwrap_or_else(|| Box::new(Shared::new(16)));
+        let h = self.handle_with(datagram, &mut scratch);
+        match h {
+            Handled::Malformed => scratch.telemetry.malformed += 1,
+            Handled::WrongId => scratch.telemetry.wrong_id += 1,
+            Handled::Reply => scratch.telemetry.replies_sent += 1,
+            Handled::NoReply => {}
+        }
+        self.scratch = Some(scratch);
+        h
     }
 }
 
-/// The planar projection of the nti-extension pose, if it is well formed.
-fn pose_of(p: &CartesianPose) -> Option<PlanarPose> {
-    if p.position_m.len() != 3 || p.quaternion.len() != 4 {
+/// The pose of an FRI 2.x quaternion transformation (millimetres, w x y z),
+/// if it is well formed.
+fn pose_of(p: &QuaternionTransformation) -> Option<Isometry3<f64>> {
+    let e = &p.element;
+    if e.len() != 7 || e.iter().any(|v| !v.is_finite()) {
         return None;
     }
-    if p.position_m
-        .iter()
-        .chain(&p.quaternion)
-        .any(|v| !v.is_finite())
-    {
+    let q = Quaternion::new(e[3], e[4], e[5], e[6]);
+    if (q.norm() - 1.0).abs() > 1e-3 {
         return None;
     }
-    let q = Quaternion::new(
-        p.quaternion[0],
-        p.quaternion[1],
-        p.quaternion[2],
-        p.quaternion[3],
-    );
-    if q.norm() < 1e-9 {
-        return None;
-    }
-    let iso = Isometry3::from_parts(
-        Translation3::new(p.position_m[0], p.position_m[1], p.position_m[2]),
+    Some(Isometry3::from_parts(
+        Translation3::new(e[0] * 1e-3, e[1] * 1e-3, e[2] * 1e-3),
         UnitQuaternion::from_quaternion(q),
-    );
-    Some(project_planar(&iso))
+    ))
 }
 
 struct RtLoop {
@@ -548,7 +735,7 @@ struct RtLoop {
     shared: Arc<Mutex<Shared>>,
     shutdown: Arc<AtomicBool>,
     handler: PacketHandler,
-    robot_addr: SocketAddr,
+    robot_addr: Option<SocketAddr>,
     window: usize,
 }
 
@@ -565,7 +752,7 @@ impl RtLoop {
             shared,
             shutdown,
             handler: PacketHandler::new(cfg),
-            robot_addr: cfg.robot_addr,
+            robot_addr: (!cfg.learn_robot_addr).then_some(cfg.robot_addr),
             window,
         }
     }
@@ -597,11 +784,24 @@ impl RtLoop {
             };
             let t_rx = Instant::now();
             let mut s = lock(&self.shared);
-            if src != self.robot_addr {
+            s.telemetry.datagrams_received += 1;
+            if self.robot_addr.is_some_and(|r| r != src) {
                 s.telemetry.foreign += 1;
                 continue;
             }
-            match self.handler.handle_with(&buf[..n], &mut s) {
+            let handled = self.handler.handle_with(&buf[..n], &mut s);
+            if self.robot_addr.is_none() && matches!(handled, Handled::Reply | Handled::NoReply) {
+                self.robot_addr = Some(src);
+                s.robot_addr = Some(src);
+            }
+            let Some(robot_addr) = self.robot_addr else {
+                match handled {
+                    Handled::WrongId => s.telemetry.wrong_id += 1,
+                    _ => s.telemetry.malformed += 1,
+                }
+                continue;
+            };
+            match handled {
                 Handled::Malformed => {
                     s.telemetry.malformed += 1;
                     continue;
@@ -613,7 +813,7 @@ impl RtLoop {
                 Handled::NoReply => {}
                 Handled::Reply => {
                     drop(s);
-                    let sent = self.socket.send_to(self.handler.reply(), self.robot_addr);
+                    let sent = self.socket.send_to(self.handler.reply(), robot_addr);
                     let t_tx = Instant::now();
                     s = lock(&self.shared);
                     match sent {

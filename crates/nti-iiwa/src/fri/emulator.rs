@@ -22,8 +22,8 @@
 //! the controller aborts the motion; `idle_after_slots` missed slots in a
 //! row drop it to IDLE.
 
-use super::framing::Framing;
 use super::messages::*;
+use super::version::FriVersion;
 use crate::kinematics::Lbr;
 use crate::IiwaError;
 use nalgebra::{SVector, Vector6};
@@ -52,6 +52,10 @@ pub struct Faults {
     pub malformed_probability: f64,
     /// Monitoring messages carry a wrong message identifier.
     pub wrong_id_probability: f64,
+    /// Monitoring messages are sent twice.
+    pub duplicate_probability: f64,
+    /// Monitoring messages are held back and sent after the next one.
+    pub reorder_probability: f64,
 }
 
 /// Settings of the emulator.
@@ -61,8 +65,9 @@ pub struct EmulatorConfig {
     pub period_s: f64,
     /// The client answers every `receive_multiplier`-th message.
     pub receive_multiplier: u32,
-    /// Datagram framing.
-    pub framing: Framing,
+    /// The FRI version spoken: its messages and framing (default 2.5,
+    /// plain datagrams).
+    pub version: FriVersion,
     /// The emulated arm.
     pub lbr: Lbr,
     /// Joints at start, radians.
@@ -80,8 +85,6 @@ pub struct EmulatorConfig {
     pub quality_window: usize,
     /// Missed slots in a row that end the session (IDLE).
     pub idle_after_slots: u32,
-    /// Send the TCP pose (nti extension field) in every monitoring message.
-    pub send_cartesian_pose: bool,
     /// Seed of the fault injection.
     pub seed: u64,
     /// `SCHED_FIFO` priority of the sending thread (Linux, needs
@@ -94,7 +97,7 @@ impl Default for EmulatorConfig {
         Self {
             period_s: 0.005,
             receive_multiplier: 1,
-            framing: Framing::Bare,
+            version: FriVersion::V2_5,
             lbr: Lbr::iiwa7(),
             // Tool pointing forwards (+x) at about x = 0.55, z = 0.45 m.
             initial_joints_rad: [0.0, 0.3257, 0.0, -1.9827, 0.0, -0.7375, 0.0],
@@ -103,7 +106,6 @@ impl Default for EmulatorConfig {
             ready_slots: 10,
             quality_window: 100,
             idle_after_slots: 100,
-            send_cartesian_pose: false,
             seed: 1,
             realtime_priority: None,
         }
@@ -141,6 +143,7 @@ struct EmuShared {
     stats: EmulatorStats,
     request_commanding: bool,
     external_force_n: Force3,
+    safety_state: SafetyState,
 }
 
 fn lock(m: &Mutex<EmuShared>) -> MutexGuard<'_, EmuShared> {
@@ -198,6 +201,7 @@ impl Emulator {
             },
             request_commanding: cfg.request_commanding,
             external_force_n: cfg.external_force_n,
+            safety_state: SafetyState::NormalOperation,
         }));
         let shutdown = Arc::new(AtomicBool::new(false));
         let mut robot = Robot::new(cfg, socket, client_addr, shared.clone(), shutdown.clone());
@@ -230,6 +234,11 @@ impl Emulator {
     /// Request (or withdraw) commanding, as the robot application does.
     pub fn request_commanding(&self, on: bool) {
         lock(&self.shared).request_commanding = on;
+    }
+
+    /// Report `state` as the robot's safety state from the next message on.
+    pub fn set_safety_state(&self, state: SafetyState) {
+        lock(&self.shared).safety_state = state;
     }
 
     /// Change the external force on the TCP (base frame).
@@ -324,10 +333,11 @@ impl Robot {
         let mut payload = Vec::with_capacity(2048);
         let mut out = Vec::with_capacity(2048);
         let mut buf = vec![0u8; 65536];
+        let mut held: Option<Vec<u8>> = None;
         while !self.shutdown.load(Ordering::Relaxed) {
-            let (faults, request, force) = {
+            let (faults, request, force, safety) = {
                 let s = lock(&self.shared);
-                (s.faults, s.request_commanding, s.external_force_n)
+                (s.faults, s.request_commanding, s.external_force_n, s.safety_state)
             };
             // Replies queued in the socket since the last tick belong to the
             // slots still open. Draining here, in this thread, judges them by
@@ -358,10 +368,10 @@ impl Robot {
                 });
             }
             self.slot_count += 1;
-            let msg = self.monitoring(force, faults.wrong_id_probability);
+            let msg = self.monitoring(force, safety, faults.wrong_id_probability);
             payload.clear();
             if msg.encode(&mut payload).is_ok() {
-                self.cfg.framing.encode_into(&payload, &mut out);
+                self.cfg.version.framing().encode_into(&payload, &mut out);
                 if self
                     .rng
                     .random_bool(faults.malformed_probability.clamp(0.0, 1.0))
@@ -379,8 +389,29 @@ impl Robot {
                 let lose = self
                     .rng
                     .random_bool(faults.monitoring_loss_probability.clamp(0.0, 1.0));
-                if !lose && self.socket.send_to(&out, self.client).is_ok() {
-                    lock(&self.shared).stats.monitoring_sent += 1;
+                let twice = self
+                    .rng
+                    .random_bool(faults.duplicate_probability.clamp(0.0, 1.0));
+                let hold_back = held.is_none()
+                    && self
+                        .rng
+                        .random_bool(faults.reorder_probability.clamp(0.0, 1.0));
+                if lose {
+                } else if hold_back {
+                    held = Some(out.clone());
+                } else {
+                    let copies = if twice { 2 } else { 1 };
+                    for _ in 0..copies {
+                        if self.socket.send_to(&out, self.client).is_ok() {
+                            lock(&self.shared).stats.monitoring_sent += 1;
+                        }
+                    }
+                    // A held-back message follows the one after it.
+                    if let Some(late) = held.take() {
+                        if self.socket.send_to(&late, self.client).is_ok() {
+                            lock(&self.shared).stats.monitoring_sent += 1;
+                        }
+                    }
                 }
             }
             {
@@ -407,7 +438,8 @@ impl Robot {
             }
             let msg = self
                 .cfg
-                .framing
+                .version
+                .framing()
                 .decode(&buf[..n])
                 .ok()
                 .and_then(|p| FriCommandMessage::decode(p).ok())
@@ -533,20 +565,23 @@ impl Robot {
         };
     }
 
-    fn monitoring(&mut self, force: Force3, wrong_id_probability: f64) -> FriMonitoringMessage {
+    fn monitoring(
+        &mut self,
+        force: Force3,
+        safety: SafetyState,
+        wrong_id_probability: f64,
+    ) -> FriMonitoringMessage {
         let lbr = &self.cfg.lbr;
+        let version = self.cfg.version;
         let j = lbr.jacobian(&self.joints);
         let w = Vector6::new(force.x_n, force.y_n, force.z_n, 0.0, 0.0, 0.0);
         let tau: SVector<f64, 7> = j.transpose() * w;
         let tau: [f64; 7] = tau.into();
         let wrong = self.rng.random_bool(wrong_id_probability.clamp(0.0, 1.0));
-        let pose = self.cfg.send_cartesian_pose.then(|| {
+        let pose = version.has_measured_cartesian_pose().then(|| {
             let t = lbr.fk(&self.joints);
             let q = t.rotation.into_inner();
-            CartesianPose {
-                position_m: t.translation.vector.iter().copied().collect(),
-                quaternion: vec![q.w, q.i, q.j, q.k],
-            }
+            quaternion_transformation("tcp", t.translation.vector.into(), [q.w, q.i, q.j, q.k])
         });
         let elapsed = self.seq as f64 * self.cfg.period_s;
         FriMonitoringMessage {
@@ -561,21 +596,24 @@ impl Robot {
             },
             robot_info: Some(RobotInfo {
                 number_of_joints: Some(7),
-                safety_state: Some(SafetyState::NormalOperation as i32),
+                safety_state: Some(safety as i32),
+                drive_state: vec![DriveState::Active as i32; 7],
                 operation_mode: Some(OperationMode::Automatic as i32),
-                client_command_mode: Some(ClientCommandMode::Position as i32),
+                control_mode: Some(ControlMode::PositionControl as i32),
             }),
             monitor_data: Some(MessageMonitorData {
                 measured_joint_position: Some(joint_values(&self.joints)),
                 measured_torque: Some(joint_values(&tau)),
-                commanded_joint_position: Some(joint_values(&self.commanded)),
+                commanded_joint_position: version
+                    .has_commanded_joint_position()
+                    .then(|| joint_values(&self.commanded)),
                 commanded_torque: None,
                 external_torque: Some(joint_values(&tau)),
+                measured_cartesian_pose: pose,
                 timestamp: Some(TimeStamp {
                     sec: elapsed as u32,
                     nanosec: (elapsed.fract() * 1e9) as u32,
                 }),
-                measured_cartesian_pose: pose,
             }),
             connection_info: Some(ConnectionInfo {
                 session_state: self.state as i32,
@@ -585,6 +623,9 @@ impl Robot {
             }),
             ipo_data: Some(MessageIpoData {
                 joint_position: Some(joint_values(&self.joints)),
+                cartesian_pose: None,
+                client_command_mode: Some(ClientCommandMode::JointPosition as i32),
+                overlay_type: Some(OverlayType::Joint as i32),
                 tracking_performance: Some(1.0),
             }),
             end_of_message_data: None,

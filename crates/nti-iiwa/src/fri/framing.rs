@@ -3,14 +3,18 @@
 use crate::IiwaError;
 use serde::{Deserialize, Serialize};
 
-/// The datagram framing, chosen by configuration to match the controller.
+/// The datagram framing; each [`super::FriVersion`] has its own
+/// ([`super::FriVersion::framing`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub enum Framing {
-    /// The bare protobuf message (FRI 1.x and 2.5).
+    /// The bare protobuf message, as the FRI 1.15 and 2.5 SDKs send and
+    /// receive it (the default).
     #[default]
     Bare,
-    /// A frame for FRI 2.7: `u32` little-endian payload length, the
-    /// payload, `u32` little-endian CRC-32 (IEEE) of the payload.
+    /// The FRI 2.7 frame, as the published 2.7 SDK's encoder writes and its
+    /// decoder checks it: `u32` little-endian payload length, the payload,
+    /// `u32` little-endian CRC-32 (IEEE) of the payload. nti is stricter than
+    /// the SDK's decoder: the length must match the datagram exactly.
     LengthCrc32,
 }
 

@@ -19,18 +19,23 @@ pub mod client;
 pub mod emulator;
 pub mod framing;
 pub mod messages;
+pub mod standalone;
+pub mod version;
 
 pub use client::{FriArm, FriConfig, Handled, PacketHandler, Telemetry};
+pub use standalone::{run_holding, HoldingReport};
 pub use emulator::{Emulator, EmulatorConfig, EmulatorStats, Faults};
 pub use framing::Framing;
-pub use messages::{ConnectionQuality, SessionState};
+pub use messages::{ConnectionQuality, SafetyState, SessionState};
+pub use version::FriVersion;
 
 use crate::IiwaError;
 use std::net::{SocketAddr, UdpSocket};
 
 /// An emulator and a client talking over 127.0.0.1 on ephemeral ports.
 /// `adjust` may change the client configuration (the robot address, bind
-/// address, framing and kinematics are set from the emulator's first).
+/// address, FRI version, kinematics and the command period — the guard's
+/// [`crate::GuardConfig::cycle_s`] — are set from the emulator's first).
 pub fn loopback_pair(
     emu: EmulatorConfig,
     adjust: impl FnOnce(FriConfig) -> FriConfig,
@@ -39,8 +44,9 @@ pub fn loopback_pair(
     let robot_addr = socket.local_addr()?;
     let mut cfg = FriConfig::new(robot_addr);
     cfg.bind_addr = SocketAddr::from(([127, 0, 0, 1], 0));
-    cfg.framing = emu.framing;
+    cfg.version = Some(emu.version);
     cfg.lbr = emu.lbr;
+    cfg.guard.cycle_s = emu.period_s * emu.receive_multiplier as f64;
     let cfg = adjust(cfg);
     let arm = FriArm::start(cfg)?;
     let emulator = Emulator::start(socket, arm.local_addr(), emu)?;
