@@ -171,8 +171,20 @@ impl GuardConfig {
         // (field, value, lower end, lower end included, upper end)
         let w = &self.workspace;
         let fields = [
-            ("increment_limits.max_translation_m", self.increment_limits.max_translation_m, 0.0, false, 0.01),
-            ("increment_limits.max_rotation_rad", self.increment_limits.max_rotation_rad, 0.0, false, 0.1),
+            (
+                "increment_limits.max_translation_m",
+                self.increment_limits.max_translation_m,
+                0.0,
+                false,
+                0.01,
+            ),
+            (
+                "increment_limits.max_rotation_rad",
+                self.increment_limits.max_rotation_rad,
+                0.0,
+                false,
+                0.1,
+            ),
             ("workspace.x_min_m", w.x_min_m, -2.0, true, 2.0),
             ("workspace.x_max_m", w.x_max_m, -2.0, true, 2.0),
             ("workspace.z_min_m", w.z_min_m, -2.0, true, 2.0),
@@ -181,9 +193,27 @@ impl GuardConfig {
             ("workspace.theta_max_rad", w.theta_max_rad, -TAU, true, TAU),
             ("joint_margin_rad", self.joint_margin_rad, 0.0, true, 0.5),
             ("velocity_scale", self.velocity_scale, 0.0, false, 1.0),
-            ("max_joint_acceleration_rad_s2", self.max_joint_acceleration_rad_s2, 0.0, false, 100.0),
-            ("smoothing_time_constant_s", self.smoothing_time_constant_s, 0.0, false, 1.0),
-            ("watchdog_timeout_s", self.watchdog_timeout_s, 0.0, false, 600.0),
+            (
+                "max_joint_acceleration_rad_s2",
+                self.max_joint_acceleration_rad_s2,
+                0.0,
+                false,
+                100.0,
+            ),
+            (
+                "smoothing_time_constant_s",
+                self.smoothing_time_constant_s,
+                0.0,
+                false,
+                1.0,
+            ),
+            (
+                "watchdog_timeout_s",
+                self.watchdog_timeout_s,
+                0.0,
+                false,
+                600.0,
+            ),
             ("cycle_s", self.cycle_s, 0.0, false, 0.1),
         ];
         for (field, v, lo, lo_included, hi) in fields {
