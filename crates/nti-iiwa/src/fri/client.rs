@@ -86,6 +86,10 @@ pub struct Telemetry {
     pub replies_sent: u64,
     /// Monitoring messages never seen (gaps in the robot's sequence counter).
     pub missed: u64,
+    /// Monitoring messages dropped as duplicates or older than one already
+    /// handled (up to [`STALE_WINDOW`] behind); they are not answered and
+    /// never step the guard.
+    pub stale: u64,
     /// Datagrams that failed framing or protobuf decoding.
     pub malformed: u64,
     /// Messages with a wrong message identifier.
@@ -123,6 +127,11 @@ pub struct Telemetry {
     /// version sends no pose).
     pub pose_disagreement_max_mm: f64,
 }
+
+/// How far behind the newest sequence counter a monitoring message counts
+/// as stale (a duplicate or reordered datagram); one further behind is
+/// taken as a restarted robot counter.
+pub const STALE_WINDOW: u32 = 64;
 
 /// The latest measurements.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -419,6 +428,8 @@ pub enum Handled {
     Malformed,
     /// Decoded, but not a monitoring message.
     WrongId,
+    /// A duplicate or reordered monitoring message: dropped unanswered.
+    Stale,
 }
 
 impl PacketHandler {
@@ -507,6 +518,13 @@ impl PacketHandler {
         if msg.header.message_identifier != MONITOR_MESSAGE_ID {
             return Handled::WrongId;
         }
+        let seq = msg.header.sequence_counter;
+        if let Some(last) = self.last_robot_seq {
+            if last.wrapping_sub(seq) <= STALE_WINDOW {
+                shared.telemetry.stale += 1;
+                return Handled::Stale;
+            }
+        }
         let Some(joints) = msg
             .monitor_data
             .as_ref()
@@ -548,7 +566,6 @@ impl PacketHandler {
         if let Some(sst) = safety.filter(|s| *s != SafetyState::NormalOperation) {
             shared.raise(format!("robot reports safety state {sst:?}"));
         }
-        let seq = msg.header.sequence_counter;
         let t = &mut shared.telemetry;
         t.safety_state = safety;
         if let Some(last) = self.last_robot_seq {
@@ -706,7 +723,7 @@ impl PacketHandler {
             Handled::Malformed => scratch.telemetry.malformed += 1,
             Handled::WrongId => scratch.telemetry.wrong_id += 1,
             Handled::Reply => scratch.telemetry.replies_sent += 1,
-            Handled::NoReply => {}
+            Handled::NoReply | Handled::Stale => {}
         }
         self.scratch = Some(scratch);
         h
@@ -790,7 +807,9 @@ impl RtLoop {
                 continue;
             }
             let handled = self.handler.handle_with(&buf[..n], &mut s);
-            if self.robot_addr.is_none() && matches!(handled, Handled::Reply | Handled::NoReply) {
+            if self.robot_addr.is_none()
+                && matches!(handled, Handled::Reply | Handled::NoReply | Handled::Stale)
+            {
                 self.robot_addr = Some(src);
                 s.robot_addr = Some(src);
             }
@@ -811,6 +830,7 @@ impl RtLoop {
                     continue;
                 }
                 Handled::NoReply => {}
+                Handled::Stale => continue,
                 Handled::Reply => {
                     drop(s);
                     let sent = self.socket.send_to(self.handler.reply(), robot_addr);

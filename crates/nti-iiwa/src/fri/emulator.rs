@@ -129,6 +129,10 @@ pub struct EmulatorStats {
     pub replies_dropped_by_fault: u64,
     /// Times commanding was aborted for poor quality.
     pub commanding_aborts: u64,
+    /// Largest change of any commanded joint between two consecutive
+    /// commands accepted in COMMANDING_ACTIVE, radians (what the client's
+    /// guard let through, seen from the robot).
+    pub max_command_step_rad: f64,
     /// Current session state.
     pub session_state: SessionState,
     /// Current connection quality.
@@ -195,6 +199,7 @@ impl Emulator {
                 malformed_received: 0,
                 replies_dropped_by_fault: 0,
                 commanding_aborts: 0,
+                max_command_step_rad: 0.0,
                 session_state: SessionState::Idle,
                 quality: ConnectionQuality::Poor,
                 joints_rad: cfg.initial_joints_rad,
@@ -291,6 +296,7 @@ struct Robot {
     /// message's period ended, a grace for the scheduling of both sides).
     slots: VecDeque<Slot>,
     slot_count: u32,
+    last_active_command: Option<[f64; 7]>,
 }
 
 impl Robot {
@@ -320,6 +326,7 @@ impl Robot {
             missed_in_row: 0,
             slots: VecDeque::new(),
             slot_count: 0,
+            last_active_command: None,
         }
     }
 
@@ -481,9 +488,21 @@ impl Robot {
                     .all(|(a, b)| (a - b).abs() < 1e-3);
             }
             (SessionState::CommandingActive, Some(q)) => {
+                if let Some(prev) = self.last_active_command {
+                    let step = q
+                        .iter()
+                        .zip(prev.iter())
+                        .map(|(a, b)| (a - b).abs())
+                        .fold(0.0, f64::max);
+                    let mut s = lock(&self.shared);
+                    if step > s.stats.max_command_step_rad {
+                        s.stats.max_command_step_rad = step;
+                    }
+                }
+                self.last_active_command = Some(q);
                 self.commanded = self.cfg.lbr.limits.clamp(&q, 0.0);
             }
-            _ => {}
+            _ => self.last_active_command = None,
         }
     }
 
