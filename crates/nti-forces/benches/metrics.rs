@@ -37,7 +37,7 @@ fn bench(c: &mut Criterion) {
     };
     c.bench_function("safety_monitor_20k_samples", |b| {
         b.iter(|| {
-            let mut m = SafetyMonitor::new(mon_cfg);
+            let mut m = SafetyMonitor::new(mon_cfg).expect("a valid monitor config");
             for s in &samples {
                 black_box(m.update(s));
             }

@@ -131,6 +131,16 @@ pub enum ForceError {
     /// A picture could not be drawn or written.
     #[error("plot: {0}")]
     Plot(String),
+    /// A setting is not finite or lies outside its stated range.
+    #[error("{field} = {value} is not in {range} (finite values only)")]
+    Setting {
+        /// The setting's name (a dotted path for nested configurations).
+        field: String,
+        /// Its value.
+        value: f64,
+        /// The range it must lie in, with its unit.
+        range: &'static str,
+    },
 }
 
 impl ForceError {

@@ -7,27 +7,88 @@
 //! and jumps no sensor can make. It allocates nothing per sample.
 
 use crate::metrics::segment_excess_ns;
-use crate::{LogImpulse, SafetyThresholds};
+use crate::safety::SettingRange;
+use crate::{ForceError, LogImpulse, SafetyThresholds};
 use nti_core::{Channel, ProsthesisSample, Stamped};
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::fmt;
 
-/// Configuration of the [`SafetyMonitor`].
+/// Configuration of the [`SafetyMonitor`]. Each field states its range
+/// ([`MonitorConfig::validate`], also run on deserialisation).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(remote = "Self", default)]
 pub struct MonitorConfig {
     /// The safety thresholds (stop) and the filter fraction (warn).
     pub thresholds: SafetyThresholds,
-    /// Force above which impulse accumulates, newtons (paper: 1.5 N).
+    /// Force above which impulse accumulates, newtons (paper: 1.5 N), in
+    /// [0, 1000] N.
     pub impulse_threshold_n: f64,
     /// The log scale of the impulse.
     pub log_impulse: LogImpulse,
     /// Longest acceptable gap between samples, seconds; a longer gap means
-    /// the sensor went stale (default 0.1 s, ten periods at 100 Hz).
+    /// the sensor went stale (default 0.1 s, ten periods at 100 Hz), in
+    /// (0, 3600] s.
     pub max_sample_gap_s: f64,
     /// Largest change of one channel between consecutive samples that a
-    /// real contact can produce, newtons (default 10 N).
+    /// real contact can produce, newtons (default 10 N), in (0, 1000] N.
     pub max_jump_n: f64,
+}
+
+impl MonitorConfig {
+    /// Check every field against its range (the thresholds' fields named
+    /// `thresholds.…`); the error names the first one that is not finite or
+    /// out of range.
+    pub fn validate(&self) -> Result<(), ForceError> {
+        const IMPULSE_THRESHOLD_N: SettingRange = SettingRange {
+            min: 0.0,
+            min_open: false,
+            max: 1000.0,
+            text: "[0, 1000] N",
+        };
+        const GAP_S: SettingRange = SettingRange {
+            min: 0.0,
+            min_open: true,
+            max: 3600.0,
+            text: "(0, 3600] s",
+        };
+        const JUMP_N: SettingRange = SettingRange {
+            min: 0.0,
+            min_open: true,
+            max: 1000.0,
+            text: "(0, 1000] N",
+        };
+        self.thresholds.validate().map_err(|e| match e {
+            ForceError::Setting {
+                field,
+                value,
+                range,
+            } => ForceError::Setting {
+                field: format!("thresholds.{field}"),
+                value,
+                range,
+            },
+            other => other,
+        })?;
+        IMPULSE_THRESHOLD_N.check("impulse_threshold_n", self.impulse_threshold_n)?;
+        GAP_S.check("max_sample_gap_s", self.max_sample_gap_s)?;
+        JUMP_N.check("max_jump_n", self.max_jump_n)?;
+        Ok(())
+    }
+}
+
+/// Validated on load: a file cannot switch the monitor off.
+impl<'de> Deserialize<'de> for MonitorConfig {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let config = MonitorConfig::deserialize(deserializer)?;
+        config.validate().map_err(serde::de::Error::custom)?;
+        Ok(config)
+    }
+}
+
+impl Serialize for MonitorConfig {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        MonitorConfig::serialize(self, serializer)
+    }
 }
 
 impl Default for MonitorConfig {
@@ -168,13 +229,14 @@ impl Verdict {
 /// ```
 /// use nti_core::{Channel, ProsthesisSample, Stamped};
 /// use nti_forces::{MonitorConfig, SafetyMonitor, Verdict};
-/// let mut m = SafetyMonitor::new(MonitorConfig::default());
+/// let mut m = SafetyMonitor::new(MonitorConfig::default())?;
 /// let mut s = ProsthesisSample::zero();
 /// assert_eq!(m.update(&Stamped::new(0.00, s)), Verdict::Ok);
 /// s[Channel::Fx] = 4.0; // above 3.5 N = 70 % of 5 N
 /// assert!(matches!(m.update(&Stamped::new(0.01, s)), Verdict::Warn(_)));
 /// s[Channel::Fx] = 5.2;
 /// assert!(m.update(&Stamped::new(0.02, s)).is_stop());
+/// # Ok::<(), nti_forces::ForceError>(())
 /// ```
 #[derive(Debug, Clone)]
 pub struct SafetyMonitor {
@@ -187,21 +249,27 @@ pub struct SafetyMonitor {
 }
 
 impl SafetyMonitor {
-    /// A monitor with no history.
-    pub fn new(config: MonitorConfig) -> Self {
-        Self {
+    /// A monitor with no history, once every field of `config` passed
+    /// [`MonitorConfig::validate`] (a NaN limit would never stop).
+    pub fn new(config: MonitorConfig) -> Result<Self, ForceError> {
+        config.validate()?;
+        Ok(Self {
             config,
             start_s: None,
             last: None,
             impulse_ns: [0.0; 5],
             peak_n: [0.0; 5],
             latched: None,
-        }
+        })
     }
 
     /// Forget all history and clear a latched stop (a new trial).
     pub fn reset(&mut self) {
-        *self = Self::new(self.config);
+        self.start_s = None;
+        self.last = None;
+        self.impulse_ns = [0.0; 5];
+        self.peak_n = [0.0; 5];
+        self.latched = None;
     }
 
     /// The configuration.
@@ -372,8 +440,70 @@ mod tests {
     }
 
     #[test]
+    fn a_config_that_could_never_stop_is_refused_naming_the_field() {
+        let nan_peak = MonitorConfig {
+            thresholds: SafetyThresholds {
+                max_peak_n: f64::NAN,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let e = SafetyMonitor::new(nan_peak).unwrap_err();
+        assert!(
+            matches!(&e, ForceError::Setting { field, .. } if field == "thresholds.max_peak_n"),
+            "{e}"
+        );
+        for (config, field) in [
+            (
+                MonitorConfig {
+                    max_sample_gap_s: f64::INFINITY,
+                    ..Default::default()
+                },
+                "max_sample_gap_s",
+            ),
+            (
+                MonitorConfig {
+                    max_sample_gap_s: 0.0,
+                    ..Default::default()
+                },
+                "max_sample_gap_s",
+            ),
+            (
+                MonitorConfig {
+                    max_jump_n: f64::NAN,
+                    ..Default::default()
+                },
+                "max_jump_n",
+            ),
+            (
+                MonitorConfig {
+                    impulse_threshold_n: -1.0,
+                    ..Default::default()
+                },
+                "impulse_threshold_n",
+            ),
+        ] {
+            let e = SafetyMonitor::new(config).unwrap_err();
+            assert!(
+                matches!(&e, ForceError::Setting { field: f, .. } if f == field),
+                "{e}"
+            );
+        }
+        let e = serde_json::from_str::<MonitorConfig>(r#"{"max_jump_n": 1e300}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("max_jump_n"), "{e}");
+        let e = serde_json::from_str::<MonitorConfig>(r#"{"thresholds": {"max_time_s": -1}}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("max_time_s"), "{e}");
+        let ok: MonitorConfig = serde_json::from_str(r#"{"max_jump_n": 4}"#).unwrap();
+        assert_eq!(ok.max_jump_n, 4.0);
+    }
+
+    #[test]
     fn quiet_trace_stays_ok() {
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         for i in 0..1000 {
             assert_eq!(
                 m.update(&at(i as f64 * 0.01, Channel::Fx, 1.0)),
@@ -384,7 +514,7 @@ mod tests {
 
     #[test]
     fn force_spike_stops_and_latches() {
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         m.update(&at(0.0, Channel::F2, 1.0));
         let v = m.update(&at(0.01, Channel::F2, 5.0));
         assert!(
@@ -405,7 +535,7 @@ mod tests {
 
     #[test]
     fn warns_above_the_filter_line() {
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         m.update(&at(0.0, Channel::Fz, 3.0));
         let v = m.update(&at(0.01, Channel::Fz, 3.5));
         assert!(
@@ -422,7 +552,7 @@ mod tests {
 
     #[test]
     fn nan_is_a_sensor_fault() {
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         let v = m.update(&at(0.0, Channel::F1, f64::NAN));
         assert_eq!(
             v,
@@ -437,7 +567,8 @@ mod tests {
         let mut m = SafetyMonitor::new(MonitorConfig {
             max_jump_n: 2.0,
             ..Default::default()
-        });
+        })
+        .unwrap();
         m.update(&at(0.0, Channel::Fx, -1.0));
         let v = m.update(&at(0.01, Channel::Fx, 1.5));
         assert!(
@@ -454,7 +585,7 @@ mod tests {
 
     #[test]
     fn gap_between_samples_is_stale() {
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         m.update(&at(0.0, Channel::Fx, 0.0));
         assert!(matches!(
             m.update(&at(0.5, Channel::Fx, 0.0)),
@@ -464,13 +595,13 @@ mod tests {
 
     #[test]
     fn no_sample_for_too_long_is_stale() {
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         assert_eq!(m.check_stale(0.05, 0.0), Verdict::Ok);
         assert!(matches!(
             m.check_stale(0.2, 0.0),
             Verdict::Stop(Reason::Stale { .. })
         ));
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         m.update(&at(1.0, Channel::Fx, 0.0));
         assert_eq!(m.check_stale(1.05, 0.0), Verdict::Ok);
         assert!(m.check_stale(1.2, 0.0).is_stop());
@@ -478,7 +609,7 @@ mod tests {
 
     #[test]
     fn repeated_time_is_a_fault() {
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         m.update(&at(0.0, Channel::Fx, 0.0));
         assert!(matches!(
             m.update(&at(0.0, Channel::Fx, 0.0)),
@@ -490,7 +621,7 @@ mod tests {
     fn running_impulse_equals_offline_metric_and_stops_at_the_limit() {
         // 3 N on Fx: 1.5 N s of excess per second; ln(1 + I) reaches 1 at
         // I = e - 1 = 1.718 N s, i.e. after 1.1455 s.
-        let mut m = SafetyMonitor::new(MonitorConfig::default());
+        let mut m = SafetyMonitor::new(MonitorConfig::default()).unwrap();
         let mut stop_t = None;
         for i in 0..200 {
             let t = i as f64 * 0.01;
@@ -523,7 +654,7 @@ mod tests {
             max_sample_gap_s: 100.0,
             ..Default::default()
         };
-        let mut m = SafetyMonitor::new(cfg);
+        let mut m = SafetyMonitor::new(cfg).unwrap();
         m.update(&at(0.0, Channel::Fx, 0.0));
         assert!(matches!(
             m.update(&at(15.0, Channel::Fx, 0.0)),

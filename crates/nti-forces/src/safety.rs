@@ -1,26 +1,78 @@
 //! The paper's safety thresholds and the 70 % training-data filter
 //! (Sec. II-B), applied to the metrics of a finished trace.
 
-use crate::TraceMetrics;
+use crate::{ForceError, TraceMetrics};
 use nti_core::Channel;
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::fmt;
+
+/// The range a setting must lie in (finite, `min` excluded when
+/// `min_open`, `max` included), written as in messages.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SettingRange {
+    pub(crate) min: f64,
+    pub(crate) min_open: bool,
+    pub(crate) max: f64,
+    pub(crate) text: &'static str,
+}
+
+impl SettingRange {
+    /// `value` when it lies in the range, otherwise
+    /// [`ForceError::Setting`] naming `field`.
+    pub(crate) fn check(&self, field: &str, value: f64) -> Result<f64, ForceError> {
+        let above = if self.min_open {
+            value > self.min
+        } else {
+            value >= self.min
+        };
+        if value.is_finite() && above && value <= self.max {
+            Ok(value)
+        } else {
+            Err(ForceError::Setting {
+                field: field.to_string(),
+                value,
+                range: self.text,
+            })
+        }
+    }
+}
 
 /// Safety thresholds, each a strict upper bound (`value < limit` passes),
 /// and the fraction of them a demonstration must stay under to be kept for
-/// training.
+/// training. Each field states its range ([`SafetyThresholds::validate`],
+/// also run on deserialisation); a NaN limit, should one be built in code,
+/// fails every metric rather than passing them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(remote = "Self", default)]
 pub struct SafetyThresholds {
-    /// Intubation time must be below this, seconds (paper: 20 s).
+    /// Intubation time must be below this, seconds (paper: 20 s), in
+    /// (0, 3600] s.
     pub max_time_s: f64,
-    /// Peak |F| on every channel must be below this, newtons (paper: 5 N).
+    /// Peak |F| on every channel must be below this, newtons (paper: 5 N),
+    /// in (0, 1000] N.
     pub max_peak_n: f64,
-    /// Log-impulse on every channel must be below this (paper: 1).
+    /// Log-impulse on every channel must be below this (paper: 1), in
+    /// [-100, 100] (negative limits make sense for the `ln I` scale).
     pub max_log_impulse: f64,
     /// Fraction of each threshold that training data must stay under
-    /// (paper: 0.7, i.e. t < 14 s, F_peak < 3.5 N, log-impulse < 0.7).
+    /// (paper: 0.7, i.e. t < 14 s, F_peak < 3.5 N, log-impulse < 0.7), in
+    /// (0, 1].
     pub filter_fraction: f64,
+}
+
+/// Validated on load: a file cannot make every trace pass.
+impl<'de> Deserialize<'de> for SafetyThresholds {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let thresholds = SafetyThresholds::deserialize(deserializer)?;
+        thresholds.validate().map_err(serde::de::Error::custom)?;
+        Ok(thresholds)
+    }
+}
+
+impl Serialize for SafetyThresholds {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        SafetyThresholds::serialize(self, serializer)
+    }
 }
 
 impl Default for SafetyThresholds {
@@ -35,6 +87,47 @@ impl Default for SafetyThresholds {
 }
 
 impl SafetyThresholds {
+    /// Check every field against its range; the error names the first one
+    /// that is not finite or out of range.
+    ///
+    /// ```
+    /// use nti_forces::SafetyThresholds;
+    /// assert!(SafetyThresholds::default().validate().is_ok());
+    /// let bad = SafetyThresholds { max_peak_n: f64::NAN, ..Default::default() };
+    /// assert!(bad.validate().unwrap_err().to_string().contains("max_peak_n"));
+    /// ```
+    pub fn validate(&self) -> Result<(), ForceError> {
+        const TIME_S: SettingRange = SettingRange {
+            min: 0.0,
+            min_open: true,
+            max: 3600.0,
+            text: "(0, 3600] s",
+        };
+        const PEAK_N: SettingRange = SettingRange {
+            min: 0.0,
+            min_open: true,
+            max: 1000.0,
+            text: "(0, 1000] N",
+        };
+        const LOG_IMPULSE: SettingRange = SettingRange {
+            min: -100.0,
+            min_open: false,
+            max: 100.0,
+            text: "[-100, 100]",
+        };
+        const FRACTION: SettingRange = SettingRange {
+            min: 0.0,
+            min_open: true,
+            max: 1.0,
+            text: "(0, 1]",
+        };
+        TIME_S.check("max_time_s", self.max_time_s)?;
+        PEAK_N.check("max_peak_n", self.max_peak_n)?;
+        LOG_IMPULSE.check("max_log_impulse", self.max_log_impulse)?;
+        FRACTION.check("filter_fraction", self.filter_fraction)?;
+        Ok(())
+    }
+
     /// The thresholds of the training filter: every limit times
     /// [`SafetyThresholds::filter_fraction`].
     pub fn filter_limits(&self) -> SafetyThresholds {
@@ -145,8 +238,9 @@ pub fn assess(metrics: &TraceMetrics, thresholds: &SafetyThresholds) -> Assessme
 }
 
 fn failures(m: &TraceMetrics, limits: &SafetyThresholds) -> Vec<RuleFailure> {
-    // NaN fails too: a metric that cannot be computed is not safe.
-    let broken = |v: f64, limit: f64| v.is_nan() || v >= limit;
+    // NaN fails too: a metric that cannot be computed is not safe, and a
+    // NaN limit (never loaded: see `validate`) passes nothing.
+    let broken = |v: f64, limit: f64| v.is_nan() || limit.is_nan() || v >= limit;
     let mut out = Vec::new();
     if broken(m.duration_s, limits.max_time_s) {
         out.push(RuleFailure {
@@ -280,6 +374,64 @@ mod tests {
             a.safety_failures[1].to_string(),
             "F2 peak 6.000 N is not below 5.000 N"
         );
+    }
+
+    #[test]
+    fn a_nan_threshold_fails_every_trace_instead_of_passing_it() {
+        let th = SafetyThresholds {
+            max_peak_n: f64::NAN,
+            ..Default::default()
+        };
+        let a = assess(&metrics(5.0, 0.1, 0.0, Channel::Fx), &th);
+        assert!(!a.passes_safety && !a.passes_filter);
+        assert!(a.safety_failures.iter().all(|f| f.rule == Rule::Peak));
+    }
+
+    #[test]
+    fn thresholds_out_of_range_are_refused_naming_the_field() {
+        for (th, field) in [
+            (
+                SafetyThresholds {
+                    max_time_s: 0.0,
+                    ..Default::default()
+                },
+                "max_time_s",
+            ),
+            (
+                SafetyThresholds {
+                    max_peak_n: f64::INFINITY,
+                    ..Default::default()
+                },
+                "max_peak_n",
+            ),
+            (
+                SafetyThresholds {
+                    max_log_impulse: f64::NAN,
+                    ..Default::default()
+                },
+                "max_log_impulse",
+            ),
+            (
+                SafetyThresholds {
+                    filter_fraction: 1.5,
+                    ..Default::default()
+                },
+                "filter_fraction",
+            ),
+        ] {
+            let e = th.validate().unwrap_err();
+            assert!(
+                matches!(&e, ForceError::Setting { field: f, .. } if f == field),
+                "{e}"
+            );
+        }
+        let e = serde_json::from_str::<SafetyThresholds>(r#"{"max_peak_n": 1e300}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("max_peak_n") && e.contains("(0, 1000] N"), "{e}");
+        let ok: SafetyThresholds = serde_json::from_str(r#"{"max_peak_n": 4}"#).unwrap();
+        assert_eq!(ok.max_peak_n, 4.0);
+        assert_eq!(ok.max_time_s, 20.0);
     }
 
     #[test]
