@@ -29,8 +29,10 @@ pub use nti_sim as sim;
 pub use nti_teleop as teleop;
 
 pub mod console;
+pub mod experiment;
 pub mod hardware;
 pub mod perception;
+pub mod report;
 pub mod safety_layer;
 pub mod system;
 
@@ -67,4 +69,14 @@ pub enum Error {
     /// A setting or an argument is wrong.
     #[error("{0}")]
     Config(String),
+    /// A setting is not finite or lies outside its stated range.
+    #[error("{field} = {value} is not in {range} (finite values only)")]
+    Setting {
+        /// The setting's name (a dotted path for nested configurations).
+        field: String,
+        /// Its value, as written.
+        value: String,
+        /// The range it must lie in, with its unit.
+        range: String,
+    },
 }

@@ -48,6 +48,39 @@ impl Variant {
     }
 }
 
+impl std::fmt::Display for Variant {
+    /// The lower-case name: `act`, `acct`, `ract`, `racct`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Variant::Act => "act",
+            Variant::Acct => "acct",
+            Variant::Ract => "ract",
+            Variant::Racct => "racct",
+        })
+    }
+}
+
+impl std::str::FromStr for Variant {
+    type Err = PolicyError;
+
+    /// Parses a name, any case.
+    ///
+    /// ```
+    /// use nti_policy::Variant;
+    /// assert_eq!("RACCT".parse::<Variant>().unwrap(), Variant::Racct);
+    /// assert_eq!(Variant::Acct.to_string().parse::<Variant>().unwrap(), Variant::Acct);
+    /// assert!("transformer".parse::<Variant>().is_err());
+    /// ```
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Variant::ALL
+            .into_iter()
+            .find(|v| v.to_string().eq_ignore_ascii_case(s))
+            .ok_or_else(|| {
+                PolicyError::Config(format!("variant `{s}`: expected act, acct, ract or racct"))
+            })
+    }
+}
+
 /// The image feature extractor.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub enum BackboneConfig {
@@ -314,6 +347,16 @@ impl PolicyConfig {
     }
 }
 
+/// How the learning rate changes over a run (after the linear warm-up).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LrSchedule {
+    /// The configured rate throughout (ACT, the paper).
+    #[default]
+    Constant,
+    /// Half a cosine from the configured rate down to zero at the last step (**ours**).
+    Cosine,
+}
+
 /// Optimiser and schedule of a training run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -339,6 +382,37 @@ pub struct TrainConfig {
     pub checkpoint_every: usize,
     /// Draw a progress bar on stderr.
     pub progress: bool,
+    /// Steps of linear learning-rate warm-up from zero (0: none).
+    #[serde(default)]
+    pub warmup_steps: usize,
+    /// The learning-rate schedule after the warm-up.
+    #[serde(default)]
+    pub schedule: LrSchedule,
+}
+
+impl TrainConfig {
+    /// The factor on the configured learning rates for update number `step` (1-based).
+    ///
+    /// ```
+    /// use nti_policy::{LrSchedule, TrainConfig};
+    /// let train = TrainConfig { steps: 100, warmup_steps: 10, schedule: LrSchedule::Cosine, ..TrainConfig::small() };
+    /// assert!((train.lr_factor(5) - 0.5).abs() < 1e-12);
+    /// assert!((train.lr_factor(10) - 1.0).abs() < 1e-12);
+    /// assert!(train.lr_factor(100) < 1e-3);
+    /// ```
+    pub fn lr_factor(&self, step: usize) -> f64 {
+        if step < self.warmup_steps {
+            return step as f64 / self.warmup_steps as f64;
+        }
+        match self.schedule {
+            LrSchedule::Constant => 1.0,
+            LrSchedule::Cosine => {
+                let span = self.steps.saturating_sub(self.warmup_steps).max(1) as f64;
+                let done = (step - self.warmup_steps) as f64 / span;
+                0.5 * (1.0 + (std::f64::consts::PI * done.min(1.0)).cos())
+            }
+        }
+    }
 }
 
 impl TrainConfig {
@@ -356,6 +430,8 @@ impl TrainConfig {
             validate_every: 1000,
             checkpoint_every: 2000,
             progress: true,
+            warmup_steps: 0,
+            schedule: LrSchedule::Constant,
         }
     }
 

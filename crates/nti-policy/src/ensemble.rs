@@ -3,8 +3,9 @@
 //! At time t every chunk predicted at t − j (j < k) holds an action for t. ACT averages
 //! them with weights `e^(−m i)` (m 0.01); the paper (Eq. 1) also weighs by the predicted
 //! confidence: `p_t = Σ_i e^(−m i) C_t[i] A_t[i] / Σ_i e^(−m i) C_t[i]` (m 0.95).
-//! Here i counts the predictions for t either from the oldest (ACT's order, the
-//! default) or from the newest. The buffer keeps one running sum per future time slot,
+//! Here i counts the predictions for t either from the oldest (ACT's order, ACT's
+//! default) or from the newest (the confidence variants' default, chosen on the
+//! validation seeds: at m = 0.95 oldest first executes what was predicted ~2 s before). The buffer keeps one running sum per future time slot,
 //! so each step costs O(k · action_dim) work and memory.
 
 use std::collections::VecDeque;
@@ -16,9 +17,10 @@ use crate::PolicyError;
 /// Which prediction gets index i = 0 in `e^(−m i)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum IndexOrder {
-    /// i = 0 is the oldest prediction (ACT's code; the paper's notes adopt it).
+    /// i = 0 is the oldest prediction (ACT's code).
     OldestFirst,
-    /// i = 0 is the newest prediction.
+    /// i = 0 is the newest prediction (the default of the confidence variants, chosen on
+    /// the validation seeds).
     NewestFirst,
 }
 
@@ -52,8 +54,22 @@ impl EnsembleConfig {
         }
     }
 
-    /// The paper's confidence-weighted ensemble: m = 0.95, oldest first (**ours**).
+    /// The paper's confidence-weighted ensemble (Eq. 1) with the index order and decay
+    /// chosen on the validation seeds (**ours**): newest first, m = 0.3. On the shipped
+    /// RACCT's weights, 20 validation trials: oldest first m 0.95 0/20, newest first
+    /// m 0.95 9/20, m 0.3 15/20, m 0.1 9/20 (docs/policy.md).
     pub fn confidence_weighted() -> Self {
+        EnsembleConfig {
+            decay: 0.3,
+            order: IndexOrder::NewestFirst,
+            weighting: Weighting::Confidence,
+        }
+    }
+
+    /// Eq. 1 at the paper's m = 0.95 in ACT's index order (i = 0 the oldest): the oldest
+    /// of 20 predictions gets 61 % of the weight. Kept to reproduce the paper's
+    /// formulation as first read; [`EnsembleConfig::confidence_weighted`] is the default.
+    pub fn paper_oldest_first() -> Self {
         EnsembleConfig {
             decay: 0.95,
             order: IndexOrder::OldestFirst,

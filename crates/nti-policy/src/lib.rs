@@ -64,16 +64,16 @@ pub mod policy;
 pub mod train;
 pub mod validate;
 
-pub use config::{BackboneConfig, PolicyConfig, TrainConfig, Variant};
+pub use config::{BackboneConfig, LrSchedule, PolicyConfig, TrainConfig, Variant};
 pub use data::TrainingEpisode;
 pub use ensemble::{EnsembleConfig, EnsembledAction, IndexOrder, OnlineEnsemble, Weighting};
 pub use from_nti_data::{episodes_from_training_set, train_small_racct};
 pub use lerobot::load_lerobot;
-pub use loss::LossConfig;
+pub use loss::{LossConfig, LossForm};
 pub use model::{is_trainable, parameter_count, ChunkingModel, StepInput, StepOutput};
 pub use normalize::{FeatureStats, NormStats};
 pub use policy::{ChunkPrediction, ChunkingPolicy, Observation, Policy, PolicyAction};
-pub use train::{load_policy, train_policy, StepRecord, TrainReport, Trainer};
+pub use train::{load_policy, train_policy, ChunkDiagnostics, StepRecord, TrainReport, Trainer};
 
 /// Everything that can go wrong in this crate.
 #[derive(Debug, thiserror::Error)]

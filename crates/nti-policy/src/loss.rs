@@ -5,6 +5,21 @@ use serde::{Deserialize, Serialize};
 
 use crate::PolicyError;
 
+/// How the confidence variants (ACCT, RACCT) train their actions and confidences.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LossForm {
+    /// The paper's Eq. 2 as written: the confidence weighs each step's L1 error, so the
+    /// action head and the confidence head train together. At its optimum
+    /// `c_i = max(0, 1.2 − sqrt(1.2 e_i c̄ / λ))`: steps with a large error get c ≈ 0
+    /// and almost no L1 weight.
+    #[default]
+    Paper,
+    /// **ours**: ACT's plain L1 trains the actions (every step weighted alike), and
+    /// Eq. 2 with the error detached trains only the confidence head, which so learns
+    /// to predict where the action head is accurate.
+    DetachedConfidence,
+}
+
 /// Loss weights (paper: ε 0.2, λ 0.1; ACT: KL weight 10).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LossConfig {
@@ -14,6 +29,10 @@ pub struct LossConfig {
     pub lambda: f64,
     /// Weight of the CVAE KL term (ACT: 10).
     pub kl_weight: f64,
+    /// How actions and confidences are trained (checkpoints without the field read as
+    /// the paper's form).
+    #[serde(default)]
+    pub form: LossForm,
 }
 
 impl Default for LossConfig {
@@ -22,6 +41,7 @@ impl Default for LossConfig {
             epsilon: 0.2,
             lambda: 0.1,
             kl_weight: 10.0,
+            form: LossForm::Paper,
         }
     }
 }
@@ -86,6 +106,27 @@ pub fn confidence_loss(
     let mean_c = confidence.mul(&valid)?.sum_keepdim(1)?.broadcast_div(&k)?;
     let second = (mean_c.log()? * cfg.lambda)?;
     (first - second)?.mean_all()
+}
+
+/// The reconstruction term of a confidence variant in the configured [`LossForm`]:
+/// [`confidence_loss`] as written, or [`act_l1`] on the actions plus
+/// [`confidence_loss`] on the detached actions (its gradient reaches only the
+/// confidences).
+pub fn confidence_variant_loss(
+    pred: &Tensor,
+    confidence: &Tensor,
+    target: &Tensor,
+    is_pad: &Tensor,
+    cfg: &LossConfig,
+) -> candle_core::Result<Tensor> {
+    match cfg.form {
+        LossForm::Paper => confidence_loss(pred, confidence, target, is_pad, cfg),
+        LossForm::DetachedConfidence => {
+            let actions = act_l1(pred, target, is_pad)?;
+            let conf = confidence_loss(&pred.detach(), confidence, target, is_pad, cfg)?;
+            actions + conf
+        }
+    }
 }
 
 /// KL divergence of the CVAE posterior N(μ, σ²) from N(0, I), summed over the latent

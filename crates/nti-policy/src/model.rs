@@ -197,6 +197,11 @@ impl ChunkingModel {
         &self.device
     }
 
+    /// Replaces the run-time ensemble setting of the configuration (no weights depend on it).
+    pub(crate) fn set_ensemble(&mut self, ensemble: crate::EnsembleConfig) {
+        self.cfg.ensemble = ensemble;
+    }
+
     /// One forward step (ACT's forward, with the paper's switches).
     ///
     /// `previous` is the decoder output of the previous step (RACT/RACCT); `None` at

@@ -9,7 +9,7 @@ use candle_nn::VarMap;
 
 use crate::checkpoint;
 use crate::config::PolicyConfig;
-use crate::ensemble::OnlineEnsemble;
+use crate::ensemble::{EnsembleConfig, OnlineEnsemble};
 use crate::model::{ChunkingModel, StepInput};
 use crate::normalize::NormStats;
 use crate::PolicyError;
@@ -108,6 +108,27 @@ impl ChunkingPolicy {
     /// The model configuration.
     pub fn config(&self) -> &PolicyConfig {
         self.model.config()
+    }
+
+    /// Replaces the run-time temporal ensemble (the weights stay); the new setting is
+    /// also what [`ChunkingPolicy::save`] writes. Starts a fresh episode.
+    ///
+    /// ```
+    /// # use nti_policy::{ChunkingPolicy, EnsembleConfig, IndexOrder};
+    /// # fn f(policy: &mut ChunkingPolicy) -> Result<(), nti_policy::PolicyError> {
+    /// let mut ensemble = EnsembleConfig::confidence_weighted();
+    /// ensemble.order = IndexOrder::NewestFirst;
+    /// ensemble.decay = 0.3;
+    /// policy.set_ensemble(ensemble)?;
+    /// # Ok(()) }
+    /// ```
+    pub fn set_ensemble(&mut self, ensemble: EnsembleConfig) -> Result<(), PolicyError> {
+        ensemble.validate()?;
+        self.model.set_ensemble(ensemble);
+        let cfg = self.model.config();
+        self.ensemble = OnlineEnsemble::new(ensemble, cfg.chunk_size, cfg.action_dim);
+        self.previous = None;
+        Ok(())
     }
 
     /// The normalisation statistics.

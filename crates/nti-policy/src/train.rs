@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::checkpoint;
 use crate::config::{PolicyConfig, TrainConfig};
 use crate::data::TrainingEpisode;
-use crate::loss::{act_l1, confidence_loss, kl_divergence};
+use crate::loss::{act_l1, confidence_variant_loss, kl_divergence};
 use crate::model::{is_trainable, ChunkingModel, StepInput};
 use crate::nn::Ctx;
 use crate::normalize::NormStats;
@@ -50,7 +50,8 @@ struct AdamW {
 }
 
 impl AdamW {
-    fn update(&mut self, grads: &[Tensor]) -> candle_core::Result<()> {
+    /// One update with every learning rate scaled by `lr_factor` (the schedule).
+    fn update(&mut self, grads: &[Tensor], lr_factor: f64) -> candle_core::Result<()> {
         self.step += 1;
         let t = self.step as i32;
         let bc1 = 1.0 - BETA1.powi(t);
@@ -62,7 +63,8 @@ impl AdamW {
             let v_hat = (&p.v / bc2)?;
             let step = (m_hat / (v_hat.sqrt()? + ADAM_EPS)?)?;
             let w = p.var.as_tensor().detach();
-            let new = ((w * (1.0 - p.lr * self.weight_decay))? - (step * p.lr)?)?;
+            let lr = p.lr * lr_factor;
+            let new = ((w * (1.0 - lr * self.weight_decay))? - (step * lr)?)?;
             p.var.set(&new)?;
         }
         Ok(())
@@ -99,6 +101,15 @@ pub struct TrainReport {
     pub validation: Vec<(usize, f32)>,
     /// Wall time of this run in seconds.
     pub elapsed_s: f64,
+}
+
+/// Per-chunk-position errors and confidences of [`Trainer::chunk_diagnostics`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChunkDiagnostics {
+    /// Mean L1 error per chunk position (0 = the action for now), normalised units.
+    pub l1_per_position: Vec<f64>,
+    /// Mean predicted confidence per chunk position (confidence variants).
+    pub confidence_per_position: Option<Vec<f64>>,
 }
 
 /// A training run in memory.
@@ -391,7 +402,7 @@ impl Trainer {
                 ctx,
             )?;
             let recon = match &out.confidence {
-                Some(c) => confidence_loss(&out.actions, c, &act, &pad, &cfg.loss)?,
+                Some(c) => confidence_variant_loss(&out.actions, c, &act, &pad, &cfg.loss)?,
                 None => act_l1(&out.actions, &act, &pad)?,
             };
             let loss = match &out.latent {
@@ -478,7 +489,8 @@ impl Trainer {
         } else {
             grads
         };
-        self.optimizer.update(&grads)?;
+        let factor = self.train.lr_factor(self.optimizer.step + 1);
+        self.optimizer.update(&grads, factor)?;
         let record = StepRecord {
             step: self.optimizer.step,
             loss,
@@ -516,6 +528,75 @@ impl Trainer {
             n += chunk.len();
         }
         Ok(Some((sum / n as f64) as f32))
+    }
+
+    /// Per chunk position, the mean L1 error (normalised action units, averaged over the
+    /// action dimensions) and the mean predicted confidence on the validation episodes,
+    /// run as at run time: z = 0, no dropout, and for the recurrent variants the decoder
+    /// state carried from the episode's first step. `None` without validation episodes.
+    pub fn chunk_diagnostics(&self) -> Result<Option<ChunkDiagnostics>, PolicyError> {
+        if self.val_episodes.is_empty() {
+            return Ok(None);
+        }
+        let cfg = &self.cfg;
+        let (k, a) = (cfg.chunk_size, cfg.action_dim);
+        let dev = self.model.device();
+        let mut l1 = vec![0f64; k];
+        let mut conf = vec![0f64; k];
+        let mut count = vec![0usize; k];
+        for ep in &self.val_episodes {
+            let mut previous: Option<Tensor> = None;
+            for t in 0..ep.len() {
+                let mut img = ep.image(t).to_vec();
+                let mut st = ep.state(t).to_vec();
+                let (mut act, pad) = ep.action_chunk(t, k);
+                self.stats
+                    .image
+                    .normalise(&mut img, cfg.image_height * cfg.image_width);
+                self.stats.state.normalise(&mut st, 1);
+                self.stats.action.normalise(&mut act, 1);
+                let img = Tensor::from_vec(
+                    img,
+                    (1, cfg.image_channels, cfg.image_height, cfg.image_width),
+                    dev,
+                )?;
+                let st = Tensor::from_vec(st, (1, cfg.state_dim), dev)?;
+                let out = self.model.forward_step(
+                    &StepInput {
+                        image: &img,
+                        state: &st,
+                        target: None,
+                    },
+                    previous.as_ref(),
+                )?;
+                let pred = out.actions.flatten_all()?.to_vec1::<f32>()?;
+                let c = match &out.confidence {
+                    Some(c) => Some(c.flatten_all()?.to_vec1::<f32>()?),
+                    None => None,
+                };
+                for j in (0..k).filter(|&j| pad[j] == 0.0) {
+                    let e: f32 = (0..a)
+                        .map(|d| (pred[j * a + d] - act[j * a + d]).abs())
+                        .sum();
+                    l1[j] += f64::from(e) / a as f64;
+                    conf[j] += c.as_ref().map_or(1.0, |c| f64::from(c[j]));
+                    count[j] += 1;
+                }
+                if cfg.recurrent_decoder {
+                    previous = Some(out.decoder_out);
+                }
+            }
+        }
+        let mean = |v: Vec<f64>| -> Vec<f64> {
+            v.iter()
+                .zip(&count)
+                .map(|(s, &n)| if n > 0 { s / n as f64 } else { f64::NAN })
+                .collect()
+        };
+        Ok(Some(ChunkDiagnostics {
+            l1_per_position: mean(l1),
+            confidence_per_position: cfg.confidence_head.then(|| mean(conf.clone())),
+        }))
     }
 
     /// Trains until `train.steps` steps are done, validating, drawing progress and

@@ -1,8 +1,8 @@
 //! The loss terms and both ensembles against values computed by hand.
 
 use candle_core::{Device, Tensor};
-use nti_policy::loss::{act_l1, confidence_loss, kl_divergence};
-use nti_policy::{EnsembleConfig, IndexOrder, LossConfig, OnlineEnsemble, Weighting};
+use nti_policy::loss::{act_l1, confidence_loss, confidence_variant_loss, kl_divergence};
+use nti_policy::{EnsembleConfig, IndexOrder, LossConfig, LossForm, OnlineEnsemble, Weighting};
 
 fn t3(v: &[f32], shape: (usize, usize, usize)) -> Tensor {
     Tensor::from_vec(v.to_vec(), shape, &Device::Cpu).unwrap()
@@ -41,6 +41,74 @@ fn confidence_loss_ignores_padded_steps_and_shrinks_k() {
     let got = scalar(confidence_loss(&pred, &conf, &target, &pad, &LossConfig::default()).unwrap());
     let want = 0.5 * 3.0 / 0.7 - 0.1 * (0.5f64).ln();
     assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+}
+
+/// The detached form: its value is ACT's L1 plus Eq. 2, but the actions' gradient is
+/// ACT's L1 gradient alone (sign(pred − target) / (k · A)) while the confidences get
+/// Eq. 2's gradient: ∂/∂c_i = e_i (1 + ε) / (k (1 + ε − c_i)²) − λ / (k c̄).
+#[test]
+fn detached_confidence_loss_trains_actions_by_l1_and_confidence_by_eq2() {
+    let (pred, target, conf) = example();
+    let pad = t2(&[0.0, 0.0], (1, 2));
+    let detached = LossConfig {
+        form: LossForm::DetachedConfidence,
+        ..LossConfig::default()
+    };
+    let p = candle_core::Var::from_tensor(&pred).unwrap();
+    let c = candle_core::Var::from_tensor(&conf).unwrap();
+    let loss =
+        confidence_variant_loss(p.as_tensor(), c.as_tensor(), &target, &pad, &detached).unwrap();
+    let want = 1.0 + 1.5 / 1.4 + 0.8 / 0.8 - 0.1 * (0.65f64).ln();
+    assert!((scalar(loss.clone()) - want).abs() < 1e-6);
+    let grads = loss.backward().unwrap();
+    let gp = grads
+        .get(p.as_tensor())
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    // pred − target = (1, 2, 0, −1): sign / 4 (the zero difference's subgradient is
+    // Candle's choice and not checked).
+    for (i, w) in [(0, 0.25f32), (1, 0.25), (3, -0.25)] {
+        assert!((gp[i] - w).abs() < 1e-6, "action gradient {gp:?}");
+    }
+    let gc = grads
+        .get(c.as_tensor())
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let dc = |e: f64, ci: f64| e * 1.2 / (2.0 * (1.2 - ci) * (1.2 - ci)) - 0.1 / (2.0 * 0.65);
+    for (g, w) in gc.iter().zip([dc(3.0, 0.5), dc(1.0, 0.8)]) {
+        assert!(
+            (f64::from(*g) - w).abs() < 1e-5,
+            "confidence gradient {gc:?}"
+        );
+    }
+    // The paper's form gives the actions a confidence-weighted gradient instead.
+    let paper = confidence_variant_loss(
+        p.as_tensor(),
+        c.as_tensor(),
+        &target,
+        &pad,
+        &LossConfig::default(),
+    )
+    .unwrap();
+    let gp = paper
+        .backward()
+        .unwrap()
+        .get(p.as_tensor())
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert!(
+        (f64::from(gp[0]) - 0.5 / (2.0 * 0.7)).abs() < 1e-6,
+        "paper action gradient {gp:?}"
+    );
 }
 
 #[test]

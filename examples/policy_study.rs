@@ -1,0 +1,277 @@
+//! One run of the policy study: demonstrations (cached per count and DART noise), the
+//! force filter, training with the recipe given by the flags, then closed-loop trials on
+//! the validation seeds for each run-time ensemble asked for. Appends one JSON line per
+//! ensemble to `OUT/study.jsonl`, so runs compare side by side.
+//!
+//! `cargo run --release --example policy_study -- --tag NAME [--variant racct]
+//! [--demos 40] [--dart 0.3] [--steps 2000] [--loss paper|detached] [--cosine]
+//! [--warmup 100] [--no-vae] [--window 3] [--ensembles newest:0.3,oldest:0.95]
+//! [--trials 10] [--test]`
+//!
+//! Choices are made on the validation seeds; `--test` runs the test seeds instead (once,
+//! for the final table).
+
+use clap::Parser;
+use nti::experiment::{collect_demonstrations, run_trials, SeedSet};
+use nti::perception::{Perception, PerceptionConfig};
+use nti::system::{training_episodes, trial_metrics, TrialConfig};
+use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, FilterConfig};
+use nti_policy::{
+    EnsembleConfig, IndexOrder, LossForm, LrSchedule, PolicyConfig, TrainConfig, Trainer, Variant,
+    Weighting,
+};
+use nti_sim::{CameraConfig, OperatorKind, PhantomConfig};
+use serde_json::json;
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(about = "Train one recipe and score it in closed loop on the validation seeds")]
+struct Args {
+    #[arg(long, default_value = "target/nti-study")]
+    out: PathBuf,
+    /// Name of this run in study.jsonl.
+    #[arg(long)]
+    tag: String,
+    #[arg(long, default_value = "racct")]
+    variant: Variant,
+    #[arg(long, default_value_t = 40)]
+    demos: usize,
+    /// DART noise while demonstrating, as a fraction of the increment limits (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    dart: f64,
+    #[arg(long, default_value_t = 0.7)]
+    filter_fraction: f64,
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// paper (Eq. 2 as written) or detached (L1 on actions, Eq. 2 on the confidence only).
+    #[arg(long, default_value = "paper")]
+    loss: String,
+    #[arg(long)]
+    cosine: bool,
+    #[arg(long, default_value_t = 0)]
+    warmup: usize,
+    /// Train without the CVAE (z = 0 in training as at run time).
+    #[arg(long)]
+    no_vae: bool,
+    /// Recurrent window (recurrent variants).
+    #[arg(long)]
+    window: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Run-time ensembles to score, `order:decay` (order oldest or newest).
+    #[arg(long, default_value = "newest:0.3")]
+    ensembles: String,
+    #[arg(long, default_value_t = 10)]
+    trials: usize,
+    /// Score on the test seeds instead of the validation seeds.
+    #[arg(long)]
+    test: bool,
+    /// Score this checkpoint instead of training one (the recipe flags are then ignored).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+}
+
+fn ensemble(spec: &str, variant: Variant) -> Result<EnsembleConfig, String> {
+    let (order, decay) = spec
+        .split_once(':')
+        .ok_or(format!("ensemble `{spec}`: expected order:decay"))?;
+    let order = match order {
+        "oldest" => IndexOrder::OldestFirst,
+        "newest" => IndexOrder::NewestFirst,
+        o => return Err(format!("ensemble order `{o}`: expected oldest or newest")),
+    };
+    let decay: f64 = decay
+        .parse()
+        .map_err(|e| format!("ensemble decay `{decay}`: {e}"))?;
+    let weighting = if variant.has_confidence_head() {
+        Weighting::Confidence
+    } else {
+        Weighting::Exponential
+    };
+    Ok(EnsembleConfig {
+        decay,
+        order,
+        weighting,
+    })
+}
+
+fn run(a: Args) -> Result<(), String> {
+    let started = Instant::now();
+    let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
+    let data_dir = a.out.join(format!("demos-{}-dart{}", a.demos, a.dart));
+    if !data_dir.join("info.json").exists()
+        || Dataset::open(&data_dir).map_err(|e| e.to_string())?.len() != a.demos
+    {
+        let _ = std::fs::remove_dir_all(&data_dir);
+        let info = DatasetInfo::new(
+            phantom.control.control_rate_hz,
+            camera.width,
+            camera.height,
+            "policy_study",
+        );
+        let mut w = DatasetWriter::create(&data_dir, info).map_err(|e| e.to_string())?;
+        collect_demonstrations(
+            &mut w,
+            &phantom,
+            &camera,
+            OperatorKind::Experienced,
+            SeedSet::Demonstration.seeds(a.demos),
+            a.dart,
+        )
+        .map_err(|e| e.to_string())?;
+    }
+    let dataset = Dataset::open(&data_dir).map_err(|e| e.to_string())?;
+    let mut filter = FilterConfig::default();
+    filter.thresholds.filter_fraction = a.filter_fraction;
+    let kept = filter_dataset(&dataset, &filter).kept_positions();
+    let mut cfg = PolicyConfig::small(a.variant);
+    cfg.use_vae = !a.no_vae;
+    cfg.loss.form = match a.loss.as_str() {
+        "paper" => LossForm::Paper,
+        "detached" => LossForm::DetachedConfidence,
+        l => return Err(format!("--loss {l}: expected paper or detached")),
+    };
+    if let Some(w) = a.window.filter(|_| cfg.recurrent_decoder) {
+        cfg.recurrent_window = w;
+    }
+    let perception = Perception::new(PerceptionConfig {
+        image_width: cfg.image_width,
+        image_height: cfg.image_height,
+        ..Default::default()
+    });
+    if let Some(dir) = &a.checkpoint {
+        let policy = nti_policy::ChunkingPolicy::load(dir).map_err(|e| e.to_string())?;
+        return score(
+            &a,
+            policy,
+            &perception,
+            kept.len(),
+            json!(null),
+            cfg.recurrent_window,
+            started,
+        );
+    }
+    let episodes = training_episodes(&dataset, &kept, &perception).map_err(|e| e.to_string())?;
+    eprintln!(
+        "[{:4.0} s] {} of {} demonstrations kept",
+        started.elapsed().as_secs_f64(),
+        kept.len(),
+        a.demos
+    );
+    let train = TrainConfig {
+        steps: a.steps,
+        batch_size: a.batch,
+        lr: a.lr,
+        lr_backbone: a.lr,
+        seed: a.seed,
+        progress: false,
+        warmup_steps: a.warmup,
+        schedule: if a.cosine {
+            LrSchedule::Cosine
+        } else {
+            LrSchedule::Constant
+        },
+        ..TrainConfig::small()
+    };
+    let mut trainer = Trainer::new(&cfg, &train, episodes).map_err(|e| e.to_string())?;
+    let ckpt = a.out.join("models").join(&a.tag);
+    let report = trainer.run(Some(&ckpt)).map_err(|e| e.to_string())?;
+    let val_loss = report.validation.last().map(|v| v.1);
+    eprintln!(
+        "[{:4.0} s] trained {} steps, validation loss {val_loss:?}",
+        started.elapsed().as_secs_f64(),
+        a.steps
+    );
+    let diagnostics = trainer.chunk_diagnostics().map_err(|e| e.to_string())?;
+    let policy = trainer.into_policy().map_err(|e| e.to_string())?;
+    let fit = json!({ "val_loss": val_loss, "chunk": diagnostics });
+    score(
+        &a,
+        policy,
+        &perception,
+        kept.len(),
+        fit,
+        cfg.recurrent_window,
+        started,
+    )
+}
+
+/// Closed-loop trials for each ensemble of `--ensembles`, one line each in study.jsonl.
+fn score(
+    a: &Args,
+    mut policy: nti_policy::ChunkingPolicy,
+    perception: &Perception,
+    kept: usize,
+    fit: serde_json::Value,
+    window: usize,
+    started: Instant,
+) -> Result<(), String> {
+    let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
+    let set = if a.test {
+        SeedSet::Test
+    } else {
+        SeedSet::Validation
+    };
+    let mut out = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(a.out.join("study.jsonl"))
+        .map_err(|e| e.to_string())?;
+    for spec in a.ensembles.split(',') {
+        policy
+            .set_ensemble(ensemble(spec, a.variant)?)
+            .map_err(|e| e.to_string())?;
+        let logs = run_trials(
+            &mut policy,
+            perception,
+            &phantom,
+            &camera,
+            set.seeds(a.trials),
+            &TrialConfig::default(),
+        )
+        .map_err(|e| e.to_string())?;
+        let ok = logs.iter().filter(|(_, l)| l.end.is_success()).count();
+        let peaks: Vec<serde_json::Value> = logs
+            .iter()
+            .filter(|(_, l)| l.end.is_success())
+            .filter_map(|(_, l)| trial_metrics(l))
+            .map(|m| json!(m.per_channel(|c| c.peak_n)))
+            .collect();
+        let ends: Vec<String> = logs
+            .iter()
+            .map(|(s, l)| format!("{s}: {}", l.end))
+            .collect();
+        let line = json!({
+            "tag": a.tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
+            "demos": a.demos, "kept": kept, "dart": a.dart, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": a.loss,
+            "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "window": window, "checkpoint": a.checkpoint, "seed": a.seed,
+            "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": started.elapsed().as_secs_f64(),
+        });
+        writeln!(out, "{line}").map_err(|e| e.to_string())?;
+        println!(
+            "{} {spec}: {ok}/{} on {} seeds [{:.0} s]",
+            a.tag,
+            logs.len(),
+            set.name(),
+            started.elapsed().as_secs_f64()
+        );
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("policy_study: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,676 @@
+//! The evaluation protocol as a library: three disjoint seed sets, demonstrations
+//! collected on their own seeds (optionally with DART noise injection), and closed-loop
+//! trials of a policy on a seed set.
+//!
+//! Every choice of a training recipe is made by closed-loop success on
+//! [`SeedSet::Validation`]; [`SeedSet::Test`] is run once, for the table. Demonstrations
+//! use [`SeedSet::Demonstration`]. The three ranges never overlap.
+//!
+//! ```
+//! use nti::experiment::SeedSet;
+//! let val: Vec<u64> = SeedSet::Validation.seeds(3).collect();
+//! assert_eq!(val, [30_000, 30_001, 30_002]);
+//! assert!(SeedSet::Demonstration.seeds(1000).all(|s| s < SeedSet::Validation.first()));
+//! ```
+
+use crate::perception::{Perception, PerceptionConfig};
+use crate::system::{
+    quantile, record_episode, run_phantom_trial, training_episodes, trial_metrics, write_episode,
+    TrialConfig, TrialEnd, TrialLog,
+};
+use crate::Error;
+use nti_core::PoseIncrement;
+use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, EpisodeMeta, FilterConfig};
+use nti_forces::{ChannelMetrics, TraceMetrics, Trial};
+use nti_policy::{
+    ChunkingPolicy, IndexOrder, LossForm, Policy, PolicyConfig, TrainConfig, Trainer,
+    TrainingEpisode, Variant,
+};
+use nti_sim::{
+    run_episode, CameraConfig, Controller, EpisodeOptions, EpisodeRecord, OperatorKind, Phantom,
+    PhantomConfig, ScriptedOperator,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+use serde_json::json;
+use std::io::Write;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+/// One of the protocol's three disjoint seed ranges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SeedSet {
+    /// Phantoms the demonstrations are recorded on (seeds 1 ..).
+    Demonstration,
+    /// Phantoms every choice is made on (seeds 30 000 ..).
+    Validation,
+    /// Phantoms of the final table, run once (seeds 50 000 ..).
+    Test,
+}
+
+impl SeedSet {
+    /// Most seeds a set may hold (the ranges are this far apart at least).
+    pub const CAPACITY: u64 = 20_000;
+
+    /// The first seed of the set.
+    pub const fn first(self) -> u64 {
+        match self {
+            SeedSet::Demonstration => 1,
+            SeedSet::Validation => 30_000,
+            SeedSet::Test => 50_000,
+        }
+    }
+
+    /// The first `n` seeds of the set (at most [`SeedSet::CAPACITY`]).
+    pub fn seeds(self, n: usize) -> Range<u64> {
+        let n = (n as u64).min(Self::CAPACITY);
+        self.first()..self.first() + n
+    }
+
+    /// The set's name in reports.
+    pub const fn name(self) -> &'static str {
+        match self {
+            SeedSet::Demonstration => "demonstration",
+            SeedSet::Validation => "validation",
+            SeedSet::Test => "test",
+        }
+    }
+}
+
+/// A training recipe: the demonstrations, the loss, the schedule and the run-time
+/// ensemble, for the `small` preset of every variant. [`Recipe::paper`] is the paper's
+/// formulation at the small size; [`Recipe::nti`] is the one chosen on the validation
+/// seeds (docs/policy.md gives the numbers that chose each departure).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recipe {
+    /// The recipe's name in reports.
+    pub name: &'static str,
+    /// Demonstrations recorded (before the force filter).
+    pub demonstrations: usize,
+    /// DART noise while demonstrating, a fraction of the increment limits (0: none).
+    pub dart_sigma_fraction: f64,
+    /// The confidence variants' loss.
+    pub loss_form: LossForm,
+    /// Whether the CVAE encoder gives z in training (ACT; z = 0 at run time either way).
+    pub use_vae: bool,
+    /// Training steps, batch, learning rate, warm-up and schedule.
+    pub train: TrainConfig,
+    /// Ensemble order and decay of the confidence variants.
+    pub confidence_ensemble: (IndexOrder, f64),
+    /// Ensemble order and decay of ACT and RACT.
+    pub plain_ensemble: (IndexOrder, f64),
+}
+
+impl Recipe {
+    /// The paper's formulation at the small size: Eq. 2 as written, the CVAE, constant
+    /// learning rate, m = 0.95 oldest first (ACT's index order) for the confidence
+    /// variants and ACT's m = 0.01 for the others, 40 demonstrations without noise.
+    pub fn paper() -> Self {
+        Recipe {
+            name: "paper",
+            demonstrations: 40,
+            dart_sigma_fraction: 0.0,
+            loss_form: LossForm::Paper,
+            use_vae: true,
+            train: TrainConfig::small(),
+            confidence_ensemble: (IndexOrder::OldestFirst, 0.95),
+            plain_ensemble: (IndexOrder::OldestFirst, 0.01),
+        }
+    }
+
+    /// The recipe chosen on the validation seeds (see docs/policy.md for the numbers).
+    pub fn nti() -> Self {
+        Recipe {
+            name: "nti",
+            loss_form: LossForm::DetachedConfidence,
+            confidence_ensemble: (IndexOrder::NewestFirst, 0.3),
+            ..Recipe::paper()
+        }
+    }
+
+    /// The model configuration of `variant` under this recipe (small preset).
+    pub fn policy_config(&self, variant: Variant) -> PolicyConfig {
+        let mut cfg = PolicyConfig::small(variant);
+        cfg.loss.form = self.loss_form;
+        cfg.use_vae = self.use_vae;
+        let (order, decay) = if variant.has_confidence_head() {
+            self.confidence_ensemble
+        } else {
+            self.plain_ensemble
+        };
+        cfg.ensemble.order = order;
+        cfg.ensemble.decay = decay;
+        cfg
+    }
+}
+
+/// DART (Laskey et al. 2017): the robot executes the operator's increment plus Gaussian
+/// noise while the operator's own, clean increment is what gets recorded, so the
+/// demonstrations show how the operator brings a drifted tube back.
+///
+/// The noise's standard deviation is `sigma_fraction` of the per-step increment limits
+/// on each axis (translation in x and z, rotation about y).
+pub struct NoisyExecution<C: Controller> {
+    inner: C,
+    rng: ChaCha8Rng,
+    noise_translation: Normal<f64>,
+    noise_rotation: Normal<f64>,
+    clean: Vec<PoseIncrement>,
+}
+
+impl<C: Controller> NoisyExecution<C> {
+    /// Wraps `inner`; `seed` drives the noise.
+    pub fn new(
+        inner: C,
+        phantom: &PhantomConfig,
+        sigma_fraction: f64,
+        seed: u64,
+    ) -> Result<Self, Error> {
+        if !(sigma_fraction.is_finite() && (0.0..=1.0).contains(&sigma_fraction)) {
+            return Err(Error::Config(format!(
+                "DART noise {sigma_fraction} must lie in [0, 1] (a fraction of the increment limits)"
+            )));
+        }
+        let limits = phantom.control.limits;
+        let normal =
+            |s: f64| Normal::new(0.0, s).map_err(|e| Error::Config(format!("DART noise: {e}")));
+        Ok(NoisyExecution {
+            inner,
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0xDA27_0000_0000_0000),
+            noise_translation: normal(sigma_fraction * limits.max_translation_m)?,
+            noise_rotation: normal(sigma_fraction * limits.max_rotation_rad)?,
+            clean: Vec::new(),
+        })
+    }
+
+    /// The operator's clean increments, one per step so far.
+    pub fn clean(&self) -> &[PoseIncrement] {
+        &self.clean
+    }
+}
+
+impl<C: Controller> Controller for NoisyExecution<C> {
+    fn act(&mut self, phantom: &Phantom) -> PoseIncrement {
+        let clean = self.inner.act(phantom);
+        self.clean.push(clean);
+        PoseIncrement::new(
+            clean.dx_m + self.noise_translation.sample(&mut self.rng),
+            clean.dz_m + self.noise_translation.sample(&mut self.rng),
+            clean.dtheta_rad + self.noise_rotation.sample(&mut self.rng),
+        )
+    }
+}
+
+/// Records one scripted demonstration on phantom `seed`, with DART noise when
+/// `dart_sigma_fraction > 0` (the recorded actions are then the operator's clean
+/// increments, clamped to the increment limits as any executed one).
+pub fn demonstration(
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    operator: OperatorKind,
+    seed: u64,
+    dart_sigma_fraction: f64,
+) -> Result<EpisodeRecord, Error> {
+    let op = ScriptedOperator::new(operator, seed);
+    if dart_sigma_fraction == 0.0 {
+        let mut op = op;
+        return record_episode(phantom, camera, &mut op, seed);
+    }
+    let mut noisy = NoisyExecution::new(op, phantom, dart_sigma_fraction, seed)?;
+    let mut record = record_episode(phantom, camera, &mut noisy, seed)?;
+    if noisy.clean.len() != record.steps.len() {
+        return Err(Error::Config(format!(
+            "DART episode {seed}: {} operator increments for {} steps",
+            noisy.clean.len(),
+            record.steps.len()
+        )));
+    }
+    for (step, clean) in record.steps.iter_mut().zip(&noisy.clean) {
+        step.action = clean.clamped(&phantom.control.limits);
+    }
+    Ok(record)
+}
+
+/// Records the demonstrations of `seeds` into `writer` (see [`demonstration`]); the
+/// operator is written as its name, with `+dart<σ>` when noise was injected.
+pub fn collect_demonstrations(
+    writer: &mut DatasetWriter,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    operator: OperatorKind,
+    seeds: Range<u64>,
+    dart_sigma_fraction: f64,
+) -> Result<Vec<EpisodeMeta>, Error> {
+    let name = if dart_sigma_fraction > 0.0 {
+        format!("{}+dart{dart_sigma_fraction}", operator.name())
+    } else {
+        operator.name().to_string()
+    };
+    seeds
+        .map(|seed| {
+            let record = demonstration(phantom, camera, operator, seed, dart_sigma_fraction)?;
+            write_episode(writer, &record, &name, seed)
+        })
+        .collect()
+}
+
+/// Closed-loop trials of `policy` on each seed (a fresh phantom each).
+pub fn run_trials(
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seeds: Range<u64>,
+    config: &TrialConfig,
+) -> Result<Vec<(u64, TrialLog)>, Error> {
+    seeds
+        .map(|seed| {
+            run_phantom_trial(
+                policy,
+                perception,
+                phantom,
+                camera,
+                seed,
+                config,
+                &mut |_, _, _| {},
+            )
+            .map(|log| (seed, log))
+        })
+        .collect()
+}
+
+/// A group of trials in a [`Study`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Group {
+    /// A scripted operator group.
+    Operator(OperatorKind),
+    /// A policy variant trained with the study's recipe and a training seed.
+    Policy {
+        /// Which of the four models.
+        variant: Variant,
+        /// Seed of initialisation and shuffling.
+        train_seed: u64,
+    },
+}
+
+impl Group {
+    /// The group's name in the table: the operator's or the variant's.
+    pub fn name(&self) -> String {
+        match self {
+            Group::Operator(kind) => kind.name().to_string(),
+            Group::Policy { variant, .. } => variant.to_string(),
+        }
+    }
+
+    /// A file-name label that includes the training seed.
+    fn label(&self) -> String {
+        match self {
+            Group::Operator(kind) => kind.name().to_string(),
+            Group::Policy {
+                variant,
+                train_seed,
+            } => format!("{variant}-seed{train_seed}"),
+        }
+    }
+}
+
+/// What a [`Study`] directory was made with (`study.json`): a directory is reused only
+/// with the same settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct StudyKey {
+    recipe: String,
+    demonstrations: usize,
+    dart_sigma_fraction: f64,
+    steps: usize,
+    filter_fraction: f64,
+}
+
+/// One trial's record in a study: its line of `trials.jsonl` and, when the trial left a
+/// force trace, its entry of the table.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct TrialRecord {
+    line: serde_json::Value,
+    trial: Option<Trial>,
+}
+
+/// The evaluation protocol on disk: the recipe's demonstrations (`demos/`), trained
+/// policies (`models/<variant>-seed<k>/`), finished groups of trials
+/// (`trials/<group>-<first seed>-<n>.json`) and `trials.jsonl`. Everything finished is
+/// kept, so a stopped study resumes where it stopped; a training resumes from its last
+/// periodic checkpoint.
+pub struct Study {
+    dir: PathBuf,
+    recipe: Recipe,
+    phantom: PhantomConfig,
+    camera: CameraConfig,
+    perception: Perception,
+    dataset: Dataset,
+    kept: Vec<usize>,
+    episodes: Option<Vec<TrainingEpisode>>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+impl Study {
+    /// Opens (or starts) the study in `dir`: records the recipe's demonstrations on the
+    /// demonstration seeds unless `dir/demos` already holds them, and force-filters them
+    /// at `filter_fraction` of the safety thresholds.
+    pub fn open(dir: &Path, recipe: &Recipe, filter_fraction: f64) -> Result<Self, Error> {
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let key = StudyKey {
+            recipe: recipe.name.to_string(),
+            demonstrations: recipe.demonstrations,
+            dart_sigma_fraction: recipe.dart_sigma_fraction,
+            steps: recipe.train.steps,
+            filter_fraction,
+        };
+        let key_path = dir.join("study.json");
+        if key_path.exists() {
+            let text = std::fs::read_to_string(&key_path).map_err(io(&key_path))?;
+            let old: StudyKey = serde_json::from_str(&text)
+                .map_err(|e| Error::Config(format!("{}: {e}", key_path.display())))?;
+            if old != key {
+                return Err(Error::Config(format!(
+                    "{} holds a study with other settings ({old:?}); use another output directory",
+                    dir.display()
+                )));
+            }
+        } else {
+            let text =
+                serde_json::to_string_pretty(&key).map_err(|e| Error::Config(e.to_string()))?;
+            std::fs::write(&key_path, text).map_err(io(&key_path))?;
+        }
+        let phantom = PhantomConfig::default();
+        let camera = CameraConfig::default();
+        let demos = dir.join("demos");
+        let complete = Dataset::open(&demos).is_ok_and(|d| d.len() == recipe.demonstrations);
+        if !complete {
+            if demos.exists() {
+                std::fs::remove_dir_all(&demos).map_err(io(&demos))?;
+            }
+            let info = DatasetInfo::new(
+                phantom.control.control_rate_hz,
+                camera.width,
+                camera.height,
+                "nti study: experienced",
+            );
+            let mut writer = DatasetWriter::create(&demos, info)?;
+            collect_demonstrations(
+                &mut writer,
+                &phantom,
+                &camera,
+                OperatorKind::Experienced,
+                SeedSet::Demonstration.seeds(recipe.demonstrations),
+                recipe.dart_sigma_fraction,
+            )?;
+        }
+        let dataset = Dataset::open(&demos)?;
+        let mut filter = FilterConfig::default();
+        filter.thresholds.filter_fraction = filter_fraction;
+        let kept = filter_dataset(&dataset, &filter).kept_positions();
+        if kept.len() < 2 {
+            return Err(Error::Config(format!(
+                "only {} demonstration(s) passed the filter at {filter_fraction} of the thresholds: record more or loosen the filter",
+                kept.len()
+            )));
+        }
+        let base = PolicyConfig::small(Variant::Racct);
+        let perception = Perception::new(PerceptionConfig {
+            image_width: base.image_width,
+            image_height: base.image_height,
+            ..Default::default()
+        });
+        Ok(Study {
+            dir: dir.to_path_buf(),
+            recipe: recipe.clone(),
+            phantom,
+            camera,
+            perception,
+            dataset,
+            kept,
+            episodes: None,
+        })
+    }
+
+    /// Demonstrations kept by the force filter.
+    pub fn kept(&self) -> usize {
+        self.kept.len()
+    }
+
+    /// The policy of `variant` trained with the recipe and `train_seed`: loaded when
+    /// its training finished before, resumed from its last periodic checkpoint when it
+    /// was stopped, trained otherwise.
+    pub fn policy(&mut self, variant: Variant, train_seed: u64) -> Result<ChunkingPolicy, Error> {
+        let label = Group::Policy {
+            variant,
+            train_seed,
+        }
+        .label();
+        let ckpt = self.dir.join("models").join(label);
+        let steps = self.recipe.train.steps;
+        if finished_steps(&ckpt) == Some(steps) {
+            return Ok(ChunkingPolicy::load(&ckpt)?);
+        }
+        if self.episodes.is_none() {
+            self.episodes = Some(training_episodes(
+                &self.dataset,
+                &self.kept,
+                &self.perception,
+            )?);
+        }
+        let episodes = self.episodes.clone().unwrap_or_default();
+        let latest = std::fs::read_dir(ckpt.join("checkpoints"))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| finished_steps(p).is_some_and(|s| s < steps))
+            .max_by_key(|p| finished_steps(p));
+        let mut trainer = match latest {
+            Some(dir) => Trainer::resume(&dir, episodes)?,
+            None => {
+                let train = TrainConfig {
+                    seed: train_seed,
+                    progress: false,
+                    ..self.recipe.train.clone()
+                };
+                Trainer::new(&self.recipe.policy_config(variant), &train, episodes)?
+            }
+        };
+        trainer.run(Some(&ckpt))?;
+        Ok(trainer.into_policy()?)
+    }
+
+    /// The trials of `group` on `seeds`: read back when the group finished before, run
+    /// (training the policy first if needed) otherwise. Appends each trial's line to
+    /// `trials.jsonl`; returns the table's entries (trials that left a force trace).
+    pub fn trials(&mut self, group: Group, seeds: Range<u64>) -> Result<Vec<Trial>, Error> {
+        let done_dir = self.dir.join("trials");
+        std::fs::create_dir_all(&done_dir).map_err(io(&done_dir))?;
+        let done = done_dir.join(format!(
+            "{}-{}-{}.json",
+            group.label(),
+            seeds.start,
+            seeds.end - seeds.start
+        ));
+        let records: Vec<TrialRecord> = if done.exists() {
+            let text = std::fs::read_to_string(&done).map_err(io(&done))?;
+            serde_json::from_str(&text)
+                .map_err(|e| Error::Config(format!("{}: {e}", done.display())))?
+        } else {
+            let records = self.run_group(group, seeds)?;
+            let text = serde_json::to_string(&records).map_err(|e| Error::Config(e.to_string()))?;
+            let tmp = done.with_extension("json.tmp");
+            std::fs::write(&tmp, text).map_err(io(&tmp))?;
+            std::fs::rename(&tmp, &done).map_err(io(&done))?;
+            records
+        };
+        let lines = self.dir.join("trials.jsonl");
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&lines)
+            .map_err(io(&lines))?;
+        for r in &records {
+            writeln!(file, "{}", r.line).map_err(io(&lines))?;
+        }
+        Ok(records.into_iter().filter_map(|r| r.trial).collect())
+    }
+
+    fn run_group(&mut self, group: Group, seeds: Range<u64>) -> Result<Vec<TrialRecord>, Error> {
+        let name = group.name();
+        let (train_seed, mut policy) = match group {
+            Group::Operator(_) => (None, None),
+            Group::Policy {
+                variant,
+                train_seed,
+            } => (Some(train_seed), Some(self.policy(variant, train_seed)?)),
+        };
+        let mut records = Vec::new();
+        for seed in seeds {
+            let (end, metrics, confidence) = match (&group, policy.as_mut()) {
+                (Group::Operator(kind), _) => {
+                    let mut op = ScriptedOperator::new(*kind, seed);
+                    let options = EpisodeOptions {
+                        render: false,
+                        ..Default::default()
+                    };
+                    let rec = run_episode(&self.phantom, seed, &mut op, &options)?;
+                    // Worded as the policies' trials, whose judge reports the same modes.
+                    let end = match rec.outcome.failure {
+                        None => TrialEnd::Success,
+                        Some(f) => TrialEnd::Failure(format!("{f:?}")),
+                    };
+                    (end, Some(rec.outcome.metrics), Vec::new())
+                }
+                (_, Some(policy)) => {
+                    let log = run_phantom_trial(
+                        policy,
+                        &self.perception,
+                        &self.phantom,
+                        &self.camera,
+                        seed,
+                        &TrialConfig::default(),
+                        &mut |_, _, _| {},
+                    )?;
+                    let confidence = log.steps.iter().map(|s| f64::from(s.confidence)).collect();
+                    (log.end.clone(), trial_metrics(&log), confidence)
+                }
+                (_, None) => return Err(Error::Config("a policy group without a policy".into())),
+            };
+            let mut line = trial_line(&name, seed, &end, metrics.as_ref(), &confidence);
+            if let Some(s) = train_seed {
+                line["train_seed"] = json!(s);
+            }
+            records.push(TrialRecord {
+                line,
+                trial: metrics.map(|metrics| Trial {
+                    group: name.clone(),
+                    success: end.is_success(),
+                    metrics,
+                }),
+            });
+        }
+        Ok(records)
+    }
+}
+
+/// The step count of a finished training checkpoint directory, if it is one.
+fn finished_steps(dir: &Path) -> Option<usize> {
+    let text = std::fs::read_to_string(dir.join(nti_policy::train::TRAIN_STATE_FILE)).ok()?;
+    let state: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let step = state.get("step")?.as_u64()? as usize;
+    dir.join(nti_policy::checkpoint::WEIGHTS_FILE)
+        .exists()
+        .then_some(step)
+}
+
+/// One line of `trials.jsonl`: group, seed, success, how it ended, duration, per-channel
+/// peak and ln(1 + I), and for policies the median and least ensembled confidence.
+pub fn trial_line(
+    group: &str,
+    seed: u64,
+    end: &TrialEnd,
+    metrics: Option<&TraceMetrics>,
+    confidence: &[f64],
+) -> serde_json::Value {
+    let per = |f: fn(&ChannelMetrics) -> f64| metrics.map(|m| m.per_channel(f)).unwrap_or_default();
+    let mut line = json!({
+        "group": group, "seed": seed, "success": end.is_success(), "end": end.to_string(),
+        "duration_s": metrics.map(|m| m.duration_s),
+        "peak_n": per(|c| c.peak_n), "log_impulse": per(|c| c.log_impulse),
+    });
+    if !confidence.is_empty() {
+        line["confidence_p50"] = json!(quantile(confidence, 0.5));
+        line["confidence_min"] = json!(confidence.iter().copied().fold(f64::INFINITY, f64::min));
+    }
+    line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_three_seed_sets_are_disjoint() {
+        let sets = [SeedSet::Demonstration, SeedSet::Validation, SeedSet::Test];
+        for (i, a) in sets.iter().enumerate() {
+            for b in &sets[i + 1..] {
+                let (ra, rb) = (a.seeds(usize::MAX), b.seeds(usize::MAX));
+                assert!(
+                    ra.end <= rb.start || rb.end <= ra.start,
+                    "{a:?} overlaps {b:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn dart_records_the_clean_increment_and_executes_a_noisy_one() {
+        let phantom = PhantomConfig::default();
+        let camera = CameraConfig::default();
+        let seed = 3;
+        let clean = demonstration(&phantom, &camera, OperatorKind::Experienced, seed, 0.0).unwrap();
+        let noisy = demonstration(&phantom, &camera, OperatorKind::Experienced, seed, 0.3).unwrap();
+        // The noise moved the robot: the poses part ways after the first step.
+        let drift = clean
+            .steps
+            .iter()
+            .zip(&noisy.steps)
+            .map(|(a, b)| (a.pose.x_m - b.pose.x_m).abs() + (a.pose.z_m - b.pose.z_m).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            drift > 1e-4,
+            "DART noise did not move the robot (drift {drift} m)"
+        );
+        // Each recorded action is the operator's clean increment, not what was executed:
+        // the executed one is the next pose minus this one, and differs by the noise.
+        let limits = phantom.control.limits;
+        let mut differ = 0;
+        for w in noisy.steps.windows(2) {
+            assert!(w[0].action.within(&limits));
+            let executed = w[0].pose.increment_to(&w[1].pose);
+            if (executed.dx_m - w[0].action.dx_m).abs() > 1e-5 {
+                differ += 1;
+            }
+        }
+        assert!(
+            differ > noisy.steps.len() / 4,
+            "only {differ} steps differ from the executed increment"
+        );
+        assert!(NoisyExecution::new(
+            ScriptedOperator::new(OperatorKind::Experienced, 1),
+            &phantom,
+            f64::NAN,
+            1
+        )
+        .is_err());
+    }
+}
