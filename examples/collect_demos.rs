@@ -16,9 +16,10 @@
 //! (space toggles it on the keyboard). Esc or Ctrl-C stops; the unfinished episode is not
 //! written. The gamepad and SpaceMouse need `--features gamepad` / `--features spacemouse`.
 
-use clap::Parser;
+use clap::{CommandFactory, Parser};
 use nti::console::{ConsoleConfig, HumanOperator};
-use nti::system::{collect_episode, record_episode, write_episode};
+use nti::experiment::{demonstration, demonstrator_name};
+use nti::system::{record_episode, write_episode};
 use nti::teleop::{DeviceInput, KeyboardConfig, MapperConfig, TeleopDevice, TeleopError};
 use nti_data::{DatasetInfo, DatasetWriter, WriterConfig};
 use nti_sim::{CameraConfig, OperatorKind, PhantomConfig};
@@ -28,16 +29,19 @@ use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(Parser)]
-#[command(about = "Collect scripted demonstrations on the phantom into an nti dataset")]
+#[command(
+    name = "collect_demos",
+    about = "Collect scripted demonstrations on the phantom into an nti dataset"
+)]
 struct Args {
     /// Dataset directory (created, or appended to).
     #[arg(long)]
     out: std::path::PathBuf,
     /// Scripted operator: experienced, doctor or novice.
-    #[arg(long, default_value = "experienced")]
-    operator: String,
-    /// Number of episodes.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value = "experienced", value_parser = |s: &str| s.parse::<OperatorKind>())]
+    operator: OperatorKind,
+    /// Number of episodes (at least 1).
+    #[arg(long, default_value_t = 20, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1_000_000))]
     episodes: usize,
     /// Seed of the first episode (episode i uses seed + i).
     #[arg(long, default_value_t = 1)]
@@ -45,18 +49,20 @@ struct Args {
     /// Teleoperation device for a person on the phantom (keyboard, gamepad,
     /// spacemouse), who watches the camera frame and the force monitors in this
     /// terminal; the default is the scripted operator.
-    #[arg(long)]
+    #[arg(long, value_parser = ["keyboard", "gamepad", "spacemouse"])]
     device: Option<String>,
+    /// DART noise for the scripted operator: the robot executes the operator's increment
+    /// plus Gaussian noise of this fraction of the increment limits, the clean increment
+    /// is recorded (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    dart: f64,
 }
 
 fn run(args: Args) -> Result<(), String> {
     if let Some(d) = &args.device {
         return run_human(&args, d);
     }
-    let operator: OperatorKind = args
-        .operator
-        .parse()
-        .map_err(|e| format!("--operator: {e}"))?;
+    let operator = args.operator;
     let phantom = PhantomConfig::default();
     let camera = CameraConfig::default();
     let mut writer = open_writer(&args, &phantom, &camera)?;
@@ -78,7 +84,11 @@ fn run(args: Args) -> Result<(), String> {
             break;
         }
         let seed = args.seed + i as u64;
-        let (meta, record) = collect_episode(&mut writer, &phantom, &camera, operator, seed)
+        let (meta, record) = demonstration(&phantom, &camera, operator, seed, args.dart)
+            .and_then(|record| {
+                let name = demonstrator_name(operator, args.dart);
+                Ok((write_episode(&mut writer, &record, &name, seed)?, record))
+            })
             .map_err(|e| format!("episode seed {seed}: {e}"))?;
         n += 1;
         ok += usize::from(record.outcome.success);
@@ -248,7 +258,19 @@ impl TeleopDevice for StopOnFlag {
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
+    let args = Args::parse();
+    if args.seed.checked_add(args.episodes as u64).is_none() {
+        Args::command()
+            .error(
+                clap::error::ErrorKind::ValueValidation,
+                format!(
+                    "--seed {} with --episodes {}: the episode seeds pass u64::MAX",
+                    args.seed, args.episodes
+                ),
+            )
+            .exit();
+    }
+    match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("collect_demos: {e}");

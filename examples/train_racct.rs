@@ -9,6 +9,7 @@
 //! and `loss.png`, the loss curve, into the checkpoint directory.
 
 use clap::Parser;
+use nti::experiment::Recipe;
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::training_episodes;
 use nti_data::{filter_dataset, Dataset, FilterConfig};
@@ -27,7 +28,7 @@ struct Args {
     out: std::path::PathBuf,
     /// act, acct, ract or racct.
     #[arg(long, default_value = "racct")]
-    variant: String,
+    variant: Variant,
     /// small (CPU minutes) or paper (about 80 M parameters).
     #[arg(long, default_value = "small")]
     preset: String,
@@ -44,27 +45,20 @@ struct Args {
     /// (the paper's 0.7; 1.0 keeps every demonstration that passes safety).
     #[arg(long, default_value_t = 0.7)]
     filter_fraction: f64,
-}
-
-fn parse_variant(s: &str) -> Result<Variant, String> {
-    match s.to_ascii_lowercase().as_str() {
-        "act" => Ok(Variant::Act),
-        "acct" => Ok(Variant::Acct),
-        "ract" => Ok(Variant::Ract),
-        "racct" => Ok(Variant::Racct),
-        other => Err(format!(
-            "--variant {other}: expected act, acct, ract or racct"
-        )),
-    }
+    /// Loss, CVAE, schedule and ensemble: nti (chosen on the validation seeds) or paper
+    /// (the paper's formulation); see nti::experiment::Recipe.
+    #[arg(long, default_value = "nti", value_parser = ["nti", "paper"])]
+    recipe: String,
 }
 
 fn run(args: Args) -> Result<(), String> {
-    let variant = parse_variant(&args.variant)?;
-    let (cfg, mut train) = match args.preset.as_str() {
-        "small" => (PolicyConfig::small(variant), TrainConfig::small()),
-        "paper" => (PolicyConfig::paper(variant), TrainConfig::paper()),
+    let recipe = Recipe::by_name(&args.recipe).map_err(|e| e.to_string())?;
+    let (mut cfg, mut train) = match args.preset.as_str() {
+        "small" => (PolicyConfig::small(args.variant), recipe.train.clone()),
+        "paper" => (PolicyConfig::paper(args.variant), TrainConfig::paper()),
         other => return Err(format!("--preset {other}: expected small or paper")),
     };
+    recipe.apply(&mut cfg);
     if let Some(s) = args.steps {
         train.steps = s;
     }

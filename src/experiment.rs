@@ -133,16 +133,33 @@ impl Recipe {
     /// The model configuration of `variant` under this recipe (small preset).
     pub fn policy_config(&self, variant: Variant) -> PolicyConfig {
         let mut cfg = PolicyConfig::small(variant);
+        self.apply(&mut cfg);
+        cfg
+    }
+
+    /// Sets the recipe's loss, CVAE switch and ensemble on any configuration (e.g. the
+    /// paper preset's).
+    pub fn apply(&self, cfg: &mut PolicyConfig) {
         cfg.loss.form = self.loss_form;
         cfg.use_vae = self.use_vae;
-        let (order, decay) = if variant.has_confidence_head() {
+        let (order, decay) = if cfg.confidence_head {
             self.confidence_ensemble
         } else {
             self.plain_ensemble
         };
         cfg.ensemble.order = order;
         cfg.ensemble.decay = decay;
-        cfg
+    }
+
+    /// The recipe of a name: `nti` or `paper`.
+    pub fn by_name(name: &str) -> Result<Self, Error> {
+        match name {
+            "nti" => Ok(Recipe::nti()),
+            "paper" => Ok(Recipe::paper()),
+            other => Err(Error::Config(format!(
+                "recipe `{other}`: expected nti or paper"
+            ))),
+        }
     }
 }
 
@@ -233,6 +250,21 @@ pub fn demonstration(
     Ok(record)
 }
 
+/// The operator name written with a demonstration: the operator's, with `+dart<σ>`
+/// when noise was injected.
+///
+/// ```
+/// use nti_sim::OperatorKind;
+/// assert_eq!(nti::experiment::demonstrator_name(OperatorKind::Experienced, 0.3), "experienced+dart0.3");
+/// ```
+pub fn demonstrator_name(operator: OperatorKind, dart_sigma_fraction: f64) -> String {
+    if dart_sigma_fraction > 0.0 {
+        format!("{}+dart{dart_sigma_fraction}", operator.name())
+    } else {
+        operator.name().to_string()
+    }
+}
+
 /// Records the demonstrations of `seeds` into `writer` (see [`demonstration`]); the
 /// operator is written as its name, with `+dart<σ>` when noise was injected.
 pub fn collect_demonstrations(
@@ -243,11 +275,7 @@ pub fn collect_demonstrations(
     seeds: Range<u64>,
     dart_sigma_fraction: f64,
 ) -> Result<Vec<EpisodeMeta>, Error> {
-    let name = if dart_sigma_fraction > 0.0 {
-        format!("{}+dart{dart_sigma_fraction}", operator.name())
-    } else {
-        operator.name().to_string()
-    };
+    let name = demonstrator_name(operator, dart_sigma_fraction);
     seeds
         .map(|seed| {
             let record = demonstration(phantom, camera, operator, seed, dart_sigma_fraction)?;
