@@ -178,8 +178,29 @@ fn estimated_parameters(cfg: &PolicyConfig) -> u128 {
         + 2 * d * u(cfg.latent_dim);
     backbone
         + io
-        + u(cfg.n_encoder_layers + cfg.n_vae_encoder_layers) * encoder_layer
+        + u(cfg.n_encoder_layers
+            + if cfg.use_vae {
+                cfg.n_vae_encoder_layers
+            } else {
+                0
+            })
+            * encoder_layer
         + u(cfg.n_decoder_layers) * decoder_layer
+}
+
+/// Checks, before the network is built, that a weights file holding
+/// `stored_parameters` values can be the network of `cfg`: a file with under a
+/// quarter of the estimated parameter count is of another configuration. This bounds
+/// what building the model allocates by the size of the file that was read.
+pub fn weights_cover(cfg: &PolicyConfig, stored_parameters: usize) -> Result<(), PolicyError> {
+    let needed = estimated_parameters(cfg);
+    if (stored_parameters as u128).saturating_mul(4) < needed {
+        return config_err(format!(
+            "the weights hold {stored_parameters} values, the configuration needs about \
+             {needed} (checkpoint of another configuration?)"
+        ));
+    }
+    Ok(())
 }
 
 /// Checks one set of normalisation statistics: every mean finite with |mean| ≤

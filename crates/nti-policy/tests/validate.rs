@@ -242,3 +242,17 @@ fn non_finite_network_outputs_are_errors_never_actions() {
         "{err}"
     );
 }
+
+#[test]
+fn a_config_far_bigger_than_its_weights_is_refused_before_the_model_is_built() {
+    let (dir, _) = checkpoint_dir();
+    // Within every per-field bound, but ~50 M parameters against the tiny file's few
+    // thousand: refused from the sizes alone, nothing allocated for the network.
+    set_config_field(dir.path(), "dim_model", serde_json::json!(2048));
+    set_config_field(dir.path(), "dim_feedforward", serde_json::json!(8192));
+    let err = config_error(dir.path());
+    assert!(
+        err.contains("the weights hold") && err.contains("another configuration"),
+        "{err}"
+    );
+}
