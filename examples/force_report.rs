@@ -36,7 +36,9 @@ fn run() -> Result<(), String> {
     })?;
     let config = MetricsConfig::default();
     let thresholds = SafetyThresholds::default();
-    let metrics = trace.metrics(&config);
+    let metrics = trace
+        .try_metrics(&config)
+        .map_err(|e| format!("{input}: {e}"))?;
     let verdict = assess(&metrics, &thresholds);
     let mut channels = Map::new();
     for c in &metrics.channels {

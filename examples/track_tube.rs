@@ -1,16 +1,17 @@
 //! Track a tube in one image.
 //!
 //! ```text
-//! cargo run --release --example track_tube -- INPUT.png [--mask] [--min-area N] [--dump DIR] [--json]
+//! cargo run --release --example track_tube -- INPUT.png [--mask] [--min-area N] [--max-side-px N] [--dump DIR] [--json]
 //! ```
 //!
 //! INPUT is an RGB frame, or with `--mask` a binary mask (non-zero = tube)
 //! that skips coarse segmentation. `--min-area N` removes components of
-//! area <= N (0 disables removal). `--json` prints the `TubeObservation`;
+//! area <= N (0 disables removal). `--max-side-px N` refuses an image whose
+//! header declares a side over N pixels (default 4096) before decoding it. `--json` prints the `TubeObservation`;
 //! `--dump DIR` writes coarse.png, cleaned.png, skeleton.png, selected.png
 //! and overlay.png. Errors are one line on stderr with a non-zero exit.
 
-use nti_seg::source::read_rgb;
+use nti_seg::source::{read_gray_limited, read_rgb_limited, FrameLimits};
 use nti_seg::{
     render_overlay, BinaryMask, CoarseSegmenter, OverlayStyle, TrackerConfig, TubeTracker,
 };
@@ -21,16 +22,19 @@ struct Args {
     input: PathBuf,
     is_mask: bool,
     min_area: Option<usize>,
+    limits: FrameLimits,
     dump: Option<PathBuf>,
     json: bool,
 }
 
-const USAGE: &str = "usage: track_tube INPUT.png [--mask] [--min-area N] [--dump DIR] [--json]";
+const USAGE: &str =
+    "usage: track_tube INPUT.png [--mask] [--min-area N] [--max-side-px N] [--dump DIR] [--json]";
 
 fn parse_args() -> Result<Args, String> {
     let mut input = None;
     let mut is_mask = false;
     let mut min_area = None;
+    let mut limits = FrameLimits::DEFAULT;
     let mut dump = None;
     let mut json = false;
     let mut it = std::env::args().skip(1);
@@ -44,6 +48,16 @@ fn parse_args() -> Result<Args, String> {
                     v.parse::<usize>()
                         .map_err(|_| format!("--min-area: not a non-negative integer: {v}"))?,
                 );
+            }
+            "--max-side-px" => {
+                let v = it.next().ok_or("--max-side-px needs a value")?;
+                let n = v
+                    .parse::<u32>()
+                    .ok()
+                    .filter(|&n| n > 0)
+                    .ok_or_else(|| format!("--max-side-px: not a positive integer: {v}"))?;
+                limits.max_width_px = n;
+                limits.max_height_px = n;
             }
             "--dump" => dump = Some(PathBuf::from(it.next().ok_or("--dump needs a folder")?)),
             "-h" | "--help" => return Err(USAGE.to_owned()),
@@ -59,6 +73,7 @@ fn parse_args() -> Result<Args, String> {
         input: input.ok_or_else(|| format!("no INPUT given; {USAGE}"))?,
         is_mask,
         min_area,
+        limits,
         dump,
         json,
     })
@@ -77,11 +92,9 @@ fn run() -> Result<(), String> {
         config.max_small_area_px = n;
     }
     let tracker = TubeTracker::new(config);
-    let frame = read_rgb(&args.input).map_err(|e| e.to_string())?;
+    let frame = read_rgb_limited(&args.input, &args.limits).map_err(|e| e.to_string())?;
     let coarse = if args.is_mask {
-        let gray = image::open(&args.input)
-            .map_err(|e| format!("cannot read image {}: {e}", args.input.display()))?
-            .to_luma8();
+        let gray = read_gray_limited(&args.input, &args.limits).map_err(|e| e.to_string())?;
         BinaryMask::from_gray(&gray).map_err(|e| e.to_string())?
     } else {
         let mask = tracker

@@ -47,11 +47,36 @@ impl Stat {
         let std = (n >= 2).then(|| {
             (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
         });
+        if mean.is_finite() && std.is_none_or(f64::is_finite) {
+            return Self {
+                n,
+                mean: Some(mean),
+                std,
+            };
+        }
+        // The plain sums overflowed (values near f64::MAX): the same statistics on
+        // values scaled by their largest magnitude, which cannot overflow in the sums;
+        // only a deviation beyond f64::MAX (values of both signs near it) stays infinite.
+        let scale = values.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+        let mean_scaled = values.iter().map(|v| v / scale).sum::<f64>() / n as f64;
+        let std_scaled = (n >= 2).then(|| {
+            (values
+                .iter()
+                .map(|v| (v / scale - mean_scaled).powi(2))
+                .sum::<f64>()
+                / (n - 1) as f64)
+                .sqrt()
+        });
         Self {
             n,
-            mean: Some(mean),
-            std,
+            mean: Some(mean_scaled * scale),
+            std: std_scaled.map(|s| s * scale),
         }
+    }
+
+    /// Whether the mean and deviation, where defined, are finite.
+    pub fn is_finite(&self) -> bool {
+        self.mean.is_none_or(f64::is_finite) && self.std.is_none_or(f64::is_finite)
     }
 }
 
@@ -133,6 +158,39 @@ impl EvaluationTable {
             })
             .collect();
         Self { rows }
+    }
+
+    /// [`EvaluationTable::from_trials`], with an error instead of an infinite value:
+    /// every trial's metrics must be finite ([`TraceMetrics::check_finite`]) and so
+    /// must every mean and deviation of the table.
+    pub fn try_from_trials(trials: &[Trial]) -> Result<Self, ForceError> {
+        for t in trials {
+            t.metrics.check_finite()?;
+        }
+        let table = Self::from_trials(trials);
+        table.check_finite()?;
+        Ok(table)
+    }
+
+    /// Checks that every mean and deviation of the table is finite (an error naming
+    /// the group and the column otherwise).
+    pub fn check_finite(&self) -> Result<(), ForceError> {
+        for row in &self.rows {
+            let overflow = |metric| ForceError::Overflow {
+                column: row.group.clone(),
+                metric,
+            };
+            if !row.time_s.is_finite() {
+                return Err(overflow("time statistics"));
+            }
+            if !row.log_impulse.iter().all(|s| s.is_finite()) {
+                return Err(overflow("log-impulse statistics"));
+            }
+            if !row.peak_n.iter().all(|s| s.is_finite()) {
+                return Err(overflow("peak statistics"));
+            }
+        }
+        Ok(())
     }
 
     /// The table as CSV in Table I's column order, each mean followed by its

@@ -1,7 +1,7 @@
 //! Per-channel contact metrics of a trace (paper Sec. II-B): peak force,
 //! impulse above a threshold, log-impulse, and the intubation time.
 
-use crate::ForceTrace;
+use crate::{ForceError, ForceTrace};
 use nti_core::Channel;
 use serde::{Deserialize, Serialize};
 
@@ -117,7 +117,45 @@ impl TraceMetrics {
     }
 }
 
+impl TraceMetrics {
+    /// Checks that every metric is finite: the duration, every peak, every impulse,
+    /// and every log-impulse (except `ln(0) = -inf` of [`LogImpulse::Ln`] for a zero
+    /// impulse, which is its documented value). Forces or times near `f64::MAX` make
+    /// the impulse or the duration overflow; that is an error naming the channel.
+    pub fn check_finite(&self) -> Result<(), ForceError> {
+        let overflow = |column: &str, metric| ForceError::Overflow {
+            column: column.to_string(),
+            metric,
+        };
+        if !self.duration_s.is_finite() {
+            return Err(overflow("t", "duration"));
+        }
+        for c in &self.channels {
+            let m = &c.metrics;
+            if !m.peak_n.is_finite() {
+                return Err(overflow(&c.name, "peak"));
+            }
+            if !m.impulse_ns.is_finite() {
+                return Err(overflow(&c.name, "impulse"));
+            }
+            let ln_of_zero = m.impulse_ns == 0.0 && m.log_impulse == f64::NEG_INFINITY;
+            if !(m.log_impulse.is_finite() || ln_of_zero) {
+                return Err(overflow(&c.name, "log-impulse"));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl ForceTrace {
+    /// [`ForceTrace::metrics`], with an error instead of an infinite metric (see
+    /// [`TraceMetrics::check_finite`]).
+    pub fn try_metrics(&self, config: &MetricsConfig) -> Result<TraceMetrics, ForceError> {
+        let metrics = self.metrics(config);
+        metrics.check_finite()?;
+        Ok(metrics)
+    }
+
     /// Compute the metrics of every channel.
     ///
     /// ```

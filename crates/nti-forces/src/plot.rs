@@ -90,6 +90,62 @@ pub fn plot_force_trace(
     )
 }
 
+/// Largest |coordinate| put on an axis: differences and sums of two such values (and a
+/// few percent of padding) stay finite, which the tick generator needs.
+const AXIS_LIMIT: f64 = f64::MAX / 8.0;
+
+/// Smallest axis span relative to the magnitude of its ends: keeps ticks distinct in
+/// f64 (a span below the ends' rounding step makes the tick loop spin forever).
+const MIN_RELATIVE_SPAN: f64 = 1e-6;
+
+/// An axis range `lo..hi` that any finite (or infinite) ends turn into: ends clamped
+/// to ±[`AXIS_LIMIT`], ordered, and widened around their middle to at least `min_span`
+/// and [`MIN_RELATIVE_SPAN`] of their magnitude. Ranges that are already fine are
+/// returned unchanged.
+fn plottable_range(lo: f64, hi: f64, min_span: f64) -> (f64, f64) {
+    let clamp = |v: f64| {
+        if v.is_nan() {
+            0.0
+        } else {
+            v.clamp(-AXIS_LIMIT, AXIS_LIMIT)
+        }
+    };
+    let (lo, hi) = (clamp(lo), clamp(hi));
+    let (lo, hi) = if hi < lo { (hi, lo) } else { (lo, hi) };
+    let span = (lo.abs().max(hi.abs()) * MIN_RELATIVE_SPAN).max(min_span);
+    if hi - lo >= span {
+        return (lo, hi);
+    }
+    let mid = lo / 2.0 + hi / 2.0;
+    (mid - span / 2.0, mid + span / 2.0)
+}
+
+/// Largest ratio of the ends of a log axis: the tick generator needs `hi / lo` finite.
+const MAX_LOG_RATIO: f64 = 1e300;
+
+/// A positive range for a log axis: ends clamped to [`f64::MIN_POSITIVE`,
+/// [`AXIS_LIMIT`]], at least a factor 2 and at most [`MAX_LOG_RATIO`] apart (the
+/// lower end is raised).
+fn plottable_log_range(lo: f64, hi: f64) -> (f64, f64) {
+    let clamp = |v: f64| {
+        if v.is_nan() {
+            1.0
+        } else {
+            v.clamp(f64::MIN_POSITIVE, AXIS_LIMIT)
+        }
+    };
+    let (lo, hi) = (clamp(lo), clamp(hi));
+    let (lo, hi) = if hi < lo { (hi, lo) } else { (lo, hi) };
+    let lo = lo.max(hi / MAX_LOG_RATIO);
+    if hi >= lo * 2.0 {
+        (lo, hi)
+    } else if hi <= AXIS_LIMIT / 2.0 {
+        (lo, lo * 2.0)
+    } else {
+        (hi / 2.0, hi)
+    }
+}
+
 fn draw_trace<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     trace: &ForceTrace,
@@ -103,10 +159,7 @@ where
     let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
     root.fill(&WHITE).map_err(e)?;
     let t = trace.times_s();
-    let (t0, mut t1) = (t[0], t[t.len() - 1]);
-    if t1 <= t0 {
-        t1 = t0 + 1.0;
-    }
+    let (t0, t1) = plottable_range(t[0], t[t.len() - 1], 1.0);
     let fmax = Channel::ALL
         .iter()
         .map(|c| crate::peak_abs_n(trace.channel(*c)))
@@ -120,12 +173,15 @@ where
     } else {
         fmin.min(0.0) - 0.2
     };
+    let (y_lo, y_hi) = plottable_range(y_lo, fmax * 1.1, 1.0);
+    // Points beyond the axes (only values near f64::MAX) are drawn on its edge.
+    let on_chart = |(x, y): (f64, f64)| (x.clamp(t0, t1), y.clamp(y_lo, y_hi));
     let mut chart = ChartBuilder::on(root)
         .caption(title, ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(55)
-        .build_cartesian_2d(t0..t1, y_lo..fmax * 1.1)
+        .build_cartesian_2d(t0..t1, y_lo..y_hi)
         .map_err(e)?;
     chart
         .configure_mesh()
@@ -154,7 +210,7 @@ where
             }
             let series = chart
                 .draw_series(DashedLineSeries::new(
-                    [(t0, sign * level), (t1, sign * level)],
+                    [(t0, sign * level), (t1, sign * level)].map(on_chart),
                     6,
                     4,
                     colour.stroke_width(1),
@@ -173,7 +229,10 @@ where
         let colour = CHANNEL_COLOURS[c.index()];
         chart
             .draw_series(LineSeries::new(
-                t.iter().copied().zip(trace.channel(c).iter().copied()),
+                t.iter()
+                    .copied()
+                    .zip(trace.channel(c).iter().copied())
+                    .map(on_chart),
                 colour.stroke_width(2),
             ))
             .map_err(e)?
@@ -273,6 +332,16 @@ where
         y1 = y0.abs().max(1.0) + y0;
         y0 = if log_y { y0 * 0.5 } else { y0 - 1.0 };
     }
+    let (x0, x1) = plottable_range(x0, x1, 1e-300);
+    let (y0, y1) = if log_y {
+        let (lo, hi) = plottable_log_range(y0, y1 * 1.05);
+        (lo, hi / 1.05)
+    } else {
+        let (lo, hi) = plottable_range(y0, y1, 1e-300);
+        let pad = 0.05 * (hi - lo);
+        plottable_range(lo - pad, hi + pad, 1e-300)
+    };
+    let on_chart = |&(x, y): &(f64, f64)| (x.clamp(x0, x1), y.clamp(y0, y1));
     let mut builder = ChartBuilder::on(root);
     builder
         .caption(title, ("sans-serif", 22))
@@ -293,7 +362,7 @@ where
             for (k, (name, pts)) in series.iter().enumerate() {
                 let c = colour(k);
                 chart
-                    .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+                    .draw_series(LineSeries::new(pts.iter().map(on_chart), c.stroke_width(2)))
                     .map_err(e)?
                     .label(name.as_str())
                     .legend(move |(x, y)| {
@@ -308,10 +377,7 @@ where
             .build_cartesian_2d(x0..x1, (y0..y1 * 1.05).log_scale())
             .map_err(e)?);
     } else {
-        let pad = 0.05 * (y1 - y0);
-        finish!(builder
-            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
-            .map_err(e)?);
+        finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(e)?);
     }
     Ok(())
 }

@@ -286,6 +286,14 @@ fn validate_times(times_s: &[f64]) -> Result<(), ForceError> {
             });
         }
     }
+    // Every time step and the duration must be representable (times of ±1e308 are
+    // finite, their difference is not).
+    if !(times_s[times_s.len() - 1] - times_s[0]).is_finite() {
+        return Err(ForceError::Overflow {
+            column: "t".into(),
+            metric: "duration",
+        });
+    }
     Ok(())
 }
 

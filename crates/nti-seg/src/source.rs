@@ -3,8 +3,9 @@
 //! (`V4lCamera`).
 
 use crate::SegError;
-use image::RgbImage;
+use image::{DynamicImage, GrayImage, RgbImage};
 use nti_core::Stamped;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 /// A camera: anything that hands out RGB frames stamped with monotonic time.
@@ -14,20 +15,121 @@ pub trait FrameSource {
     fn next_frame(&mut self) -> Result<Option<Stamped<RgbImage>>, SegError>;
 }
 
-/// Reads one image file (PNG or JPEG) as RGB, with an error naming the file.
-pub fn read_rgb(path: &Path) -> Result<RgbImage, SegError> {
-    let img = image::open(path).map_err(|e| SegError::Image {
-        path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
-    let rgb = img.to_rgb8();
-    if rgb.width() == 0 || rgb.height() == 0 {
-        return Err(SegError::EmptyImage {
-            width: rgb.width(),
-            height: rgb.height(),
-        });
+/// Caps on what a frame or mask file may make the decoder allocate. A file's header
+/// can declare any size (a 389 KB PNG may declare 20000×20000 pixels, 1.6 GB of RGBA):
+/// the declared size is checked against these caps before any pixel is allocated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameLimits {
+    /// Widest accepted image, in pixels.
+    pub max_width_px: u32,
+    /// Tallest accepted image, in pixels.
+    pub max_height_px: u32,
+    /// Largest accepted file, in bytes.
+    pub max_file_bytes: u64,
+}
+
+impl FrameLimits {
+    /// 4096×4096 pixels (Camera 1 delivers 640×480) and 64 MiB files.
+    pub const DEFAULT: FrameLimits = FrameLimits {
+        max_width_px: 4096,
+        max_height_px: 4096,
+        max_file_bytes: 64 << 20,
+    };
+
+    /// The image crate's decoder limits for these caps: the strict dimension limits,
+    /// and an allocation budget of 8 bytes per allowed pixel (16-bit RGBA) plus 1 MiB.
+    pub fn decoder_limits(&self) -> image::Limits {
+        let mut limits = image::Limits::default();
+        limits.max_image_width = Some(self.max_width_px);
+        limits.max_image_height = Some(self.max_height_px);
+        limits.max_alloc =
+            Some(u64::from(self.max_width_px) * u64::from(self.max_height_px) * 8 + (1 << 20));
+        limits
     }
-    Ok(rgb)
+}
+
+impl Default for FrameLimits {
+    fn default() -> Self {
+        FrameLimits::DEFAULT
+    }
+}
+
+/// Decodes an in-memory PNG or JPEG within `limits`; `name` (a file name) is used in
+/// errors. The declared dimensions are read from the header and refused when over the
+/// caps, before the decoder allocates the image.
+pub fn decode_image(
+    bytes: &[u8],
+    name: &str,
+    limits: &FrameLimits,
+) -> Result<DynamicImage, SegError> {
+    let err = |reason: String| SegError::Image {
+        path: name.to_owned(),
+        reason,
+    };
+    if bytes.len() as u64 > limits.max_file_bytes {
+        return Err(err(format!(
+            "{} bytes, over the limit of {} bytes",
+            bytes.len(),
+            limits.max_file_bytes
+        )));
+    }
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| err(e.to_string()))
+    };
+    let (width, height) = reader()?
+        .into_dimensions()
+        .map_err(|e| err(e.to_string()))?;
+    if width == 0 || height == 0 {
+        return Err(SegError::EmptyImage { width, height });
+    }
+    if width > limits.max_width_px || height > limits.max_height_px {
+        return Err(err(format!(
+            "declares {width}x{height} pixels, over the limit of {}x{} (FrameLimits)",
+            limits.max_width_px, limits.max_height_px
+        )));
+    }
+    let mut reader = reader()?;
+    reader.limits(limits.decoder_limits());
+    reader.decode().map_err(|e| err(e.to_string()))
+}
+
+/// Reads a whole image file within `limits`: only a regular file is opened (a FIFO or
+/// a device in place of a frame is an error, not a hang), and no more than
+/// `limits.max_file_bytes` are read.
+fn read_image_file(path: &Path, limits: &FrameLimits) -> Result<DynamicImage, SegError> {
+    let name = path.display().to_string();
+    let err = |reason: String| SegError::Image {
+        path: name.clone(),
+        reason,
+    };
+    let meta = std::fs::metadata(path).map_err(|e| err(e.to_string()))?;
+    if !meta.is_file() {
+        return Err(err("not a regular file".to_owned()));
+    }
+    let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let mut bytes = Vec::new();
+    file.take(limits.max_file_bytes.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(|e| err(e.to_string()))?;
+    decode_image(&bytes, &name, limits)
+}
+
+/// Reads one image file (PNG or JPEG) as RGB within [`FrameLimits::DEFAULT`], with an
+/// error naming the file.
+pub fn read_rgb(path: &Path) -> Result<RgbImage, SegError> {
+    read_rgb_limited(path, &FrameLimits::DEFAULT)
+}
+
+/// [`read_rgb`] within the given caps.
+pub fn read_rgb_limited(path: &Path, limits: &FrameLimits) -> Result<RgbImage, SegError> {
+    Ok(read_image_file(path, limits)?.to_rgb8())
+}
+
+/// Reads one image file (PNG or JPEG) as 8-bit grey (a mask) within the given caps.
+pub fn read_gray_limited(path: &Path, limits: &FrameLimits) -> Result<GrayImage, SegError> {
+    Ok(read_image_file(path, limits)?.to_luma8())
 }
 
 /// A folder of PNG/JPEG frames played back in file-name order, stamped
@@ -37,6 +139,7 @@ pub struct ImageSequence {
     files: Vec<PathBuf>,
     next: usize,
     fps: f64,
+    limits: FrameLimits,
 }
 
 impl ImageSequence {
@@ -81,7 +184,14 @@ impl ImageSequence {
             files,
             next: 0,
             fps,
+            limits: FrameLimits::DEFAULT,
         })
+    }
+
+    /// The same sequence decoded within other caps (default [`FrameLimits::DEFAULT`]).
+    pub fn with_limits(mut self, limits: FrameLimits) -> Self {
+        self.limits = limits;
+        self
     }
 
     /// Number of frames.
@@ -100,7 +210,7 @@ impl FrameSource for ImageSequence {
         let Some(path) = self.files.get(self.next) else {
             return Ok(None);
         };
-        let frame = read_rgb(path)?;
+        let frame = read_rgb_limited(path, &self.limits)?;
         let time_s = self.next as f64 / self.fps;
         self.next += 1;
         Ok(Some(Stamped {
