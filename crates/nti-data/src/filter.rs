@@ -26,6 +26,10 @@ pub struct FilterConfig {
     /// Reject episodes whose outcome is not [`Outcome::Success`] (default
     /// true: a failed attempt is no demonstration).
     pub require_success: bool,
+    /// Keep episodes that were interrupted by a device error
+    /// ([`Outcome::Aborted`]) if they pass the other rules (default false:
+    /// they are never used for training unless asked for).
+    pub include_aborted: bool,
 }
 
 impl Default for FilterConfig {
@@ -34,6 +38,7 @@ impl Default for FilterConfig {
             metrics: MetricsConfig::default(),
             thresholds: SafetyThresholds::default(),
             require_success: true,
+            include_aborted: false,
         }
     }
 }
@@ -123,7 +128,15 @@ pub fn filter_dataset(dataset: &Dataset, config: &FilterConfig) -> FilterReport 
         .enumerate()
         .map(|(position, e)| {
             let mut reasons = Vec::new();
-            if config.require_success && e.meta.outcome != Outcome::Success {
+            if !config.include_aborted && e.meta.outcome == Outcome::Aborted {
+                reasons.push(format!(
+                    "recording aborted{}",
+                    e.meta
+                        .abort_reason
+                        .as_ref()
+                        .map_or(String::new(), |r| format!(": {r}"))
+                ));
+            } else if config.require_success && e.meta.outcome != Outcome::Success {
                 reasons.push(format!("outcome {:?} is not Success", e.meta.outcome));
             }
             let samples: Vec<_> = e

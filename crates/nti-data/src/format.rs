@@ -206,4 +206,19 @@ pub struct EpisodeMeta {
     pub metrics: Option<TraceMetrics>,
     /// The nti-forces assessment at recording time (paper thresholds).
     pub assessment: Option<Assessment>,
+    /// Why the recording was interrupted (a device error), for
+    /// [`Outcome::Aborted`] episodes kept by [`crate::EpisodeWriter::finish_aborted`]
+    /// or recovered by [`crate::DatasetWriter::open`]. Aborted episodes are never
+    /// used for training by default ([`crate::FilterConfig::include_aborted`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub abort_reason: Option<String>,
+}
+
+/// The list of finished episodes stored as `manifest.json`: written atomically
+/// after every finished episode, so an episode that disappears from
+/// `episodes/` is an error when the dataset is opened, not a silent gap.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Manifest {
+    /// `(episode index, length in steps)` of every finished episode, by index.
+    pub episodes: Vec<(usize, usize)>,
 }

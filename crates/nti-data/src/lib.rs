@@ -50,7 +50,9 @@ pub mod writer;
 
 pub use episode::{Episode, EpisodeSource, Outcome, Pose6, Step, StepValues};
 pub use filter::{filter_dataset, EpisodeVerdict, FilterConfig, FilterReport};
-pub use format::{features, DatasetInfo, EpisodeMeta, FeatureSpec, FORMAT_NAME, SCHEMA_VERSION};
+pub use format::{
+    features, DatasetInfo, EpisodeMeta, FeatureSpec, Manifest, FORMAT_NAME, SCHEMA_VERSION,
+};
 pub use reader::{Dataset, EpisodeEntry};
 pub use recorder::{
     CameraSource, Command, CommandSource, Observation, Pacing, Recorder, RecorderConfig, RobotLink,
@@ -204,6 +206,14 @@ pub enum DataError {
     /// A configuration value is unusable.
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// Another writer holds the dataset's lock file.
+    #[error("{path}: the dataset is locked by another writer ({holder}); remove the file only if that writer is gone")]
+    Locked {
+        /// The lock file.
+        path: PathBuf,
+        /// What the lock file says about its holder.
+        holder: String,
+    },
 }
 
 impl DataError {

@@ -4,15 +4,17 @@
 //! version and features of `info.json`; for every episode its `meta.json`,
 //! the dtype and shape of every array in `data.safetensors`, that all
 //! arrays and the frame files have the episode's length, that times
-//! increase and values are finite, and each PNG's header size. Frames are
-//! decoded on demand ([`Dataset::read_frame`]) or once into a training
-//! cache ([`crate::TrainingSet`]).
+//! increase and values are finite, and each PNG's header size; and that
+//! every episode `manifest.json` lists is there with its length. Only
+//! regular files are opened (a FIFO or device in place of a file is an
+//! error, not a hang). Frames are decoded on demand ([`Dataset::read_frame`])
+//! or once into a training cache ([`crate::TrainingSet`]).
 
 use crate::episode::{Episode, Pose6, Step, StepValues};
-use crate::format::{features, DatasetInfo, EpisodeMeta};
+use crate::format::{features, DatasetInfo, EpisodeMeta, Manifest};
 use crate::writer::{
-    episode_dir_name, frame_file_name, CAM1_DIR, DATA_FILE, EPISODES_DIR, INFO_FILE, META_FILE,
-    TMP_DIR,
+    episode_dir_name, frame_file_name, CAM1_DIR, DATA_FILE, EPISODES_DIR, INFO_FILE, MANIFEST_FILE,
+    META_FILE, TMP_DIR,
 };
 use crate::DataError;
 use image::{ImageFormat, ImageReader, RgbImage};
@@ -20,13 +22,78 @@ use nti_core::{Force3, PlanarPose, PoseIncrement, ProsthesisSample};
 use safetensors::tensor::Dtype;
 use safetensors::SafeTensors;
 use std::fs;
-use std::io::BufReader;
+use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
+
+/// Opens `path` for reading only if it is a regular file (or a link to one):
+/// a FIFO, socket or device in its place is an error instead of a read that
+/// blocks for ever.
+pub(crate) fn open_regular(path: &Path) -> Result<fs::File, DataError> {
+    let meta = fs::metadata(path).map_err(DataError::io(path))?;
+    if !meta.is_file() {
+        return Err(DataError::Invalid {
+            path: path.to_path_buf(),
+            message: "not a regular file".into(),
+        });
+    }
+    fs::File::open(path).map_err(DataError::io(path))
+}
+
+/// The whole content of the regular file `path`.
+pub(crate) fn read_regular(path: &Path) -> Result<Vec<u8>, DataError> {
+    let mut bytes = Vec::new();
+    open_regular(path)?
+        .read_to_end(&mut bytes)
+        .map_err(DataError::io(path))?;
+    Ok(bytes)
+}
+
+fn read_regular_text(path: &Path) -> Result<String, DataError> {
+    String::from_utf8(read_regular(path)?).map_err(|e| DataError::Json {
+        path: path.to_path_buf(),
+        message: format!("not UTF-8: {e}"),
+    })
+}
+
+/// The size a PNG file's header declares (the file must be a regular file).
+pub(crate) fn png_size(path: &Path) -> Result<(u32, u32), DataError> {
+    let reader = ImageReader::with_format(BufReader::new(open_regular(path)?), ImageFormat::Png);
+    reader.into_dimensions().map_err(|e| DataError::Image {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// Read `manifest.json` of the dataset at `root`; `None` for a dataset
+/// written before manifests existed.
+pub fn read_manifest(root: &Path) -> Result<Option<Manifest>, DataError> {
+    let path = root.join(MANIFEST_FILE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = read_regular_text(&path)?;
+    serde_json::from_str(&text)
+        .map(Some)
+        .map_err(|e| DataError::Json {
+            path,
+            message: e.to_string(),
+        })
+}
+
+/// Read an episode directory's `meta.json`.
+pub(crate) fn read_meta(dir: &Path) -> Result<EpisodeMeta, DataError> {
+    let meta_path = dir.join(META_FILE);
+    let text = read_regular_text(&meta_path)?;
+    serde_json::from_str(&text).map_err(|e| DataError::Json {
+        path: meta_path,
+        message: e.to_string(),
+    })
+}
 
 /// Read and validate `info.json` of the dataset at `root`.
 pub fn read_info(root: &Path) -> Result<DatasetInfo, DataError> {
     let path = root.join(INFO_FILE);
-    let text = fs::read_to_string(&path).map_err(DataError::io(&path))?;
+    let text = read_regular_text(&path)?;
     // The version is checked before the rest, so a future schema with other
     // fields reports its version rather than a missing field.
     let raw: serde_json::Value = serde_json::from_str(&text).map_err(|e| DataError::Json {
@@ -171,11 +238,7 @@ fn read_f64_rows(
 
 fn load_entry(dir: &Path, index: usize, info: &DatasetInfo) -> Result<EpisodeEntry, DataError> {
     let meta_path = dir.join(META_FILE);
-    let text = fs::read_to_string(&meta_path).map_err(DataError::io(&meta_path))?;
-    let meta: EpisodeMeta = serde_json::from_str(&text).map_err(|e| DataError::Json {
-        path: meta_path.clone(),
-        message: e.to_string(),
-    })?;
+    let meta = read_meta(dir)?;
     if meta.episode_index != index {
         return Err(DataError::Invalid {
             path: meta_path,
@@ -193,7 +256,7 @@ fn load_entry(dir: &Path, index: usize, info: &DatasetInfo) -> Result<EpisodeEnt
     }
     let t = meta.length;
     let data_path = dir.join(DATA_FILE);
-    let bytes = fs::read(&data_path).map_err(DataError::io(&data_path))?;
+    let bytes = read_regular(&data_path)?;
     let st = SafeTensors::deserialize(&bytes).map_err(|e| DataError::Safetensors {
         path: data_path.clone(),
         message: e.to_string(),
@@ -261,14 +324,7 @@ fn load_entry(dir: &Path, index: usize, info: &DatasetInfo) -> Result<EpisodeEnt
     let (w, h) = info.frame_size()?;
     for k in 0..t {
         let p = cam.join(frame_file_name(k));
-        let reader = ImageReader::with_format(
-            BufReader::new(fs::File::open(&p).map_err(DataError::io(&p))?),
-            ImageFormat::Png,
-        );
-        let (fw, fh) = reader.into_dimensions().map_err(|e| DataError::Image {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
+        let (fw, fh) = png_size(&p)?;
         if (fw, fh) != (w, h) {
             return Err(DataError::FrameSize {
                 path: p,
@@ -300,9 +356,28 @@ impl Dataset {
     pub fn open(root: impl AsRef<Path>) -> Result<Self, DataError> {
         let root = root.as_ref().to_path_buf();
         let info = read_info(&root)?;
-        let mut episodes = Vec::new();
+        let mut episodes: Vec<EpisodeEntry> = Vec::new();
         for (index, dir) in episode_indices(&root)? {
             episodes.push(load_entry(&dir, index, &info)?);
+        }
+        if let Some(manifest) = read_manifest(&root)? {
+            for &(index, length) in &manifest.episodes {
+                let found = episodes.iter().find(|e| e.meta.episode_index == index);
+                let message = match found {
+                    None => format!(
+                        "episode {index} ({length} steps) is listed but missing from {EPISODES_DIR}/ (deleted?)"
+                    ),
+                    Some(e) if e.values.len() != length => format!(
+                        "episode {index} is listed with {length} steps but has {}",
+                        e.values.len()
+                    ),
+                    Some(_) => continue,
+                };
+                return Err(DataError::Invalid {
+                    path: root.join(MANIFEST_FILE),
+                    message,
+                });
+            }
         }
         let tmp = root.join(TMP_DIR);
         let mut abandoned: Vec<PathBuf> = match fs::read_dir(&tmp) {
@@ -365,7 +440,7 @@ impl Dataset {
             });
         }
         let p = e.frame_path(step);
-        let file = fs::File::open(&p).map_err(DataError::io(&p))?;
+        let file = open_regular(&p)?;
         let img = ImageReader::with_format(BufReader::new(file), ImageFormat::Png)
             .decode()
             .map_err(|e| DataError::Image {

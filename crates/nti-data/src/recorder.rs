@@ -254,10 +254,18 @@ impl Recorder {
     }
 }
 
-/// Stop the robot (best effort), delete the unfinished episode, pass the
-/// error on.
+/// Stop the robot (best effort), keep the steps recorded so far as an
+/// [`Outcome::Aborted`] episode that names the error (or delete it when it has
+/// none), and pass the error on.
 fn stop(robot: &mut dyn RobotLink, episode: EpisodeWriter<'_>, error: DataError) -> DataError {
     let _ = robot.send(PoseIncrement::ZERO);
-    let _ = episode.abandon();
+    if episode.is_empty() {
+        let _ = episode.abandon();
+    } else {
+        // The error that ended the recording is what the caller must see; a
+        // failure to keep the partial episode leaves it in `.tmp/` for
+        // `DatasetWriter::open` to recover.
+        let _ = episode.finish_aborted(&error.to_string());
+    }
     error
 }

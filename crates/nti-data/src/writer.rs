@@ -6,11 +6,21 @@
 //! every file and directory is fsynced, and the directory is renamed into
 //! `episodes/` — an atomic step on POSIX file systems. A process killed at
 //! any moment therefore leaves every finished episode intact and at most
-//! one abandoned directory in `.tmp/`, which loaders ignore and the next
-//! [`DatasetWriter::open`] removes.
+//! one interrupted directory in `.tmp/`, which loaders ignore. Every step's
+//! values are also appended to a journal (`steps.jsonl`) in that directory
+//! as they are pushed, so the next [`DatasetWriter::open`] recovers the
+//! interrupted episode (the steps whose values and frame were both written)
+//! as an [`Outcome::Aborted`] episode; a directory it cannot recover is kept
+//! where it is, never deleted.
+//!
+//! After each finished episode `manifest.json` (the finished episodes and
+//! their lengths) is rewritten atomically: an episode that later disappears
+//! is an error when the dataset is opened. A lock file (`.lock`, holding the
+//! writer's process id) keeps a second writer off the dataset; a lock left
+//! by a process that no longer exists is taken over.
 
 use crate::episode::{EpisodeSource, Outcome, StepValues};
-use crate::format::{features, DatasetInfo, EpisodeMeta};
+use crate::format::{features, DatasetInfo, EpisodeMeta, Manifest};
 use crate::DataError;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ImageEncoder, RgbImage};
@@ -33,6 +43,12 @@ pub const META_FILE: &str = "meta.json";
 pub const DATA_FILE: &str = "data.safetensors";
 /// Per-episode frame directory.
 pub const CAM1_DIR: &str = "cam1";
+/// The list of finished episodes.
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// The writer's lock file.
+pub const LOCK_FILE: &str = ".lock";
+/// The step journal of an episode being written (in its `.tmp/` directory).
+pub const JOURNAL_FILE: &str = "steps.jsonl";
 
 /// The directory name of episode `index`.
 pub fn episode_dir_name(index: usize) -> String {
@@ -78,14 +94,94 @@ pub struct WriterConfig {
 }
 
 /// Writes episodes into a dataset directory, one at a time. One writer per
-/// dataset: [`DatasetWriter::open`] deletes what another writer would have
-/// in progress.
+/// dataset, enforced by the lock file [`LOCK_FILE`] (released on drop).
 #[derive(Debug)]
 pub struct DatasetWriter {
     root: PathBuf,
     info: DatasetInfo,
     config: WriterConfig,
     next_index: usize,
+    manifest: Manifest,
+    recovered: Vec<EpisodeMeta>,
+    _lock: DatasetLock,
+}
+
+/// The held lock file of a dataset; removed on drop.
+#[derive(Debug)]
+struct DatasetLock {
+    path: PathBuf,
+}
+
+/// Whether process `pid` exists (a lock of a process that is gone is stale).
+fn process_alive(pid: u32) -> bool {
+    #[cfg(unix)]
+    {
+        let Ok(pid) = libc::pid_t::try_from(pid) else {
+            return false;
+        };
+        // SAFETY: kill with signal 0 only checks that the process exists and
+        // may be signalled; it sends nothing.
+        let r = unsafe { libc::kill(pid, 0) };
+        r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = pid;
+        true
+    }
+}
+
+impl DatasetLock {
+    fn acquire(root: &Path) -> Result<Self, DataError> {
+        let path = root.join(LOCK_FILE);
+        for _ in 0..2 {
+            match fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    let line = format!("pid {}\n", std::process::id());
+                    f.write_all(line.as_bytes()).map_err(DataError::io(&path))?;
+                    return Ok(Self { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let text = fs::read_to_string(&path).unwrap_or_default();
+                    let pid = text
+                        .trim()
+                        .strip_prefix("pid ")
+                        .and_then(|p| p.parse::<u32>().ok());
+                    match pid {
+                        Some(pid) if !process_alive(pid) => {
+                            // Stale: its writer was killed. Take it over.
+                            fs::remove_file(&path).map_err(DataError::io(&path))?;
+                        }
+                        _ => {
+                            return Err(DataError::Locked {
+                                path,
+                                holder: if text.trim().is_empty() {
+                                    "unreadable lock file".into()
+                                } else {
+                                    text.trim().to_string()
+                                },
+                            })
+                        }
+                    }
+                }
+                Err(e) => return Err(DataError::io(&path)(e)),
+            }
+        }
+        Err(DataError::Locked {
+            path,
+            holder: "a writer that keeps re-taking it".into(),
+        })
+    }
+}
+
+impl Drop for DatasetLock {
+    fn drop(&mut self) {
+        let _ = fs::remove_file(&self.path);
+    }
 }
 
 fn write_file_atomically(
@@ -144,6 +240,7 @@ impl DatasetWriter {
                 message: "cannot create a dataset in a non-empty directory (use DatasetWriter::open to add episodes)".into(),
             });
         }
+        let lock = DatasetLock::acquire(&root)?;
         for d in [EPISODES_DIR, TMP_DIR] {
             let p = root.join(d);
             fs::create_dir_all(&p).map_err(DataError::io(&p))?;
@@ -153,33 +250,134 @@ impl DatasetWriter {
             message: e.to_string(),
         })?;
         write_file_atomically(&root.join(INFO_FILE), &json, config.durability)?;
-        sync_dir(&root, config.durability)?;
-        Ok(Self {
+        let writer = Self {
             root,
             info,
             config,
             next_index: 0,
-        })
+            manifest: Manifest::default(),
+            recovered: Vec::new(),
+            _lock: lock,
+        };
+        writer.write_manifest()?;
+        sync_dir(&writer.root, config.durability)?;
+        Ok(writer)
     }
 
-    /// Open an existing dataset to add episodes: its `info.json` is
-    /// validated, numbering continues after the last finished episode, and
-    /// episodes abandoned in `.tmp/` by a crashed recorder are removed.
+    /// Open an existing dataset to add episodes: takes the lock, validates
+    /// `info.json`, checks the manifest against `episodes/` (a listed episode
+    /// that is missing is an error), and recovers each episode interrupted in
+    /// `.tmp/` by a crashed recorder as an [`Outcome::Aborted`] episode
+    /// ([`DatasetWriter::recovered`]); a directory that holds no recoverable
+    /// step is left in place. Numbering continues after the last episode.
     pub fn open(root: impl AsRef<Path>, config: WriterConfig) -> Result<Self, DataError> {
         let root = root.as_ref().to_path_buf();
         let info = crate::reader::read_info(&root)?;
+        let lock = DatasetLock::acquire(&root)?;
         let indices = crate::reader::episode_indices(&root)?;
-        let tmp = root.join(TMP_DIR);
-        if tmp.exists() {
-            fs::remove_dir_all(&tmp).map_err(DataError::io(&tmp))?;
+        let listed = crate::reader::read_manifest(&root)?.unwrap_or_default();
+        let present: Vec<usize> = indices.iter().map(|(i, _)| *i).collect();
+        if let Some((missing, _)) = listed.episodes.iter().find(|(i, _)| !present.contains(i)) {
+            return Err(DataError::Invalid {
+                path: root.join(MANIFEST_FILE),
+                message: format!(
+                    "episode {missing} is listed but missing from {EPISODES_DIR}/ (deleted?)"
+                ),
+            });
         }
+        // Episodes finished after the manifest was last written (a crash
+        // between the rename and the manifest) join it with their stored length.
+        let mut manifest = listed;
+        for (index, dir) in &indices {
+            if !manifest.episodes.iter().any(|(i, _)| i == index) {
+                let meta = crate::reader::read_meta(dir)?;
+                manifest.episodes.push((*index, meta.length));
+            }
+        }
+        manifest.episodes.sort_unstable();
+        let tmp = root.join(TMP_DIR);
         fs::create_dir_all(&tmp).map_err(DataError::io(&tmp))?;
-        Ok(Self {
+        let mut writer = Self {
             root,
             info,
             config,
             next_index: indices.last().map_or(0, |(i, _)| i + 1),
-        })
+            manifest,
+            recovered: Vec::new(),
+            _lock: lock,
+        };
+        writer.write_manifest()?;
+        writer.recover_interrupted()?;
+        Ok(writer)
+    }
+
+    /// The episodes [`DatasetWriter::open`] recovered from `.tmp/`, each
+    /// [`Outcome::Aborted`] with its `abort_reason`.
+    pub fn recovered(&self) -> &[EpisodeMeta] {
+        &self.recovered
+    }
+
+    fn write_manifest(&self) -> Result<(), DataError> {
+        let path = self.root.join(MANIFEST_FILE);
+        let json = serde_json::to_vec_pretty(&self.manifest).map_err(|e| DataError::Json {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        write_file_atomically(&path, &json, self.config.durability)
+    }
+
+    /// Turns every interrupted episode directory in `.tmp/` with a journal
+    /// into an aborted episode of the steps whose values and frame were both
+    /// written; directories without a recoverable step are left as they are.
+    fn recover_interrupted(&mut self) -> Result<(), DataError> {
+        let tmp = self.root.join(TMP_DIR);
+        let mut dirs: Vec<PathBuf> = fs::read_dir(&tmp)
+            .map_err(DataError::io(&tmp))?
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter(|p| p.is_dir() && p.join(JOURNAL_FILE).is_file())
+            .collect();
+        dirs.sort();
+        let (width_px, height_px) = self.info.frame_size()?;
+        for dir in dirs {
+            let (source, values) = read_journal(&dir, width_px, height_px);
+            if values.is_empty() {
+                continue;
+            }
+            let steps = values.len();
+            // Frames past the recovered steps (one written just before the
+            // crash, or a torn one) would break the one-frame-per-step rule.
+            let cam = dir.join(CAM1_DIR);
+            if let Ok(entries) = fs::read_dir(&cam) {
+                for e in entries.filter_map(Result::ok) {
+                    let name = e.file_name();
+                    let keep = (0..steps).any(|k| name.to_str() == Some(&frame_file_name(k)));
+                    if !keep {
+                        let _ = fs::remove_file(e.path());
+                    }
+                }
+            }
+            let _ = fs::remove_file(dir.join(JOURNAL_FILE));
+            let index = self.next_index;
+            let episode = EpisodeWriter {
+                dataset: self,
+                index,
+                tmp_dir: dir,
+                source,
+                values,
+                width_px,
+                height_px,
+                journal: None,
+            };
+            let meta = episode.finish_with(
+                Outcome::Aborted,
+                Some(format!(
+                    "recovered after an interrupted recording ({steps} steps kept)"
+                )),
+            )?;
+            self.recovered.push(meta);
+        }
+        Ok(())
     }
 
     /// The dataset's description.
@@ -211,6 +409,16 @@ impl DatasetWriter {
         let cam = tmp_dir.join(CAM1_DIR);
         fs::create_dir_all(&cam).map_err(DataError::io(&cam))?;
         let (width_px, height_px) = self.info.frame_size()?;
+        let journal_path = tmp_dir.join(JOURNAL_FILE);
+        let mut journal = File::create(&journal_path).map_err(DataError::io(&journal_path))?;
+        let mut header = serde_json::to_vec(&source).map_err(|e| DataError::Json {
+            path: journal_path.clone(),
+            message: e.to_string(),
+        })?;
+        header.push(b'\n');
+        journal
+            .write_all(&header)
+            .map_err(DataError::io(&journal_path))?;
         Ok(EpisodeWriter {
             dataset: self,
             index,
@@ -219,8 +427,38 @@ impl DatasetWriter {
             values: Vec::new(),
             width_px,
             height_px,
+            journal: Some(journal),
         })
     }
+}
+
+/// The source and the recoverable steps of an interrupted episode directory:
+/// the journal's complete lines, up to the first step whose values do not
+/// parse or whose frame is not a regular PNG file of the dataset's size.
+fn read_journal(dir: &Path, width_px: u32, height_px: u32) -> (EpisodeSource, Vec<StepValues>) {
+    let Ok(text) = fs::read_to_string(dir.join(JOURNAL_FILE)) else {
+        return (EpisodeSource::default(), Vec::new());
+    };
+    let mut lines = text.split_inclusive('\n').filter(|l| l.ends_with('\n'));
+    let source = lines
+        .next()
+        .and_then(|l| serde_json::from_str::<EpisodeSource>(l).ok())
+        .unwrap_or_default();
+    let mut values: Vec<StepValues> = Vec::new();
+    for line in lines {
+        let Ok(v) = serde_json::from_str::<StepValues>(line) else {
+            break;
+        };
+        if check_step(values.len(), &v, values.last()).is_err() {
+            break;
+        }
+        let frame = dir.join(CAM1_DIR).join(frame_file_name(values.len()));
+        if crate::reader::png_size(&frame).ok() != Some((width_px, height_px)) {
+            break;
+        }
+        values.push(v);
+    }
+    (source, values)
 }
 
 /// An episode being written; see the module docs for the crash-safety
@@ -235,6 +473,7 @@ pub struct EpisodeWriter<'a> {
     values: Vec<StepValues>,
     width_px: u32,
     height_px: u32,
+    journal: Option<File>,
 }
 
 fn check_step(step: usize, v: &StepValues, previous: Option<&StepValues>) -> Result<(), DataError> {
@@ -375,14 +614,44 @@ impl EpisodeWriter<'_> {
         // Frames are made durable together in `finish` (one syncfs instead
         // of an fsync per frame).
         write_png(&path, frame, self.dataset.config.png)?;
+        // The journal line after the frame: a journalled step always has its
+        // frame (one write, no fsync: it is for a killed process, not for a
+        // power cut, which `finish`'s fsyncs cover).
+        if let Some(journal) = &mut self.journal {
+            let journal_path = self.tmp_dir.join(JOURNAL_FILE);
+            let mut line = serde_json::to_vec(&values).map_err(|e| DataError::Json {
+                path: journal_path.clone(),
+                message: e.to_string(),
+            })?;
+            line.push(b'\n');
+            journal
+                .write_all(&line)
+                .map_err(DataError::io(&journal_path))?;
+        }
         self.values.push(values);
         Ok(())
+    }
+
+    /// Keep the steps recorded so far as an [`Outcome::Aborted`] episode whose
+    /// `meta.json` says why (`reason`, e.g. the device error that ended the
+    /// recording). Aborted episodes are never used for training by default.
+    pub fn finish_aborted(self, reason: &str) -> Result<EpisodeMeta, DataError> {
+        self.finish_with(Outcome::Aborted, Some(reason.to_string()))
     }
 
     /// Finish with `outcome`: assess the prosthesis forces with the paper's
     /// defaults, write the arrays and `meta.json`, fsync, and rename the
     /// episode into the dataset. Returns the episode's metadata.
     pub fn finish(self, outcome: Outcome) -> Result<EpisodeMeta, DataError> {
+        self.finish_with(outcome, None)
+    }
+
+    fn finish_with(
+        mut self,
+        outcome: Outcome,
+        abort_reason: Option<String>,
+    ) -> Result<EpisodeMeta, DataError> {
+        self.journal = None;
         if self.values.is_empty() {
             return Err(DataError::InvalidStep {
                 step: 0,
@@ -412,6 +681,7 @@ impl EpisodeWriter<'_> {
             has_pose6d,
             metrics,
             assessment,
+            abort_reason,
         };
 
         let mut arrays: Vec<(&str, Vec<usize>, Vec<u8>)> = vec![
@@ -494,9 +764,12 @@ impl EpisodeWriter<'_> {
                 message: "an episode with this index already exists (is another writer open on this dataset?)".into(),
             });
         }
+        let _ = fs::remove_file(self.tmp_dir.join(JOURNAL_FILE));
         fs::rename(&self.tmp_dir, &final_dir).map_err(DataError::io(&final_dir))?;
         sync_dir(&episodes, durability)?;
         self.dataset.next_index = self.index + 1;
+        self.dataset.manifest.episodes.push((self.index, t));
+        self.dataset.write_manifest()?;
         Ok(meta)
     }
 

@@ -212,14 +212,105 @@ mod crash_safety {
         assert_eq!(d.load_episode(1).unwrap().steps[3].frame, frame(1, 3));
         assert_eq!(d.abandoned().len(), 1);
 
-        // The next recording session cleans up and numbers on.
+        // The next recording session takes over the dead writer's lock,
+        // recovers the interrupted episode as aborted, and numbers on.
         let mut w = DatasetWriter::open(&root, WriterConfig::default()).unwrap();
-        assert_eq!(w.next_index(), 2);
-        write_episode(&mut w, 2, 2);
+        assert_eq!(w.recovered().len(), 1);
+        assert_eq!(w.next_index(), 3);
+        write_episode(&mut w, 3, 2);
         let d = Dataset::open(&root).unwrap();
-        assert_eq!(d.len(), 3);
+        assert_eq!(d.len(), 4);
         assert!(d.abandoned().is_empty());
-        assert_eq!(d.episode(2).unwrap().meta.episode_index, 2);
+        let recovered = d.episode(2).unwrap();
+        assert_eq!(recovered.meta.outcome, Outcome::Aborted);
+        assert!(recovered
+            .meta
+            .abort_reason
+            .as_ref()
+            .unwrap()
+            .contains("recovered"));
+        assert_eq!(recovered.values.len(), 5);
+        assert_eq!(recovered.values[4], values(4, [0.0; 5]));
+        assert_eq!(d.load_episode(2).unwrap().steps[4].frame, frame(2, 4));
+        assert_eq!(d.episode(3).unwrap().meta.episode_index, 3);
+        // Never a training demonstration by default.
+        let report = filter_dataset(&d, &FilterConfig::default());
+        assert!(!report.kept_positions().contains(&2));
+    }
+
+    #[test]
+    fn open_keeps_what_it_cannot_recover_instead_of_deleting_it() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 1, 2);
+        let junk = dir.path().join(".tmp").join("episode_000001.123.456");
+        fs::create_dir_all(junk.join("cam1")).unwrap();
+        fs::write(junk.join("cam1").join("frame_000000.png"), b"half a png").unwrap();
+        let w = DatasetWriter::open(dir.path(), WriterConfig::default()).unwrap();
+        assert!(w.recovered().is_empty());
+        drop(w);
+        assert!(junk.join("cam1").join("frame_000000.png").exists());
+        let d = Dataset::open(dir.path()).unwrap();
+        assert_eq!((d.len(), d.abandoned().len()), (1, 1));
+    }
+
+    #[test]
+    fn a_second_writer_is_refused_by_the_lock_until_the_first_is_dropped() {
+        let dir = tempfile::tempdir().unwrap();
+        let w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
+        let e = DatasetWriter::open(dir.path(), WriterConfig::default()).unwrap_err();
+        assert!(matches!(e, DataError::Locked { .. }), "{e}");
+        assert!(e
+            .to_string()
+            .contains(&format!("pid {}", std::process::id())));
+        drop(w);
+        let w = DatasetWriter::open(dir.path(), WriterConfig::default()).unwrap();
+        drop(w);
+        // A lock of a process that does not exist is stale and taken over.
+        fs::write(dir.path().join(".lock"), "pid 4294967295\n").unwrap();
+        DatasetWriter::open(dir.path(), WriterConfig::default()).unwrap();
+    }
+
+    #[test]
+    fn a_missing_middle_episode_is_an_error_through_the_manifest() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 3, 2);
+        fs::remove_dir_all(ep_dir(dir.path(), 1)).unwrap();
+        let e = Dataset::open(dir.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("manifest.json") && e.contains("episode 1"),
+            "{e}"
+        );
+        let e = DatasetWriter::open(dir.path(), WriterConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("episode 1"), "{e}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_fifo_in_place_of_a_frame_is_an_error_not_a_hang() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 1, 2);
+        let frame = ep_dir(dir.path(), 0).join("cam1").join("frame_000001.png");
+        fs::remove_file(&frame).unwrap();
+        let ok = std::process::Command::new("mkfifo")
+            .arg(&frame)
+            .status()
+            .unwrap();
+        assert!(ok.success());
+        let (tx, rx) = std::sync::mpsc::channel();
+        let root = dir.path().to_path_buf();
+        std::thread::spawn(move || {
+            let _ = tx.send(Dataset::open(&root).map(|_| ()).map_err(|e| e.to_string()));
+        });
+        let e = rx
+            .recv_timeout(std::time::Duration::from_secs(30))
+            .expect("Dataset::open hung on a FIFO")
+            .unwrap_err();
+        assert!(
+            e.contains("not a regular file") && e.contains("frame_000001"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -842,7 +933,7 @@ mod recording {
     }
 
     #[test]
-    fn a_source_error_stops_the_robot_drops_the_episode_and_is_returned() {
+    fn a_source_error_stops_the_robot_keeps_the_episode_as_aborted_and_is_returned() {
         let dir = tempfile::tempdir().unwrap();
         let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
         let mut robot = Rig {
@@ -867,8 +958,40 @@ mod recording {
         }
         assert_eq!(robot.sent.last(), Some(&PoseIncrement::ZERO));
         let d = Dataset::open(dir.path()).unwrap();
-        assert!(d.is_empty());
+        assert_eq!(d.len(), 1);
         assert!(d.abandoned().is_empty());
+        let kept = d.episode(0).unwrap();
+        assert_eq!(
+            (kept.values.len(), kept.meta.outcome),
+            (4, Outcome::Aborted)
+        );
+        let reason = kept.meta.abort_reason.as_deref().unwrap();
+        assert!(
+            reason.contains("robot") && reason.contains("FRI"),
+            "{reason}"
+        );
+        // Never used for training by default, even when failures are allowed.
+        for cfg in [
+            FilterConfig::default(),
+            FilterConfig {
+                require_success: false,
+                ..FilterConfig::default()
+            },
+        ] {
+            let report = filter_dataset(&d, &cfg);
+            assert!(report.kept_positions().is_empty());
+            assert!(report.verdicts[0].reasons[0].contains("aborted"));
+        }
+        let cfg = FilterConfig {
+            require_success: false,
+            include_aborted: true,
+            ..FilterConfig::default()
+        };
+        let report = filter_dataset(&d, &cfg);
+        assert!(report.verdicts[0]
+            .reasons
+            .iter()
+            .all(|r| !r.contains("aborted")));
     }
 
     #[test]
