@@ -15,10 +15,17 @@
 //! limit or when the safety layer halts; the operator judges the outcome.
 //!
 //! `--json` prints one JSON object per trial and a summary object (success_rate, means,
-//! control-step latency p50/p99 in ms).
+//! control-step latency p50/p99 in ms). After a halt, `arm_left` says whether the arm was
+//! retracted and held (`held`) or stopped in place (`stopped`), and `retract_aborted` why a
+//! retraction ended early.
+//!
+//! A bad flag (a NaN or out-of-range `--max-ee-force-n` or `--min-confidence`, zero
+//! trials, seeds past `u64::MAX`) exits with status 2 and names the flag.
 
-use clap::Parser;
+use clap::{CommandFactory, Parser};
+use nti::hardware::DeviceSpec;
 use nti::perception::{Perceived, Perception, PerceptionConfig};
+use nti::safety_layer::SafetyLayerConfig;
 use nti::system::{
     quantile, run_autonomous_trial, run_phantom_trial, trial_metrics, StepLog, TrialConfig,
     TrialLog,
@@ -39,10 +46,10 @@ const PAPER_TABLE: &str = include_str!("../testdata/table1.csv");
 const GROUP: &str = "racct (nti phantom)";
 
 #[derive(Parser)]
-#[command(about = "Autonomous nasotracheal intubation with RACCT (phantom by default)")]
+#[command(name = "autonomous_nti", about = "Autonomous nasotracheal intubation with RACCT (phantom by default)")]
 struct Args {
-    /// Number of autonomous trials.
-    #[arg(long, default_value_t = 5)]
+    /// Number of autonomous trials (at least 1).
+    #[arg(long, default_value_t = 5, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
     trials: usize,
     /// Phantom seed of the first trial (trial i uses seed + i).
     #[arg(long, default_value_t = 1000)]
@@ -56,21 +63,31 @@ struct Args {
     /// One JSON object per trial and a summary object on stdout.
     #[arg(long)]
     json: bool,
-    /// Safety layer: halt when the policy's confidence stays below this.
-    #[arg(long)]
+    /// Safety layer: halt when the policy's confidence stays below this, in [0, 1].
+    #[arg(long, value_parser = |s: &str| SafetyLayerConfig::MIN_CONFIDENCE.parse(s))]
     min_confidence: Option<f64>,
-    /// Safety layer: halt when |end-effector force| reaches this, newtons.
-    #[arg(long)]
+    /// Safety layer: halt when |end-effector force| reaches this, newtons, in (0, 100].
+    #[arg(long, value_parser = |s: &str| SafetyLayerConfig::MAX_EE_FORCE_N.parse(s))]
     max_ee_force_n: Option<f64>,
-    /// Robot arm: fri:HOST:PORT (default: the phantom).
-    #[arg(long)]
+    /// Robot arm: fri:HOST:PORT (default: the phantom; needs --camera).
+    #[arg(long, requires = "camera", value_parser = |s: &str| device(s, "fri:HOST:PORT", |d| matches!(d, DeviceSpec::Fri(_))))]
     arm: Option<String>,
-    /// Camera 1: v4l:/dev/videoN (default: the phantom's renderer).
-    #[arg(long)]
+    /// Camera 1: v4l:/dev/videoN (default: the phantom's renderer; needs --arm).
+    #[arg(long, requires = "arm", value_parser = |s: &str| device(s, "v4l:/dev/videoN", |d| matches!(d, DeviceSpec::V4l(_))))]
     camera: Option<String>,
-    /// Prosthesis force monitor: serial:/dev/ttyX[:BAUD] (default: the phantom's sensors).
-    #[arg(long)]
+    /// Prosthesis force monitor: serial:/dev/ttyX[:BAUD] (default: the phantom's sensors;
+    /// needs --arm and --camera; without it a hardware run expects no prosthesis).
+    #[arg(long, requires = "arm", value_parser = |s: &str| device(s, "serial:/dev/ttyX[:BAUD]", |d| matches!(d, DeviceSpec::Serial(..))))]
     forces: Option<String>,
+}
+
+/// A device flag's value when it parses as the expected kind.
+fn device(text: &str, expected: &str, kind: fn(&DeviceSpec) -> bool) -> Result<String, String> {
+    match DeviceSpec::parse(text) {
+        Ok(d) if kind(&d) => Ok(text.to_string()),
+        Ok(_) => Err(format!("expected {expected}")),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 fn default_checkpoint() -> PathBuf {
@@ -149,6 +166,10 @@ fn run(args: Args) -> Result<(), String> {
         config.safety.max_ee_force_n = f;
     }
     let hardware = args.arm.is_some() || args.camera.is_some() || args.forces.is_some();
+    if hardware && args.forces.is_none() {
+        // No prosthesis on this setup: no force source is expected to deliver.
+        config.safety.max_prosthesis_age_s = None;
+    }
     let trials = if hardware { 1 } else { args.trials };
     let mut logs: Vec<(u64, TrialLog)> = Vec::new();
     for i in 0..trials {
@@ -203,6 +224,8 @@ fn run(args: Args) -> Result<(), String> {
                 json!({
                     "trial": i + 1, "seed": seed, "success": log.end.is_success(), "end": log.end.to_string(),
                     "duration_s": duration_s, "steps": log.steps.len(), "retract_steps": log.retract_steps,
+                    "retract_aborted": log.retract_aborted.as_ref().map(|r| r.to_string()),
+                    "arm_left": log.arm_left.map(|a| format!("{a:?}").to_lowercase()),
                     "peak_n": per(|c| c.peak_n), "log_impulse": per(|c| c.log_impulse),
                     "latency_p50_ms": quantile(&lat, 0.5), "latency_p99_ms": quantile(&lat, 0.99),
                     "confidence_p50": quantile(&confidence, 0.5), "confidence_min": confidence.iter().copied().fold(f64::INFINITY, f64::min),
@@ -343,7 +366,19 @@ fn summarise(args: &Args, report: &Path, logs: &[(u64, TrialLog)]) -> Result<(),
 }
 
 fn main() -> ExitCode {
-    match run(Args::parse()) {
+    let args = Args::parse();
+    if args.seed.checked_add(args.trials as u64).is_none() {
+        Args::command()
+            .error(
+                clap::error::ErrorKind::ValueValidation,
+                format!(
+                    "--seed {} with --trials {}: the trial seeds pass u64::MAX",
+                    args.seed, args.trials
+                ),
+            )
+            .exit();
+    }
+    match run(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("autonomous_nti: {e}");

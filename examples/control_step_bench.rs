@@ -98,7 +98,7 @@ fn time_steps(
     channels: usize,
     inputs: &[Input],
 ) -> Result<Times, String> {
-    let mut layer = SafetyLayer::new(SafetyLayerConfig::default());
+    let mut layer = SafetyLayer::new(SafetyLayerConfig::default()).map_err(|e| e.to_string())?;
     let limits = IncrementLimits::default();
     let mut times = Times::default();
     policy.reset();

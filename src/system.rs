@@ -5,7 +5,8 @@
 
 use crate::perception::{state_vector, Perceived, Perception};
 use crate::safety_layer::{
-    Decision, HaltReason, Retractor, SafetyLayer, SafetyLayerConfig, StepObservation,
+    Decision, Fault, HaltReason, LinkObservation, Response, Retractor, SafetyLayer,
+    SafetyLayerConfig, SettingRange, StepObservation,
 };
 use crate::Error;
 use image::RgbImage;
@@ -155,19 +156,24 @@ pub fn training_episodes(
     Ok(out)
 }
 
-/// Settings of one autonomous trial.
+/// Settings of one autonomous trial. Validated before the trial starts
+/// ([`TrialConfig::validate`], also on deserialisation).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(remote = "Self", default)]
 pub struct TrialConfig {
-    /// Give up after this many control steps.
+    /// Give up after this many control steps, in [`TrialConfig::MAX_STEPS`].
     pub max_steps: usize,
-    /// Per-step limits applied to the policy's increment before it is sent.
+    /// Per-step limits applied to the policy's increment before it is sent:
+    /// translation in [`TrialConfig::MAX_TRANSLATION_M`], rotation in
+    /// [`TrialConfig::MAX_ROTATION_RAD`].
     pub limits: IncrementLimits,
     /// The always-on safety layer.
     pub safety: SafetyLayerConfig,
-    /// Nominal control period, seconds (the loop's clock for link ages).
+    /// Nominal control period, seconds (the loop's clock for link ages), in
+    /// [`TrialConfig::CONTROL_PERIOD_S`].
     pub control_period_s: f64,
-    /// Most force samples drained from the force source per step.
+    /// Most force samples drained from the force source per step, in
+    /// [`TrialConfig::MAX_FORCE_SAMPLES`].
     pub max_force_samples_per_step: usize,
 }
 
@@ -183,6 +189,59 @@ impl Default for TrialConfig {
     }
 }
 
+impl TrialConfig {
+    /// Range of `max_steps`: [1, 1000000].
+    pub const MAX_STEPS: SettingRange = SettingRange::closed(1.0, 1e6, "steps");
+    /// Range of `limits.max_translation_m`: (0, 0.01] m per step.
+    pub const MAX_TRANSLATION_M: SettingRange = SettingRange::open_closed(0.0, 0.01, "m");
+    /// Range of `limits.max_rotation_rad`: (0, 0.1] rad per step.
+    pub const MAX_ROTATION_RAD: SettingRange = SettingRange::open_closed(0.0, 0.1, "rad");
+    /// Range of `control_period_s`: (0, 1] s.
+    pub const CONTROL_PERIOD_S: SettingRange = SettingRange::open_closed(0.0, 1.0, "s");
+    /// Range of `max_force_samples_per_step`: [1, 1000000].
+    pub const MAX_FORCE_SAMPLES: SettingRange = SettingRange::closed(1.0, 1e6, "samples");
+
+    /// Check every setting, the safety layer's included (its fields named
+    /// `safety.…`); the error names the first one out of range.
+    pub fn validate(&self) -> Result<(), Error> {
+        Self::MAX_STEPS.check_count("max_steps", self.max_steps)?;
+        Self::MAX_TRANSLATION_M.check("limits.max_translation_m", self.limits.max_translation_m)?;
+        Self::MAX_ROTATION_RAD.check("limits.max_rotation_rad", self.limits.max_rotation_rad)?;
+        Self::CONTROL_PERIOD_S.check("control_period_s", self.control_period_s)?;
+        Self::MAX_FORCE_SAMPLES.check_count(
+            "max_force_samples_per_step",
+            self.max_force_samples_per_step,
+        )?;
+        self.safety.validate().map_err(|e| match e {
+            Error::Setting {
+                field,
+                value,
+                range,
+            } => Error::Setting {
+                field: format!("safety.{field}"),
+                value,
+                range,
+            },
+            other => other,
+        })
+    }
+}
+
+/// Validated on load, like [`SafetyLayerConfig`].
+impl<'de> Deserialize<'de> for TrialConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let config = TrialConfig::deserialize(deserializer)?;
+        config.validate().map_err(serde::de::Error::custom)?;
+        Ok(config)
+    }
+}
+
+impl Serialize for TrialConfig {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        TrialConfig::serialize(self, serializer)
+    }
+}
+
 /// How a trial ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum TrialEnd {
@@ -190,7 +249,8 @@ pub enum TrialEnd {
     Success,
     /// The judge declared failure (the reason in words).
     Failure(String),
-    /// The safety layer halted (and retracted, unless the link stalled).
+    /// The safety layer halted, for a limit or a device fault, and put the
+    /// arm in the reason's safe state ([`HaltReason::response`]).
     Halted(HaltReason),
     /// `max_steps` passed.
     StepLimit,
@@ -218,6 +278,15 @@ impl std::fmt::Display for TrialEnd {
     }
 }
 
+/// How the loop left the arm after a halt.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ArmLeft {
+    /// Held where the retraction ended ([`Arm::hold`]).
+    Held,
+    /// Stopped in place ([`Arm::stop`]: held, further targets refused).
+    Stopped,
+}
+
 /// One control step of a trial.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StepLog {
@@ -242,12 +311,27 @@ pub struct StepLog {
 pub struct TrialLog {
     /// How it ended.
     pub end: TrialEnd,
-    /// One entry per control step.
+    /// One entry per control step that reached the safety check (a step cut
+    /// short by a device fault has none).
     pub steps: Vec<StepLog>,
     /// Every prosthesis sample read (for metrics; never a policy input).
     pub samples: Vec<Stamped<ProsthesisSample>>,
     /// Retraction increments executed after a halt.
     pub retract_steps: usize,
+    /// Why the retraction ended before its distance, if it did (a check of
+    /// [`SafetyLayer::check_retraction`] failed or a device erred); the arm
+    /// was then stopped where it was.
+    pub retract_aborted: Option<HaltReason>,
+    /// How the arm was left after a halt; `None` when the trial ended
+    /// without one (the judge, or the step limit).
+    pub arm_left: Option<ArmLeft>,
+    /// Wall-clock time from the halt's detection to the first safe-state
+    /// command (stop, hold, or the first retraction step, which takes the
+    /// target back behind the last one sent), seconds.
+    pub halt_to_command_s: Option<f64>,
+    /// Errors of the safe-state commands themselves and of the force reads
+    /// after them, in words (the arm may not have obeyed).
+    pub safe_state_errors: Vec<String>,
 }
 
 /// Called after every command: `Some(Ok(()))` ends the trial in success,
@@ -259,10 +343,20 @@ pub type Judge<'a> = dyn FnMut() -> Option<Result<(), String>> + 'a;
 /// made of it (for live progress and overlay pictures).
 pub type StepHook<'a> = dyn FnMut(&StepLog, &RgbImage, &Perceived) + 'a;
 
-/// One autonomous intubation: per control step read the arm, grab a frame,
-/// perceive, ask the policy, let the safety layer decide, command the arm,
-/// drain the force source, and ask the judge. On a halt the executed path
-/// is retracted (unless the robot link itself stalled) and the arm held.
+/// One autonomous intubation: per control step read the arm, check that its
+/// state and the prosthesis forces are fresh, grab a frame, perceive, ask
+/// the policy, let the safety layer decide, command the arm, drain the
+/// force source, and ask the judge.
+///
+/// Every fault ends in a safe state: a safety limit, and any error of the
+/// arm's state, a command, the camera, the policy (a non-finite action or
+/// confidence included) or the force source, goes through the
+/// [`SafetyLayer`] as a [`HaltReason`], and the arm goes straight to that
+/// reason's [`Response`]: stopped in place, or retracted along the executed
+/// path (every step checked by [`SafetyLayer::check_retraction`]) and
+/// held. The trial then ends [`TrialEnd::Halted`] with the reason. Only a
+/// configuration that fails [`TrialConfig::validate`] is an `Err`, before
+/// anything moves.
 #[allow(clippy::too_many_arguments)]
 pub fn run_autonomous_trial(
     arm: &mut dyn Arm,
@@ -274,131 +368,311 @@ pub fn run_autonomous_trial(
     judge: &mut Judge<'_>,
     on_step: &mut StepHook<'_>,
 ) -> Result<TrialLog, Error> {
+    config.validate()?;
+    let mut layer = SafetyLayer::new(config.safety)?;
     policy.reset();
-    let mut layer = SafetyLayer::new(config.safety);
     let mut retractor = Retractor::new(config.safety.retract_distance_m, config.limits);
     let mut steps = Vec::new();
     let mut samples: Vec<Stamped<ProsthesisSample>> = Vec::new();
-    drain_forces(forces, &mut samples, config.max_force_samples_per_step)?;
-    // The loop's own clock, for the age of the arm's state.
-    let mut loop_time_s = 0.0;
-    let mut last_state_time: Option<(f64, f64)> = None; // (state time, loop time when it changed)
+    let mut clock = LoopClock::default();
+    let max_samples = config.max_force_samples_per_step;
     let mut end = TrialEnd::StepLimit;
-    for _ in 0..config.max_steps {
-        let state = arm.state();
-        let (state, state_age_s) = match state {
-            Ok(s) => {
-                let age = match last_state_time {
-                    Some((t, since)) if s.time_s == t => loop_time_s - since,
-                    _ => {
-                        last_state_time = Some((s.time_s, loop_time_s));
-                        0.0
-                    }
-                };
-                (Some(s), age)
-            }
-            Err(_) => (None, f64::INFINITY),
-        };
-        let Some(frame) = camera.next_frame()? else {
-            end = TrialEnd::Failure("the camera stopped delivering frames".into());
-            break;
-        };
-        let started = Instant::now();
-        let perceived = perception.perceive(&frame.value);
-        let (pose, ee_force, commanded) = state.map_or(
-            (PlanarPose::default(), Force3::ZERO, PlanarPose::default()),
-            |s| (s.pose, s.ee_force, s.commanded_pose),
-        );
-        let observation = Observation {
-            image_shape: perception.image_shape(),
-            image: perceived.image.clone(),
-            state: state_vector(&pose, &ee_force),
-        };
-        let act = policy.act(&observation)?;
-        let decide_s = started.elapsed().as_secs_f64();
-        let check = StepObservation {
-            ee_force,
-            confidence: Some(f64::from(act.confidence)),
-            tube_found: perceived.tube_found(),
-            state_age_s,
-        };
-        let decision = layer.check(&check);
-        let increment = match decision {
-            Decision::Continue => policy_increment(&act.action).clamped(&config.limits),
-            Decision::Halt(_) => PoseIncrement::ZERO,
-        };
-        let log = StepLog {
-            time_s: frame.time_s,
-            pose,
-            ee_force,
-            action: increment,
-            confidence: act.confidence,
-            tube_found: perceived.tube_found(),
-            decide_s,
-        };
-        on_step(&log, &frame.value, &perceived);
-        steps.push(log);
-        if let Decision::Halt(reason) = decision {
-            let retract_steps = if matches!(reason, HaltReason::StalledLink { .. }) {
-                let _ = arm.stop();
-                0
-            } else {
-                retract(arm, &mut retractor, forces, &mut samples, config)?
+    let halt: Option<HaltReason> = 'trial: {
+        match drain_forces(forces, &mut samples, max_samples) {
+            Ok(n) => clock.forces_read(n),
+            Err(e) => break 'trial Some(layer.fault(Fault::ForceSource(e.to_string()))),
+        }
+        for _ in 0..config.max_steps {
+            let state = match arm.state() {
+                Ok(s) => s,
+                Err(e) => break 'trial Some(layer.fault(Fault::ArmState(e.to_string()))),
             };
-            return Ok(TrialLog {
-                end: TrialEnd::Halted(reason),
-                steps,
-                samples,
-                retract_steps,
+            let state_age_s = clock.state_age_s(state.time_s);
+            // Stale links and a failed force sensor halt before the slow
+            // part of the step.
+            if let Decision::Halt(r) = layer.check_links(&LinkObservation {
+                ee_force: state.ee_force,
+                state_age_s,
+                prosthesis_age_s: Some(clock.prosthesis_age_s()),
+            }) {
+                break 'trial Some(r);
+            }
+            let frame = match unwind_as_error("the camera", || camera.next_frame()) {
+                Ok(Ok(Some(f))) => f,
+                Ok(Ok(None)) => {
+                    let why = "the camera stopped delivering frames".to_string();
+                    break 'trial Some(layer.fault(Fault::Camera(why)));
+                }
+                Ok(Err(e)) => break 'trial Some(layer.fault(Fault::Camera(e.to_string()))),
+                Err(why) => break 'trial Some(layer.fault(Fault::Camera(why))),
+            };
+            let started = Instant::now();
+            let perceived =
+                match unwind_as_error("perception", || perception.perceive(&frame.value)) {
+                    Ok(p) => p,
+                    Err(why) => break 'trial Some(layer.fault(Fault::Camera(why))),
+                };
+            let observation = Observation {
+                image_shape: perception.image_shape(),
+                image: perceived.image.clone(),
+                state: state_vector(&state.pose, &state.ee_force),
+            };
+            let act = match unwind_as_error("the policy", || policy.act(&observation)) {
+                Ok(Ok(a)) => a,
+                Ok(Err(e)) => break 'trial Some(layer.fault(Fault::Policy(e.to_string()))),
+                Err(why) => break 'trial Some(layer.fault(Fault::Policy(why))),
+            };
+            if !(act.action.iter().all(|v| v.is_finite()) && act.confidence.is_finite()) {
+                let why = format!(
+                    "non-finite output: action {:?}, confidence {}",
+                    act.action, act.confidence
+                );
+                break 'trial Some(layer.fault(Fault::Policy(why)));
+            }
+            let decide_s = started.elapsed().as_secs_f64();
+            let decision = layer.check(&StepObservation {
+                ee_force: state.ee_force,
+                confidence: Some(f64::from(act.confidence)),
+                tube_found: perceived.tube_found(),
+                state_age_s,
             });
-        }
-        if let Err(e) = arm.command(commanded.compose(&increment)) {
-            end = TrialEnd::Failure(format!("the arm refused the command: {e}"));
-            drain_forces(forces, &mut samples, config.max_force_samples_per_step)?;
-            break;
-        }
-        retractor.record(increment);
-        loop_time_s += config.control_period_s;
-        drain_forces(forces, &mut samples, config.max_force_samples_per_step)?;
-        match judge() {
-            Some(Ok(())) => {
-                end = TrialEnd::Success;
-                break;
+            let increment = match decision {
+                Decision::Continue => policy_increment(&act.action).clamped(&config.limits),
+                Decision::Halt(_) => PoseIncrement::ZERO,
+            };
+            let log = StepLog {
+                time_s: frame.time_s,
+                pose: state.pose,
+                ee_force: state.ee_force,
+                action: increment,
+                confidence: act.confidence,
+                tube_found: perceived.tube_found(),
+                decide_s,
+            };
+            on_step(&log, &frame.value, &perceived);
+            steps.push(log);
+            if let Decision::Halt(r) = decision {
+                break 'trial Some(r);
             }
-            Some(Err(reason)) => {
-                end = TrialEnd::Failure(reason);
-                break;
+            if let Err(e) = arm.command(state.commanded_pose.compose(&increment)) {
+                break 'trial Some(layer.fault(Fault::Command(e.to_string())));
             }
-            None => {}
+            retractor.record(increment);
+            clock.tick(config.control_period_s);
+            match drain_forces(forces, &mut samples, max_samples) {
+                Ok(n) => clock.forces_read(n),
+                Err(e) => break 'trial Some(layer.fault(Fault::ForceSource(e.to_string()))),
+            }
+            match judge() {
+                Some(Ok(())) => {
+                    end = TrialEnd::Success;
+                    break;
+                }
+                Some(Err(reason)) => {
+                    end = TrialEnd::Failure(reason);
+                    break;
+                }
+                None => {}
+            }
         }
-    }
-    Ok(TrialLog {
+        None
+    };
+    let mut log = TrialLog {
         end,
         steps,
         samples,
         retract_steps: 0,
-    })
+        retract_aborted: None,
+        arm_left: None,
+        halt_to_command_s: None,
+        safe_state_errors: Vec::new(),
+    };
+    if let Some(reason) = halt {
+        // A failed or stale prosthesis is not read again: the way out is
+        // then checked on the arm's own state and force.
+        let prosthesis_failed = matches!(
+            reason,
+            HaltReason::StaleProsthesis { .. } | HaltReason::Fault(Fault::ForceSource(_))
+        );
+        let mut devices = Devices {
+            arm,
+            forces: (!prosthesis_failed).then_some(forces),
+            samples: &mut log.samples,
+            clock: &mut clock,
+            max_samples,
+            control_period_s: config.control_period_s,
+        };
+        let safe = devices.go_to_safe_state(&reason, &layer, &mut retractor);
+        log.retract_steps = safe.retract_steps;
+        log.retract_aborted = safe.retract_aborted;
+        log.arm_left = Some(safe.arm_left);
+        log.halt_to_command_s = Some(safe.halt_to_command_s);
+        log.safe_state_errors = safe.errors;
+        log.end = TrialEnd::Halted(reason);
+    }
+    Ok(log)
 }
 
-fn retract(
-    arm: &mut dyn Arm,
-    retractor: &mut Retractor,
-    forces: &mut dyn ForceSource,
-    samples: &mut Vec<Stamped<ProsthesisSample>>,
-    config: &TrialConfig,
-) -> Result<usize, Error> {
-    let mut n = 0;
-    while let Some(step) = retractor.next_retract_step() {
-        let Ok(state) = arm.state() else { break };
-        if arm.command(state.commanded_pose.compose(&step)).is_err() {
-            break;
-        }
-        drain_forces(forces, samples, config.max_force_samples_per_step)?;
-        n += 1;
+/// The loop's own clock (nominal control periods, so the lock-stepped
+/// phantom and the hardware age links alike) and how fresh the arm's state
+/// and the prosthesis forces are on it.
+#[derive(Debug, Clone, Copy, Default)]
+struct LoopClock {
+    now_s: f64,
+    /// The arm state's own time and the loop time when it last changed.
+    state_changed: Option<(f64, f64)>,
+    /// Loop time of the last new prosthesis sample (the trial's start
+    /// before any arrived).
+    forces_arrived_s: f64,
+}
+
+impl LoopClock {
+    fn tick(&mut self, period_s: f64) {
+        self.now_s += period_s;
     }
-    let _ = arm.hold();
-    drain_forces(forces, samples, config.max_force_samples_per_step)?;
-    Ok(n)
+
+    /// Age of an arm state stamped `time_s`: zero when its time changed,
+    /// otherwise the loop time since it last did.
+    fn state_age_s(&mut self, time_s: f64) -> f64 {
+        match self.state_changed {
+            Some((t, since)) if time_s == t => self.now_s - since,
+            _ => {
+                self.state_changed = Some((time_s, self.now_s));
+                0.0
+            }
+        }
+    }
+
+    fn forces_read(&mut self, new_samples: usize) {
+        if new_samples > 0 {
+            self.forces_arrived_s = self.now_s;
+        }
+    }
+
+    fn prosthesis_age_s(&self) -> f64 {
+        self.now_s - self.forces_arrived_s
+    }
+}
+
+/// What [`Devices::go_to_safe_state`] did.
+struct SafeState {
+    retract_steps: usize,
+    retract_aborted: Option<HaltReason>,
+    arm_left: ArmLeft,
+    halt_to_command_s: f64,
+    errors: Vec<String>,
+}
+
+/// The devices a halted loop still drives.
+struct Devices<'a, 'b> {
+    arm: &'a mut dyn Arm,
+    /// `None` once the prosthesis itself failed.
+    forces: Option<&'a mut dyn ForceSource>,
+    samples: &'b mut Vec<Stamped<ProsthesisSample>>,
+    clock: &'b mut LoopClock,
+    max_samples: usize,
+    control_period_s: f64,
+}
+
+impl Devices<'_, '_> {
+    /// Put the arm in the safe state of `reason`, at once: stop in place,
+    /// or retract (each step checked like any motion; a failed check or a
+    /// device error stops the arm where it is) and hold.
+    fn go_to_safe_state(
+        &mut self,
+        reason: &HaltReason,
+        layer: &SafetyLayer,
+        retractor: &mut Retractor,
+    ) -> SafeState {
+        let detected = Instant::now();
+        let mut safe = SafeState {
+            retract_steps: 0,
+            retract_aborted: None,
+            arm_left: ArmLeft::Stopped,
+            halt_to_command_s: 0.0,
+            errors: Vec::new(),
+        };
+        let mut first_command_s = None;
+        if reason.response() == Response::RetractAndHold {
+            while let Some(step) = retractor.next_retract_step() {
+                if let Err(r) = self.retraction_step(step, layer, detected, &mut first_command_s) {
+                    safe.retract_aborted = Some(r);
+                    break;
+                }
+                safe.retract_steps += 1;
+            }
+        }
+        safe.halt_to_command_s =
+            first_command_s.unwrap_or_else(|| detected.elapsed().as_secs_f64());
+        let retracted =
+            reason.response() == Response::RetractAndHold && safe.retract_aborted.is_none();
+        if retracted {
+            match self.arm.hold() {
+                Ok(()) => safe.arm_left = ArmLeft::Held,
+                Err(e) => safe.errors.push(format!("hold: {e}")),
+            }
+        }
+        if safe.arm_left == ArmLeft::Stopped {
+            if let Err(e) = self.arm.stop() {
+                safe.errors.push(format!("stop: {e}"));
+            }
+        }
+        if let Some(forces) = self.forces.as_deref_mut() {
+            if let Err(e) = drain_forces(forces, self.samples, self.max_samples) {
+                safe.errors.push(format!("force source: {e}"));
+            }
+        }
+        safe
+    }
+
+    /// One retraction step: read the arm, check, command, read the forces.
+    fn retraction_step(
+        &mut self,
+        step: PoseIncrement,
+        layer: &SafetyLayer,
+        detected: Instant,
+        first_command_s: &mut Option<f64>,
+    ) -> Result<(), HaltReason> {
+        let state = self
+            .arm
+            .state()
+            .map_err(|e| HaltReason::Fault(Fault::ArmState(e.to_string())))?;
+        layer.check_retraction(&LinkObservation {
+            ee_force: state.ee_force,
+            state_age_s: self.clock.state_age_s(state.time_s),
+            prosthesis_age_s: self.forces.is_some().then(|| self.clock.prosthesis_age_s()),
+        })?;
+        let target = state.commanded_pose.compose(&step);
+        if !target.is_finite() {
+            let why = format!("retraction target {target:?} is not finite");
+            return Err(HaltReason::Fault(Fault::Command(why)));
+        }
+        first_command_s.get_or_insert_with(|| detected.elapsed().as_secs_f64());
+        self.arm
+            .command(target)
+            .map_err(|e| HaltReason::Fault(Fault::Command(e.to_string())))?;
+        self.clock.tick(self.control_period_s);
+        if let Some(forces) = self.forces.as_deref_mut() {
+            let n = drain_forces(forces, self.samples, self.max_samples)
+                .map_err(|e| HaltReason::Fault(Fault::ForceSource(e.to_string())))?;
+            self.clock.forces_read(n);
+        }
+        Ok(())
+    }
+}
+
+/// Run `f`; a panic inside it (a bug in a device driver or a model) becomes
+/// an error in words, so that the loop can still put the arm in a safe
+/// state. The device is not used again after it.
+fn unwind_as_error<T>(what: &str, f: impl FnOnce() -> T) -> Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|payload| {
+        let message = payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "no message".to_string());
+        format!("{what} panicked: {message}")
+    })
 }
 
 /// The policy's action `[dx, dz, dθ]` (metres, radians) as an increment;
@@ -411,23 +685,28 @@ pub fn policy_increment(action: &[f32]) -> PoseIncrement {
 /// Read the samples that arrived since the last call: stop at the end of
 /// the source, at a sample that is not newer than the last one kept (a
 /// polled source repeating its latest reading), or after `max` samples.
+/// Returns how many were new.
 fn drain_forces(
     forces: &mut dyn ForceSource,
     samples: &mut Vec<Stamped<ProsthesisSample>>,
     max: usize,
-) -> Result<(), Error> {
+) -> Result<usize, nti_forces::ForceError> {
+    let mut n = 0;
     for _ in 0..max {
-        match forces.read_sample()? {
+        let read = unwind_as_error("the force source", || forces.read_sample())
+            .map_err(nti_forces::ForceError::Source)?;
+        match read? {
             None => break,
             Some(s) => {
                 if samples.last().is_some_and(|l| s.time_s <= l.time_s) {
                     break;
                 }
                 samples.push(s);
+                n += 1;
             }
         }
     }
-    Ok(())
+    Ok(n)
 }
 
 /// One autonomous trial on a fresh phantom of episode `seed`: the phantom's

@@ -116,10 +116,12 @@ fn run(
     max_steps: usize,
 ) -> nti::system::TrialLog {
     let perception = Perception::new(PerceptionConfig::default());
-    let config = TrialConfig {
+    let mut config = TrialConfig {
         max_steps,
         ..Default::default()
     };
+    // No prosthesis on this bench.
+    config.safety.max_prosthesis_age_s = None;
     let mut forces = nti::hardware::NoProsthesis;
     run_autonomous_trial(
         arm,
@@ -246,4 +248,72 @@ fn stalled_robot_link_stops_the_arm_without_moving_it() {
     // Commands stopped once the state was older than the allowed age.
     let max_age = TrialConfig::default().safety.max_state_age_s;
     assert!(arm.commands.len() <= 3 + (max_age / 0.1).ceil() as usize + 1);
+}
+
+#[test]
+fn a_nan_or_out_of_range_limit_is_refused_before_anything_moves() {
+    let perception = Perception::new(PerceptionConfig::default());
+    let mut cases = Vec::new();
+    for (field, set) in [
+        (
+            "safety.max_ee_force_n",
+            (|c: &mut TrialConfig| c.safety.max_ee_force_n = f64::NAN) as fn(&mut TrialConfig),
+        ),
+        ("safety.min_confidence", |c| {
+            c.safety.min_confidence = f64::NAN
+        }),
+        ("safety.max_ee_force_n", |c| c.safety.max_ee_force_n = 1e300),
+        ("safety.min_confidence", |c| c.safety.min_confidence = -0.5),
+        ("safety.max_state_age_s", |c| {
+            c.safety.max_state_age_s = f64::INFINITY
+        }),
+        ("control_period_s", |c| c.control_period_s = 0.0),
+        ("limits.max_translation_m", |c| {
+            c.limits.max_translation_m = f64::NAN
+        }),
+    ] {
+        let mut config = TrialConfig::default();
+        config.safety.max_prosthesis_age_s = None;
+        set(&mut config);
+        cases.push((field, config));
+    }
+    for (field, config) in cases {
+        // Before validation, a NaN force limit let this 9.5 N spike through
+        // to the step limit.
+        let mut arm = FakeArm {
+            force_spike_at: Some(2),
+            ..FakeArm::new()
+        };
+        let e = run_autonomous_trial(
+            &mut arm,
+            &mut FakeCamera { tube: true, t: 0.0 },
+            &mut nti::hardware::NoProsthesis,
+            &mut FakePolicy { confidence: 0.9 },
+            &perception,
+            &config,
+            &mut || None,
+            &mut |_, _, _| {},
+        )
+        .unwrap_err();
+        assert!(
+            matches!(&e, nti::Error::Setting { field: f, .. } if f == field),
+            "{field}: {e}"
+        );
+        assert!(arm.commands.is_empty(), "{field}: the arm moved");
+    }
+}
+
+#[test]
+fn a_trial_config_file_is_validated_on_load() {
+    let e = serde_json::from_str::<TrialConfig>(r#"{"safety": {"max_ee_force_n": 1e300}}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("max_ee_force_n"), "{e}");
+    let e = serde_json::from_str::<TrialConfig>(r#"{"control_period_s": -1}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("control_period_s"), "{e}");
+    let c: TrialConfig = serde_json::from_str(r#"{"max_steps": 40}"#).unwrap();
+    assert_eq!(c.max_steps, 40);
+    assert_eq!(c.safety, nti::safety_layer::SafetyLayerConfig::default());
 }
