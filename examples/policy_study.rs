@@ -73,6 +73,10 @@ struct Args {
     /// Score on the test seeds instead of the validation seeds.
     #[arg(long)]
     test: bool,
+    /// Also score every periodic checkpoint of the training (first ensemble only), to
+    /// choose the checkpoint by closed-loop success.
+    #[arg(long)]
+    score_checkpoints: bool,
     /// Score this checkpoint instead of training one (the recipe flags are then ignored).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
@@ -155,6 +159,7 @@ fn run(a: Args) -> Result<(), String> {
             kept.len(),
             json!(null),
             cfg.recurrent_window,
+            &a.ensembles,
             started,
         );
     }
@@ -191,6 +196,29 @@ fn run(a: Args) -> Result<(), String> {
     );
     let diagnostics = trainer.chunk_diagnostics().map_err(|e| e.to_string())?;
     let policy = trainer.into_policy().map_err(|e| e.to_string())?;
+    if a.score_checkpoints {
+        let mut steps: Vec<PathBuf> = std::fs::read_dir(ckpt.join("checkpoints"))
+            .map_err(|e| e.to_string())?
+            .flatten()
+            .map(|e| e.path())
+            .collect();
+        steps.sort();
+        let first = a.ensembles.split(',').next().unwrap_or("newest:0.3");
+        for dir in steps {
+            let p = nti_policy::ChunkingPolicy::load(&dir).map_err(|e| e.to_string())?;
+            let step = json!({ "checkpoint_step": dir.file_name().map(|n| n.to_string_lossy().to_string()) });
+            score(
+                &a,
+                p,
+                &perception,
+                kept.len(),
+                step,
+                cfg.recurrent_window,
+                first,
+                started,
+            )?;
+        }
+    }
     let fit = json!({ "val_loss": val_loss, "chunk": diagnostics });
     score(
         &a,
@@ -199,11 +227,13 @@ fn run(a: Args) -> Result<(), String> {
         kept.len(),
         fit,
         cfg.recurrent_window,
+        &a.ensembles,
         started,
     )
 }
 
-/// Closed-loop trials for each ensemble of `--ensembles`, one line each in study.jsonl.
+/// Closed-loop trials for each ensemble of `ensembles`, one line each in study.jsonl.
+#[allow(clippy::too_many_arguments)]
 fn score(
     a: &Args,
     mut policy: nti_policy::ChunkingPolicy,
@@ -211,6 +241,7 @@ fn score(
     kept: usize,
     fit: serde_json::Value,
     window: usize,
+    ensembles: &str,
     started: Instant,
 ) -> Result<(), String> {
     let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
@@ -224,7 +255,7 @@ fn score(
         .append(true)
         .open(a.out.join("study.jsonl"))
         .map_err(|e| e.to_string())?;
-    for spec in a.ensembles.split(',') {
+    for spec in ensembles.split(',') {
         policy
             .set_ensemble(ensemble(spec, a.variant)?)
             .map_err(|e| e.to_string())?;
