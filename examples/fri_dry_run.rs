@@ -15,7 +15,9 @@
 //! ```
 
 use nti_core::PlanarPose;
-use nti_iiwa::fri::{loopback_pair, run_holding, EmulatorConfig, FriConfig, FriVersion, SessionState};
+use nti_iiwa::fri::{
+    loopback_pair, run_holding, EmulatorConfig, FriConfig, FriVersion, SessionState,
+};
 use nti_iiwa::{Arm, IiwaError};
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
@@ -75,10 +77,9 @@ fn parse() -> Result<Args, String> {
             "--client-only" => a.client_only = true,
             "--bind" => {
                 let v = value("--bind")?;
-                a.bind = Some(
-                    v.parse()
-                        .map_err(|_| format!("--bind: '{v}' is not an address like 127.0.0.1:30200"))?,
-                );
+                a.bind = Some(v.parse().map_err(|_| {
+                    format!("--bind: '{v}' is not an address like 127.0.0.1:30200")
+                })?);
             }
             "--rt-priority" => {
                 let v = value("--rt-priority")?;
@@ -88,13 +89,15 @@ fn parse() -> Result<Args, String> {
                 a.rt_priority = Some(p);
             }
             "--json" => a.json = true,
-            "--help" | "-h" => return Err(
-                "usage: fri_dry_run [--period-ms 1] [--seconds 10] [--json] \
+            "--help" | "-h" => {
+                return Err(
+                    "usage: fri_dry_run [--period-ms 1] [--seconds 10] [--json] \
                  [--fri-version 1.15|2.5|2.7] [--rt-priority N]\n       \
                  fri_dry_run --client-only --bind ADDR:PORT [--fri-version auto|1.15|2.5|2.7] \
                  [--period-ms 5] [--seconds 10] [--json]"
-                    .into(),
-            ),
+                        .into(),
+                )
+            }
             other => return Err(format!("unknown argument '{other}' (try --help)")),
         }
     }
@@ -196,7 +199,9 @@ fn e_version(t: &nti_iiwa::fri::Telemetry) -> Option<&'static str> {
 
 /// `--client-only`: the client alone, holding still, against any peer.
 fn run_client_only(a: &Args) -> Result<serde_json::Value, IiwaError> {
-    let bind = a.bind.ok_or_else(|| IiwaError::Config("--bind missing".into()))?;
+    let bind = a
+        .bind
+        .ok_or_else(|| IiwaError::Config("--bind missing".into()))?;
     let mut cfg = FriConfig::new(bind);
     cfg.bind_addr = bind;
     cfg.learn_robot_addr = true;

@@ -35,7 +35,16 @@ fn datagram(seq: u32, state: SessionState, version: FriVersion) -> Vec<u8> {
             commanded_torque: None,
             external_torque: Some(joint_values(&[0.1; 7])),
             measured_cartesian_pose: version.has_measured_cartesian_pose().then(|| {
-                quaternion_transformation("tcp", [0.55, 0.0, 0.45], [0.7071, 0.0, 0.7071, 0.0])
+                quaternion_transformation(
+                    "tcp",
+                    [0.55, 0.0, 0.45],
+                    [
+                        std::f64::consts::FRAC_1_SQRT_2,
+                        0.0,
+                        std::f64::consts::FRAC_1_SQRT_2,
+                        0.0,
+                    ],
+                )
             }),
             timestamp: Some(TimeStamp { sec: 1, nanosec: 0 }),
         }),
@@ -61,10 +70,26 @@ fn datagram(seq: u32, state: SessionState, version: FriVersion) -> Vec<u8> {
 
 fn bench(c: &mut Criterion) {
     for (name, state, version) in [
-        ("monitoring_2.5", SessionState::MonitoringReady, FriVersion::V2_5),
-        ("commanding_1.15", SessionState::CommandingActive, FriVersion::V1_15),
-        ("commanding_2.5", SessionState::CommandingActive, FriVersion::V2_5),
-        ("commanding_2.7", SessionState::CommandingActive, FriVersion::V2_7),
+        (
+            "monitoring_2.5",
+            SessionState::MonitoringReady,
+            FriVersion::V2_5,
+        ),
+        (
+            "commanding_1.15",
+            SessionState::CommandingActive,
+            FriVersion::V1_15,
+        ),
+        (
+            "commanding_2.5",
+            SessionState::CommandingActive,
+            FriVersion::V2_5,
+        ),
+        (
+            "commanding_2.7",
+            SessionState::CommandingActive,
+            FriVersion::V2_7,
+        ),
     ] {
         let mut cfg = FriConfig::new(SocketAddr::from(([127, 0, 0, 1], 30200)));
         cfg.version = Some(version);

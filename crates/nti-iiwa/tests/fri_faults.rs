@@ -12,8 +12,8 @@ use nti_iiwa::fri::{
     PacketHandler, SafetyState, SessionState,
 };
 use nti_iiwa::{Arm, GuardConfig, JointLimits, Lbr};
-use prost::Message;
 use proptest::prelude::*;
+use prost::Message;
 use std::net::{SocketAddr, UdpSocket};
 use std::thread::sleep;
 use std::time::{Duration, Instant};
@@ -89,7 +89,10 @@ fn reply_joints(h: &PacketHandler) -> Option<[f64; 7]> {
 }
 
 fn max_step(a: &[f64; 7], b: &[f64; 7]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 /// The largest joint change per reply the guard may allow at 1 ms.
@@ -109,7 +112,7 @@ fn drive(send_period_ms: u32) -> (f64, Option<String>) {
     let mut prev = reply_joints(&h).unwrap();
     let mut worst = 0.0f64;
     for seq in 2..400 {
-        h.set_target(PlanarPose::new(0.6, 0.5, 1.5708));
+        h.set_target(PlanarPose::new(0.6, 0.5, std::f64::consts::FRAC_PI_2));
         p.seq = seq;
         assert_eq!(h.handle(&p.bytes()), Handled::Reply);
         let q = reply_joints(&h).unwrap();
@@ -142,7 +145,7 @@ fn a_robot_safety_stop_stops_commanding_and_is_reported() {
     let q0 = reply_joints(&h).unwrap();
     p.safety = SafetyState::SafetyStop1;
     for seq in 2..200 {
-        h.set_target(PlanarPose::new(0.6, 0.5, 1.5708));
+        h.set_target(PlanarPose::new(0.6, 0.5, std::f64::consts::FRAC_PI_2));
         p.seq = seq;
         assert_eq!(h.handle(&p.bytes()), Handled::Reply);
     }
@@ -169,7 +172,7 @@ fn duplicates_and_reordered_packets_never_step_the_guard_twice() {
     assert_eq!(h.handle(&p.bytes()), Handled::Reply);
     let mut replies = 1;
     for seq in 11..300u32 {
-        h.set_target(PlanarPose::new(0.6, 0.5, 1.5708));
+        h.set_target(PlanarPose::new(0.6, 0.5, std::f64::consts::FRAC_PI_2));
         p.seq = seq;
         assert_eq!(h.handle(&p.bytes()), Handled::Reply);
         replies += 1;
@@ -233,9 +236,17 @@ fn client_only_holds_against_an_emulator_peer_in_every_state() {
     let s = emu.stats();
     assert_eq!(r.fri_version.as_deref(), Some("2.5"));
     assert_eq!(r.robot, Some(emu.addr().to_string()));
-    assert!(r.decoded > 100 && r.rejected == 0 && r.fault.is_none(), "{r:?}");
+    assert!(
+        r.decoded > 100 && r.rejected == 0 && r.fault.is_none(),
+        "{r:?}"
+    );
     assert!(r.sent + 2 >= r.decoded, "{r:?}");
-    for state in ["MonitoringWait", "MonitoringReady", "CommandingWait", "CommandingActive"] {
+    for state in [
+        "MonitoringWait",
+        "MonitoringReady",
+        "CommandingWait",
+        "CommandingActive",
+    ] {
         assert!(r.per_state[state] > 0, "never saw {state}: {r:?}");
     }
     // Holding: the robot did not move.
@@ -316,8 +327,8 @@ proptest! {
                         if let Some(q) = reply_joints(&h) {
                             prop_assert!(q.iter().all(|v| v.is_finite()));
                             if state == SessionState::CommandingActive {
-                                for i in 0..7 {
-                                    prop_assert!(q[i].abs() <= lbr.limits.position_rad[i] - margin + 1e-9, "joint {} at {}", i + 1, q[i]);
+                                for (i, (v, lim)) in q.iter().zip(lbr.limits.position_rad).enumerate() {
+                                    prop_assert!(v.abs() <= lim - margin + 1e-9, "joint {} at {}", i + 1, v);
                                 }
                                 if let Some(prev) = last_active {
                                     let s = max_step(&q, &prev);

@@ -80,16 +80,36 @@ fn every_monitoring_golden_decodes_to_protobufs_values() {
                 e["reflected_sequence_counter"]
             );
             let ri = m.robot_info.as_ref().unwrap();
-            assert_eq!(ri.number_of_joints.map(i64::from), e["number_of_joints"].as_i64());
+            assert_eq!(
+                ri.number_of_joints.map(i64::from),
+                e["number_of_joints"].as_i64()
+            );
             assert_eq!(ri.safety_state.map(i64::from), e["safety_state"].as_i64());
             assert_eq!(json!(ri.drive_state), e["drive_state"], "{ctx}");
-            assert_eq!(ri.operation_mode.map(i64::from), e["operation_mode"].as_i64(), "{ctx}");
-            assert_eq!(ri.control_mode.map(i64::from), e["control_mode"].as_i64(), "{ctx}");
+            assert_eq!(
+                ri.operation_mode.map(i64::from),
+                e["operation_mode"].as_i64(),
+                "{ctx}"
+            );
+            assert_eq!(
+                ri.control_mode.map(i64::from),
+                e["control_mode"].as_i64(),
+                "{ctx}"
+            );
             let md = m.monitor_data.as_ref().unwrap();
             let vals = |j: &Option<JointValues>| j.as_ref().map(|j| j.value.clone());
-            assert_eq!(vals(&md.measured_joint_position), Some(floats(&e["measured_joint_position"])));
-            assert_eq!(vals(&md.measured_torque), Some(floats(&e["measured_torque"])));
-            assert_eq!(vals(&md.external_torque), Some(floats(&e["external_torque"])));
+            assert_eq!(
+                vals(&md.measured_joint_position),
+                Some(floats(&e["measured_joint_position"]))
+            );
+            assert_eq!(
+                vals(&md.measured_torque),
+                Some(floats(&e["measured_torque"]))
+            );
+            assert_eq!(
+                vals(&md.external_torque),
+                Some(floats(&e["external_torque"]))
+            );
             match &e["commanded_joint_position"] {
                 Value::Null => assert!(md.commanded_joint_position.is_none(), "{ctx}"),
                 q => assert_eq!(vals(&md.commanded_joint_position), Some(floats(q)), "{ctx}"),
@@ -105,19 +125,36 @@ fn every_monitoring_golden_decodes_to_protobufs_values() {
             let ts = md.timestamp.as_ref().unwrap();
             assert_eq!(json!([ts.sec, ts.nanosec]), e["timestamp"]);
             let ci = m.connection_info.as_ref().unwrap();
-            assert_eq!(ci.session_state as i64, e["session_state"].as_i64().unwrap());
+            assert_eq!(
+                ci.session_state as i64,
+                e["session_state"].as_i64().unwrap()
+            );
             assert_eq!(ci.quality as i64, e["quality"].as_i64().unwrap());
             assert_eq!(ci.send_period.map(i64::from), e["send_period"].as_i64());
-            assert_eq!(ci.receive_multiplier.map(i64::from), e["receive_multiplier"].as_i64());
+            assert_eq!(
+                ci.receive_multiplier.map(i64::from),
+                e["receive_multiplier"].as_i64()
+            );
             let ipo = m.ipo_data.as_ref().unwrap();
-            assert_eq!(vals(&ipo.joint_position), Some(floats(&e["ipo_joint_position"])));
+            assert_eq!(
+                vals(&ipo.joint_position),
+                Some(floats(&e["ipo_joint_position"]))
+            );
             assert_eq!(
                 ipo.client_command_mode.map(i64::from),
                 e["client_command_mode"].as_i64(),
                 "{ctx}"
             );
-            assert_eq!(ipo.overlay_type.map(i64::from), e["overlay_type"].as_i64(), "{ctx}");
-            assert_eq!(ipo.tracking_performance, e["tracking_performance"].as_f64(), "{ctx}");
+            assert_eq!(
+                ipo.overlay_type.map(i64::from),
+                e["overlay_type"].as_i64(),
+                "{ctx}"
+            );
+            assert_eq!(
+                ipo.tracking_performance,
+                e["tracking_performance"].as_f64(),
+                "{ctx}"
+            );
         }
     }
 }
@@ -148,8 +185,14 @@ fn robot_info_operation_mode_is_tag_6_and_control_mode_tag_7() {
         for state in STATES {
             let ri = monitoring(v, state).robot_info.unwrap();
             let e = &exp[format!("monitoring_{state}")];
-            assert_eq!(ri.operation_mode, Some(e["operation_mode"].as_i64().unwrap() as i32));
-            assert_eq!(ri.control_mode, Some(e["control_mode"].as_i64().unwrap() as i32));
+            assert_eq!(
+                ri.operation_mode,
+                Some(e["operation_mode"].as_i64().unwrap() as i32)
+            );
+            assert_eq!(
+                ri.control_mode,
+                Some(e["control_mode"].as_i64().unwrap() as i32)
+            );
         }
     }
     // And a hand-made check of the keys: field 6 varint = 0x30, 7 = 0x38.
@@ -165,7 +208,10 @@ fn robot_info_operation_mode_is_tag_6_and_control_mode_tag_7() {
 fn ipo_data_command_mode_is_10_overlay_11_tracking_12() {
     for v in FriVersion::ALL {
         let ipo = monitoring(v, "commanding_active").ipo_data.unwrap();
-        assert_eq!(ipo.client_command_mode, Some(ClientCommandMode::JointPosition as i32));
+        assert_eq!(
+            ipo.client_command_mode,
+            Some(ClientCommandMode::JointPosition as i32)
+        );
         assert_eq!(ipo.overlay_type, Some(OverlayType::Joint as i32));
         assert_eq!(ipo.tracking_performance, Some(0.875));
     }
@@ -191,7 +237,9 @@ fn fri_2_pose_is_measured_cartesian_pose_tag_9_in_millimetres() {
         assert_eq!(p.element, [512.25, -13.5, 431.0, 0.5, 0.5, -0.5, 0.5]);
     }
     // The 1.15 goldens carry commandedJointPosition (tag 3) and no pose.
-    let md = monitoring(FriVersion::V1_15, "monitoring_ready").monitor_data.unwrap();
+    let md = monitoring(FriVersion::V1_15, "monitoring_ready")
+        .monitor_data
+        .unwrap();
     assert!(md.measured_cartesian_pose.is_none() && md.commanded_joint_position.is_some());
 }
 
@@ -204,7 +252,8 @@ fn framing_follows_the_version_plain_for_1_15_and_2_5_length_crc_for_2_7() {
             header: MessageHeader {
                 message_identifier: COMMAND_MESSAGE_ID,
                 sequence_counter: e["sequence_counter"].as_u64().unwrap() as u32,
-                reflected_sequence_counter: e["reflected_sequence_counter"].as_u64().unwrap() as u32,
+                reflected_sequence_counter: e["reflected_sequence_counter"].as_u64().unwrap()
+                    as u32,
             },
             command_data: Some(MessageCommandData {
                 joint_position: Some(JointValues {
@@ -287,7 +336,10 @@ fn check_fields(s: &Schema, msg: &str, b: &[u8], path: &str) -> Result<(), Strin
             .map(|x| x.as_u64().unwrap())
             .collect();
         if !allowed.contains(&wt) {
-            return Err(format!("{path}.{}: wire type {wt}, published {allowed:?}", f["name"]));
+            return Err(format!(
+                "{path}.{}: wire type {wt}, published {allowed:?}",
+                f["name"]
+            ));
         }
         match wt {
             0 => {
@@ -330,11 +382,16 @@ fn the_field_checker_catches_a_private_tag() {
     assert!(check_fields(&schema(FriVersion::V1_15), "MessageMonitorData", &md, "m").is_ok());
 }
 
+/// A monitoring datagram and the session state it carried.
+type Seen = (SessionState, Vec<u8>);
+
 /// Runs the emulator against a bare socket driven by a [`PacketHandler`]
 /// until commanding is active; returns (monitoring datagrams, replies).
-fn converse(v: FriVersion) -> (Vec<(SessionState, Vec<u8>)>, Vec<Vec<u8>>) {
+fn converse(v: FriVersion) -> (Vec<Seen>, Vec<Vec<u8>>) {
     let client = UdpSocket::bind("127.0.0.1:0").unwrap();
-    client.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+    client
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
     let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
     let robot_addr = robot.local_addr().unwrap();
     let cfg = EmulatorConfig {
@@ -353,7 +410,10 @@ fn converse(v: FriVersion) -> (Vec<(SessionState, Vec<u8>)>, Vec<Vec<u8>>) {
     let t0 = Instant::now();
     let mut active = 0;
     while active < 20 {
-        assert!(t0.elapsed() < Duration::from_secs(10), "FRI {v}: never commanding");
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "FRI {v}: never commanding"
+        );
         let Ok((n, _)) = client.recv_from(&mut buf) else {
             continue;
         };
@@ -366,7 +426,11 @@ fn converse(v: FriVersion) -> (Vec<(SessionState, Vec<u8>)>, Vec<Vec<u8>>) {
         if state == SessionState::CommandingActive {
             active += 1;
             if active == 10 {
-                h.set_target(nti_core::PlanarPose::new(0.551, 0.45, 1.5708));
+                h.set_target(nti_core::PlanarPose::new(
+                    0.551,
+                    0.45,
+                    std::f64::consts::FRAC_PI_2,
+                ));
             }
         }
         seen.push((state, d));
@@ -388,7 +452,11 @@ fn emulator_and_client_share_no_private_field() {
                 .unwrap_or_else(|e| panic!("FRI {v} emulator, {state:?}: {e}"));
             per_state.entry(*state).or_insert_with(|| d.clone());
         }
-        assert!(per_state.len() >= 4, "FRI {v}: states {:?}", per_state.keys());
+        assert!(
+            per_state.len() >= 4,
+            "FRI {v}: states {:?}",
+            per_state.keys()
+        );
         for r in &replies {
             let payload = v.framing().decode(r).unwrap();
             check_fields(&s, "FRICommandMessage", payload, "command")
@@ -429,7 +497,10 @@ fn nti_replies(v: FriVersion) -> Vec<(String, Value)> {
     let mut out = Vec::new();
     for state in ["commanding_wait", "commanding_active"] {
         let mut h = handler(Some(v));
-        assert_eq!(h.handle(&golden(v, &format!("monitoring_{state}"))), Handled::Reply);
+        assert_eq!(
+            h.handle(&golden(v, &format!("monitoring_{state}"))),
+            Handled::Reply
+        );
         let name = format!("nti_reply_to_{state}");
         std::fs::write(vdir(v).join(format!("{name}.bin")), h.reply()).unwrap();
         let r = FriCommandMessage::decode(v.framing().decode(h.reply()).unwrap()).unwrap();
@@ -452,7 +523,10 @@ fn nti_replies_match_the_committed_nti_goldens() {
     for v in FriVersion::ALL {
         for state in ["commanding_wait", "commanding_active"] {
             let mut h = handler(Some(v));
-            assert_eq!(h.handle(&golden(v, &format!("monitoring_{state}"))), Handled::Reply);
+            assert_eq!(
+                h.handle(&golden(v, &format!("monitoring_{state}"))),
+                Handled::Reply
+            );
             let committed = golden(v, &format!("nti_reply_to_{state}"));
             assert_eq!(h.reply(), committed, "FRI {v} {state}");
         }

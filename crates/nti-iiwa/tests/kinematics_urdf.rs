@@ -55,7 +55,9 @@ fn max_errors(lbr: Lbr, model: &str) -> (f64, f64, f64, usize) {
 #[test]
 fn iiwa7_fk_and_jacobian_match_lbr_description() {
     let (p, r, j, n) = max_errors(Lbr::iiwa7(), "iiwa7");
-    println!("iiwa 7 R800, {n} configurations: position {p:.2e} m, rotation {r:.2e}, Jacobian {j:.2e}");
+    println!(
+        "iiwa 7 R800, {n} configurations: position {p:.2e} m, rotation {r:.2e}, Jacobian {j:.2e}"
+    );
     assert!(n >= 300);
     assert!(p < 1e-9 && r < 1e-9 && j < 1e-9, "{p:e} {r:e} {j:e}");
 }
@@ -63,7 +65,9 @@ fn iiwa7_fk_and_jacobian_match_lbr_description() {
 #[test]
 fn iiwa14_fk_and_jacobian_match_lbr_description() {
     let (p, r, j, n) = max_errors(Lbr::iiwa14(), "iiwa14");
-    println!("iiwa 14 R820, {n} configurations: position {p:.2e} m, rotation {r:.2e}, Jacobian {j:.2e}");
+    println!(
+        "iiwa 14 R820, {n} configurations: position {p:.2e} m, rotation {r:.2e}, Jacobian {j:.2e}"
+    );
     assert!(n >= 300);
     assert!(p < 1e-9 && r < 1e-9 && j < 1e-9, "{p:e} {r:e} {j:e}");
 }

@@ -129,9 +129,11 @@ pub struct EmulatorStats {
     pub replies_dropped_by_fault: u64,
     /// Times commanding was aborted for poor quality.
     pub commanding_aborts: u64,
-    /// Largest change of any commanded joint between two consecutive
-    /// commands accepted in COMMANDING_ACTIVE, radians (what the client's
-    /// guard let through, seen from the robot).
+    /// Largest change of any commanded joint per client reply between two
+    /// commands accepted in a row in COMMANDING_ACTIVE, radians: the change
+    /// divided by the gap in the client's sequence counter, so that lost or
+    /// late replies do not count as one big step (what the client's guard
+    /// let through per cycle, seen from the robot).
     pub max_command_step_rad: f64,
     /// Current session state.
     pub session_state: SessionState,
@@ -296,7 +298,7 @@ struct Robot {
     /// message's period ended, a grace for the scheduling of both sides).
     slots: VecDeque<Slot>,
     slot_count: u32,
-    last_active_command: Option<[f64; 7]>,
+    last_active_command: Option<(u32, [f64; 7])>,
 }
 
 impl Robot {
@@ -344,7 +346,12 @@ impl Robot {
         while !self.shutdown.load(Ordering::Relaxed) {
             let (faults, request, force, safety) = {
                 let s = lock(&self.shared);
-                (s.faults, s.request_commanding, s.external_force_n, s.safety_state)
+                (
+                    s.faults,
+                    s.request_commanding,
+                    s.external_force_n,
+                    s.safety_state,
+                )
             };
             // Replies queued in the socket since the last tick belong to the
             // slots still open. Draining here, in this thread, judges them by
@@ -488,18 +495,21 @@ impl Robot {
                     .all(|(a, b)| (a - b).abs() < 1e-3);
             }
             (SessionState::CommandingActive, Some(q)) => {
-                if let Some(prev) = self.last_active_command {
+                let client_seq = msg.header.sequence_counter;
+                if let Some((prev_seq, prev)) = self.last_active_command {
+                    let replies = client_seq.wrapping_sub(prev_seq).max(1) as f64;
                     let step = q
                         .iter()
                         .zip(prev.iter())
                         .map(|(a, b)| (a - b).abs())
-                        .fold(0.0, f64::max);
+                        .fold(0.0, f64::max)
+                        / replies;
                     let mut s = lock(&self.shared);
                     if step > s.stats.max_command_step_rad {
                         s.stats.max_command_step_rad = step;
                     }
                 }
-                self.last_active_command = Some(q);
+                self.last_active_command = Some((client_seq, q));
                 self.commanded = self.cfg.lbr.limits.clamp(&q, 0.0);
             }
             _ => self.last_active_command = None,

@@ -23,10 +23,10 @@ pub mod standalone;
 pub mod version;
 
 pub use client::{FriArm, FriConfig, Handled, PacketHandler, Telemetry};
-pub use standalone::{run_holding, HoldingReport};
 pub use emulator::{Emulator, EmulatorConfig, EmulatorStats, Faults};
 pub use framing::Framing;
 pub use messages::{ConnectionQuality, SafetyState, SessionState};
+pub use standalone::{run_holding, HoldingReport};
 pub use version::FriVersion;
 
 use crate::IiwaError;
