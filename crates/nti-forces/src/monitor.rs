@@ -10,13 +10,13 @@ use crate::metrics::segment_excess_ns;
 use crate::safety::SettingRange;
 use crate::{ForceError, LogImpulse, SafetyThresholds};
 use nti_core::{Channel, ProsthesisSample, Stamped};
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// Configuration of the [`SafetyMonitor`]. Each field states its range
 /// ([`MonitorConfig::validate`], also run on deserialisation).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(remote = "Self", default)]
+#[serde(try_from = "MonitorConfigFile")]
 pub struct MonitorConfig {
     /// The safety thresholds (stop) and the filter fraction (warn).
     pub thresholds: SafetyThresholds,
@@ -76,21 +76,6 @@ impl MonitorConfig {
     }
 }
 
-/// Validated on load: a file cannot switch the monitor off.
-impl<'de> Deserialize<'de> for MonitorConfig {
-    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let config = MonitorConfig::deserialize(deserializer)?;
-        config.validate().map_err(serde::de::Error::custom)?;
-        Ok(config)
-    }
-}
-
-impl Serialize for MonitorConfig {
-    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        MonitorConfig::serialize(self, serializer)
-    }
-}
-
 impl Default for MonitorConfig {
     fn default() -> Self {
         Self {
@@ -100,6 +85,47 @@ impl Default for MonitorConfig {
             max_sample_gap_s: 0.1,
             max_jump_n: 10.0,
         }
+    }
+}
+
+/// The fields of [`MonitorConfig`] as a file holds them, before validation
+/// (missing fields take the defaults).
+#[derive(Deserialize)]
+#[serde(default)]
+struct MonitorConfigFile {
+    thresholds: SafetyThresholds,
+    impulse_threshold_n: f64,
+    log_impulse: LogImpulse,
+    max_sample_gap_s: f64,
+    max_jump_n: f64,
+}
+
+impl Default for MonitorConfigFile {
+    fn default() -> Self {
+        let d = MonitorConfig::default();
+        Self {
+            thresholds: d.thresholds,
+            impulse_threshold_n: d.impulse_threshold_n,
+            log_impulse: d.log_impulse,
+            max_sample_gap_s: d.max_sample_gap_s,
+            max_jump_n: d.max_jump_n,
+        }
+    }
+}
+
+/// Validated on load: a file cannot switch the monitor off.
+impl TryFrom<MonitorConfigFile> for MonitorConfig {
+    type Error = ForceError;
+    fn try_from(file: MonitorConfigFile) -> Result<Self, Self::Error> {
+        let config = Self {
+            thresholds: file.thresholds,
+            impulse_threshold_n: file.impulse_threshold_n,
+            log_impulse: file.log_impulse,
+            max_sample_gap_s: file.max_sample_gap_s,
+            max_jump_n: file.max_jump_n,
+        };
+        config.validate()?;
+        Ok(config)
     }
 }
 

@@ -3,7 +3,7 @@
 
 use crate::{ForceError, TraceMetrics};
 use nti_core::Channel;
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// The range a setting must lie in (finite, `min` excluded when
@@ -43,7 +43,7 @@ impl SettingRange {
 /// also run on deserialisation); a NaN limit, should one be built in code,
 /// fails every metric rather than passing them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(remote = "Self", default)]
+#[serde(try_from = "SafetyThresholdsFile")]
 pub struct SafetyThresholds {
     /// Intubation time must be below this, seconds (paper: 20 s), in
     /// (0, 3600] s.
@@ -60,21 +60,6 @@ pub struct SafetyThresholds {
     pub filter_fraction: f64,
 }
 
-/// Validated on load: a file cannot make every trace pass.
-impl<'de> Deserialize<'de> for SafetyThresholds {
-    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let thresholds = SafetyThresholds::deserialize(deserializer)?;
-        thresholds.validate().map_err(serde::de::Error::custom)?;
-        Ok(thresholds)
-    }
-}
-
-impl Serialize for SafetyThresholds {
-    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        SafetyThresholds::serialize(self, serializer)
-    }
-}
-
 impl Default for SafetyThresholds {
     fn default() -> Self {
         Self {
@@ -83,6 +68,44 @@ impl Default for SafetyThresholds {
             max_log_impulse: 1.0,
             filter_fraction: 0.7,
         }
+    }
+}
+
+/// The fields of [`SafetyThresholds`] as a file holds them, before validation
+/// (missing fields take the defaults).
+#[derive(Deserialize)]
+#[serde(default)]
+struct SafetyThresholdsFile {
+    max_time_s: f64,
+    max_peak_n: f64,
+    max_log_impulse: f64,
+    filter_fraction: f64,
+}
+
+impl Default for SafetyThresholdsFile {
+    fn default() -> Self {
+        let d = SafetyThresholds::default();
+        Self {
+            max_time_s: d.max_time_s,
+            max_peak_n: d.max_peak_n,
+            max_log_impulse: d.max_log_impulse,
+            filter_fraction: d.filter_fraction,
+        }
+    }
+}
+
+/// Validated on load: a file cannot make every trace pass.
+impl TryFrom<SafetyThresholdsFile> for SafetyThresholds {
+    type Error = ForceError;
+    fn try_from(file: SafetyThresholdsFile) -> Result<Self, Self::Error> {
+        let config = Self {
+            max_time_s: file.max_time_s,
+            max_peak_n: file.max_peak_n,
+            max_log_impulse: file.max_log_impulse,
+            filter_fraction: file.filter_fraction,
+        };
+        config.validate()?;
+        Ok(config)
     }
 }
 

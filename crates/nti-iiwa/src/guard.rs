@@ -29,7 +29,7 @@ use crate::arm::{Arm, ArmState};
 use crate::kinematics::{Elbow, Lbr};
 use crate::IiwaError;
 use nti_core::{IncrementLimits, PlanarPose};
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
 
 /// Bounds of the accepted planar target, base frame.
@@ -116,7 +116,7 @@ impl WorkspaceBox {
 /// range [`GuardConfig::validate`] states; [`CommandGuard::new`] and
 /// deserialisation refuse anything else, naming the field.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(remote = "Self")]
+#[serde(try_from = "GuardConfigFile")]
 pub struct GuardConfig {
     /// Largest change of the target per caller step (paper: 3 mm, 1.5°).
     pub increment_limits: IncrementLimits,
@@ -156,6 +156,40 @@ impl Default for GuardConfig {
             cycle_s: 0.005,
             elbow: None,
         }
+    }
+}
+
+/// The fields of [`GuardConfig`] as a file holds them, before validation.
+#[derive(Deserialize)]
+struct GuardConfigFile {
+    increment_limits: IncrementLimits,
+    workspace: WorkspaceBox,
+    joint_margin_rad: f64,
+    velocity_scale: f64,
+    max_joint_acceleration_rad_s2: f64,
+    smoothing_time_constant_s: f64,
+    watchdog_timeout_s: f64,
+    cycle_s: f64,
+    elbow: Option<Elbow>,
+}
+
+/// Validated on load: a file cannot widen or switch off a limit.
+impl TryFrom<GuardConfigFile> for GuardConfig {
+    type Error = IiwaError;
+    fn try_from(file: GuardConfigFile) -> Result<Self, Self::Error> {
+        let config = Self {
+            increment_limits: file.increment_limits,
+            workspace: file.workspace,
+            joint_margin_rad: file.joint_margin_rad,
+            velocity_scale: file.velocity_scale,
+            max_joint_acceleration_rad_s2: file.max_joint_acceleration_rad_s2,
+            smoothing_time_constant_s: file.smoothing_time_constant_s,
+            watchdog_timeout_s: file.watchdog_timeout_s,
+            cycle_s: file.cycle_s,
+            elbow: file.elbow,
+        };
+        config.validate()?;
+        Ok(config)
     }
 }
 
@@ -226,21 +260,6 @@ impl GuardConfig {
             }
         }
         w.check()
-    }
-}
-
-/// Validated on load: a file cannot widen or switch off a limit.
-impl<'de> Deserialize<'de> for GuardConfig {
-    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let config = GuardConfig::deserialize(deserializer)?;
-        config.validate().map_err(serde::de::Error::custom)?;
-        Ok(config)
-    }
-}
-
-impl Serialize for GuardConfig {
-    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        GuardConfig::serialize(self, serializer)
     }
 }
 
