@@ -20,7 +20,7 @@
 
 use crate::Error;
 use nti_core::{Force3, IncrementLimits, PoseIncrement};
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::fmt;
 
@@ -152,7 +152,7 @@ impl fmt::Display for SettingRange {
 /// Limits of the safety layer. Each field states its range; see
 /// [`SafetyLayerConfig::validate`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(remote = "Self", default)]
+#[serde(try_from = "SafetyLayerConfigFile")]
 pub struct SafetyLayerConfig {
     /// Halt when |end-effector force| reaches this, newtons, in
     /// [`SafetyLayerConfig::MAX_EE_FORCE_N`].
@@ -207,6 +207,57 @@ impl Default for SafetyLayerConfig {
     }
 }
 
+/// The fields of [`SafetyLayerConfig`] as a file holds them, before validation
+/// (missing fields take the defaults).
+#[derive(Deserialize)]
+#[serde(default)]
+struct SafetyLayerConfigFile {
+    max_ee_force_n: f64,
+    min_confidence: f64,
+    confidence_patience_steps: usize,
+    lost_tube_patience_steps: usize,
+    max_state_age_s: f64,
+    max_prosthesis_age_s: Option<f64>,
+    retract_distance_m: f64,
+    retract_force_factor: f64,
+}
+
+impl Default for SafetyLayerConfigFile {
+    fn default() -> Self {
+        let d = SafetyLayerConfig::default();
+        Self {
+            max_ee_force_n: d.max_ee_force_n,
+            min_confidence: d.min_confidence,
+            confidence_patience_steps: d.confidence_patience_steps,
+            lost_tube_patience_steps: d.lost_tube_patience_steps,
+            max_state_age_s: d.max_state_age_s,
+            max_prosthesis_age_s: d.max_prosthesis_age_s,
+            retract_distance_m: d.retract_distance_m,
+            retract_force_factor: d.retract_force_factor,
+        }
+    }
+}
+
+/// Validated on load: a configuration file cannot switch the layer off
+/// with a NaN or an out-of-range limit.
+impl TryFrom<SafetyLayerConfigFile> for SafetyLayerConfig {
+    type Error = Error;
+    fn try_from(file: SafetyLayerConfigFile) -> Result<Self, Self::Error> {
+        let config = Self {
+            max_ee_force_n: file.max_ee_force_n,
+            min_confidence: file.min_confidence,
+            confidence_patience_steps: file.confidence_patience_steps,
+            lost_tube_patience_steps: file.lost_tube_patience_steps,
+            max_state_age_s: file.max_state_age_s,
+            max_prosthesis_age_s: file.max_prosthesis_age_s,
+            retract_distance_m: file.retract_distance_m,
+            retract_force_factor: file.retract_force_factor,
+        };
+        config.validate()?;
+        Ok(config)
+    }
+}
+
 impl SafetyLayerConfig {
     /// Range of `max_ee_force_n`: (0, 100] N.
     pub const MAX_EE_FORCE_N: SettingRange = SettingRange::open_closed(0.0, 100.0, "N");
@@ -244,22 +295,6 @@ impl SafetyLayerConfig {
         Self::RETRACT_DISTANCE_M.check("retract_distance_m", self.retract_distance_m)?;
         Self::RETRACT_FORCE_FACTOR.check("retract_force_factor", self.retract_force_factor)?;
         Ok(())
-    }
-}
-
-/// Validated on load: a configuration file cannot switch the layer off
-/// with a NaN or an out-of-range limit.
-impl<'de> Deserialize<'de> for SafetyLayerConfig {
-    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let config = SafetyLayerConfig::deserialize(deserializer)?;
-        config.validate().map_err(serde::de::Error::custom)?;
-        Ok(config)
-    }
-}
-
-impl Serialize for SafetyLayerConfig {
-    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        SafetyLayerConfig::serialize(self, serializer)
     }
 }
 

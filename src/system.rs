@@ -159,7 +159,7 @@ pub fn training_episodes(
 /// Settings of one autonomous trial. Validated before the trial starts
 /// ([`TrialConfig::validate`], also on deserialisation).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(remote = "Self", default)]
+#[serde(try_from = "TrialConfigFile")]
 pub struct TrialConfig {
     /// Give up after this many control steps, in [`TrialConfig::MAX_STEPS`].
     pub max_steps: usize,
@@ -186,6 +186,47 @@ impl Default for TrialConfig {
             control_period_s: 0.1,
             max_force_samples_per_step: 256,
         }
+    }
+}
+
+/// The fields of [`TrialConfig`] as a file holds them, before validation
+/// (missing fields take the defaults).
+#[derive(Deserialize)]
+#[serde(default)]
+struct TrialConfigFile {
+    max_steps: usize,
+    limits: IncrementLimits,
+    safety: SafetyLayerConfig,
+    control_period_s: f64,
+    max_force_samples_per_step: usize,
+}
+
+impl Default for TrialConfigFile {
+    fn default() -> Self {
+        let d = TrialConfig::default();
+        Self {
+            max_steps: d.max_steps,
+            limits: d.limits,
+            safety: d.safety,
+            control_period_s: d.control_period_s,
+            max_force_samples_per_step: d.max_force_samples_per_step,
+        }
+    }
+}
+
+/// Validated on load, like [`SafetyLayerConfig`].
+impl TryFrom<TrialConfigFile> for TrialConfig {
+    type Error = Error;
+    fn try_from(file: TrialConfigFile) -> Result<Self, Self::Error> {
+        let config = Self {
+            max_steps: file.max_steps,
+            limits: file.limits,
+            safety: file.safety,
+            control_period_s: file.control_period_s,
+            max_force_samples_per_step: file.max_force_samples_per_step,
+        };
+        config.validate()?;
+        Ok(config)
     }
 }
 
@@ -224,21 +265,6 @@ impl TrialConfig {
             },
             other => other,
         })
-    }
-}
-
-/// Validated on load, like [`SafetyLayerConfig`].
-impl<'de> Deserialize<'de> for TrialConfig {
-    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
-        let config = TrialConfig::deserialize(deserializer)?;
-        config.validate().map_err(serde::de::Error::custom)?;
-        Ok(config)
-    }
-}
-
-impl Serialize for TrialConfig {
-    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        TrialConfig::serialize(self, serializer)
     }
 }
 
