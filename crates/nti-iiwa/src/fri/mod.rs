@@ -18,6 +18,7 @@
 pub mod client;
 pub mod emulator;
 pub mod framing;
+pub mod fuzz;
 pub mod messages;
 pub mod standalone;
 pub mod version;
