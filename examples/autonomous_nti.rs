@@ -46,7 +46,10 @@ const PAPER_TABLE: &str = include_str!("../testdata/table1.csv");
 const GROUP: &str = "racct (nti phantom)";
 
 #[derive(Parser)]
-#[command(name = "autonomous_nti", about = "Autonomous nasotracheal intubation with RACCT (phantom by default)")]
+#[command(
+    name = "autonomous_nti",
+    about = "Autonomous nasotracheal intubation with RACCT (phantom by default)"
+)]
 struct Args {
     /// Number of autonomous trials (at least 1).
     #[arg(long, default_value_t = 5, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
