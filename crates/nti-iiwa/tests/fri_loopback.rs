@@ -300,3 +300,33 @@ fn a_stopped_arm_refuses_targets_until_restarted() {
     arm.restart();
     arm.command(pose).unwrap();
 }
+
+#[test]
+fn fri_1_15_has_no_pose_so_the_client_uses_its_kinematics() {
+    // Same tool mismatch as above, but FRI 1.15 sends no Cartesian pose:
+    // the reported pose is the client's own FK of the measured joints.
+    let tool = nti_iiwa::TcpOffset::straight(0.2);
+    let cfg = EmulatorConfig {
+        lbr: nti_iiwa::Lbr::iiwa7().with_tcp(tool),
+        version: FriVersion::V1_15,
+        ..emu(0.005)
+    };
+    let (_emulator, mut arm) = loopback_pair(cfg, |mut c| {
+        c.lbr = nti_iiwa::Lbr::iiwa7();
+        c.version = None; // detected: 1.15 from commandedJointPosition
+        c
+    })
+    .unwrap();
+    let t0 = Instant::now();
+    while arm.state().is_err() {
+        assert!(t0.elapsed() < UP_TO);
+        sleep(Duration::from_millis(2));
+    }
+    let s = arm.state().unwrap();
+    let q = s.joint_positions_rad.unwrap();
+    let own = nti_iiwa::Lbr::iiwa7().fk_planar(&q);
+    assert!((s.pose.x_m - own.x_m).abs() < 1e-9 && (s.pose.z_m - own.z_m).abs() < 1e-9);
+    let t = arm.telemetry();
+    assert_eq!(t.fri_version, Some(FriVersion::V1_15));
+    assert_eq!(t.pose_disagreement_max_mm, 0.0);
+}
