@@ -1,22 +1,24 @@
 #!/usr/bin/env bash
 # Regenerate the shipped small RACCT checkpoint under testdata/models/racct-small
-# with the project's own examples and fixed seeds:
-#   collect_demos (experienced operator, seeds 1..N) -> the paper's force filter (70 % of
-#   the safety thresholds) -> train_racct (small RACCT, seed 0).
-# The same demonstrations, filter, steps and seed as the RACCT row of `evaluate`.
-# Usage: scripts/make_shipped_model.sh [EPISODES] [STEPS]
+# with the project's own examples and fixed seeds, in the `nti` recipe
+# (nti::experiment::Recipe::nti, chosen on the validation seeds; docs/policy.md):
+#   collect_demos (experienced operator, the demonstration seeds 1..N) -> the paper's
+#   force filter (70 % of the safety thresholds) -> train_racct (small RACCT, recipe nti,
+#   seed 0). The same demonstrations, filter, recipe and seed as the RACCT row of
+#   `evaluate` (training seed 0).
+# Usage: scripts/make_shipped_model.sh [EPISODES] [STEPS] [OUT]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-episodes=${1:-40}
+episodes=${1:-80}
 steps=${2:-2000}
+out=${3:-testdata/models/racct-small}
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 cargo run --release --example collect_demos -- --out "$work/demos" --operator experienced --episodes "$episodes" --seed 1
 cargo run --release --example filter_demos -- "$work/demos" --fraction 0.7
-rm -rf testdata/models/racct-small
-cargo run --release --example train_racct -- --data "$work/demos" --out testdata/models/racct-small \
-  --variant racct --preset small --steps "$steps" --seed 0 --filter-fraction 0.7
+rm -rf "$out"
+cargo run --release --example train_racct -- --data "$work/demos" --out "$out" \
+  --variant racct --preset small --recipe nti --steps "$steps" --seed 0 --filter-fraction 0.7
 # Keep what loading needs (weights, config, statistics) and the loss curve.
-rm -rf testdata/models/racct-small/checkpoints testdata/models/racct-small/optimizer.safetensors \
-  testdata/models/racct-small/train_state.json
-ls -la testdata/models/racct-small
+rm -rf "$out/checkpoints" "$out/optimizer.safetensors" "$out/train_state.json"
+ls -la "$out"

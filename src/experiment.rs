@@ -120,10 +120,15 @@ impl Recipe {
         }
     }
 
-    /// The recipe chosen on the validation seeds (see docs/policy.md for the numbers).
+    /// The recipe chosen on the validation seeds (docs/policy.md gives the numbers):
+    /// the ensemble newest first at m = 0.3 (0/20 → 15/20 on the same weights), ACT's
+    /// L1 on the actions with Eq. 2 training only the confidence, and 80 demonstrations
+    /// (as many successes as the paper's loss on 40, 15/20, with 19–34 % lower nostril
+    /// peaks). The shipped RACCT is this recipe's (scripts/make_shipped_model.sh).
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
+            demonstrations: 80,
             loss_form: LossForm::DetachedConfidence,
             confidence_ensemble: (IndexOrder::NewestFirst, 0.3),
             ..Recipe::paper()
