@@ -169,6 +169,8 @@ fn run(args: Args) -> Result<(), String> {
         config.safety.max_ee_force_n = f;
     }
     let hardware = args.arm.is_some() || args.camera.is_some() || args.forces.is_some();
+    // Hardware runs in real time; the phantom is lock-stepped to the commands.
+    config.pace_to_wall_clock = hardware;
     if hardware && args.forces.is_none() {
         // No prosthesis on this setup: no force source is expected to deliver.
         config.safety.max_prosthesis_age_s = None;

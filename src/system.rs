@@ -175,6 +175,13 @@ pub struct TrialConfig {
     /// Most force samples drained from the force source per step, in
     /// [`TrialConfig::MAX_FORCE_SAMPLES`].
     pub max_force_samples_per_step: usize,
+    /// Pace the loop to the wall clock: each step, and each retraction
+    /// step after the first, starts one `control_period_s` after the
+    /// previous one. On for hardware (an arm that takes the latest target
+    /// at its own cycle would otherwise see only the last of several
+    /// back-to-back commands); off for the lock-stepped phantom, where every
+    /// command already advances one period (default).
+    pub pace_to_wall_clock: bool,
 }
 
 impl Default for TrialConfig {
@@ -185,6 +192,7 @@ impl Default for TrialConfig {
             safety: SafetyLayerConfig::default(),
             control_period_s: 0.1,
             max_force_samples_per_step: 256,
+            pace_to_wall_clock: false,
         }
     }
 }
@@ -199,6 +207,7 @@ struct TrialConfigFile {
     safety: SafetyLayerConfig,
     control_period_s: f64,
     max_force_samples_per_step: usize,
+    pace_to_wall_clock: bool,
 }
 
 impl Default for TrialConfigFile {
@@ -210,6 +219,7 @@ impl Default for TrialConfigFile {
             safety: d.safety,
             control_period_s: d.control_period_s,
             max_force_samples_per_step: d.max_force_samples_per_step,
+            pace_to_wall_clock: d.pace_to_wall_clock,
         }
     }
 }
@@ -224,6 +234,7 @@ impl TryFrom<TrialConfigFile> for TrialConfig {
             safety: file.safety,
             control_period_s: file.control_period_s,
             max_force_samples_per_step: file.max_force_samples_per_step,
+            pace_to_wall_clock: file.pace_to_wall_clock,
         };
         config.validate()?;
         Ok(config)
@@ -401,6 +412,7 @@ pub fn run_autonomous_trial(
     let mut steps = Vec::new();
     let mut samples: Vec<Stamped<ProsthesisSample>> = Vec::new();
     let mut clock = LoopClock::default();
+    let mut pacer = Pacer::new(config);
     let max_samples = config.max_force_samples_per_step;
     let mut end = TrialEnd::StepLimit;
     let halt: Option<HaltReason> = 'trial: {
@@ -409,6 +421,7 @@ pub fn run_autonomous_trial(
             Err(e) => break 'trial Some(layer.fault(Fault::ForceSource(e.to_string()))),
         }
         for _ in 0..config.max_steps {
+            pacer.wait();
             let state = match arm.state() {
                 Ok(s) => s,
                 Err(e) => break 'trial Some(layer.fault(Fault::ArmState(e.to_string()))),
@@ -527,6 +540,7 @@ pub fn run_autonomous_trial(
             clock: &mut clock,
             max_samples,
             control_period_s: config.control_period_s,
+            pacer: &mut pacer,
         };
         let safe = devices.go_to_safe_state(&reason, &layer, &mut retractor);
         log.retract_steps = safe.retract_steps;
@@ -580,6 +594,43 @@ impl LoopClock {
     }
 }
 
+/// Sleeps so that consecutive steps start one control period apart (when
+/// [`TrialConfig::pace_to_wall_clock`] is on; otherwise never).
+#[derive(Debug)]
+struct Pacer {
+    period: Option<std::time::Duration>,
+    next: Option<Instant>,
+}
+
+impl Pacer {
+    fn new(config: &TrialConfig) -> Self {
+        Self {
+            period: config
+                .pace_to_wall_clock
+                .then(|| std::time::Duration::from_secs_f64(config.control_period_s)),
+            next: None,
+        }
+    }
+
+    /// The next `wait` returns at once.
+    fn restart(&mut self) {
+        self.next = None;
+    }
+
+    /// Wait for the start of the next period (at once the first time).
+    fn wait(&mut self) {
+        let Some(period) = self.period else { return };
+        let now = Instant::now();
+        if let Some(next) = self.next {
+            if next > now {
+                std::thread::sleep(next - now);
+            }
+        }
+        // A late step starts the next period from now, never a burst.
+        self.next = Some(self.next.map_or(now, |n| n.max(now)) + period);
+    }
+}
+
 /// What [`Devices::go_to_safe_state`] did.
 struct SafeState {
     retract_steps: usize,
@@ -598,6 +649,7 @@ struct Devices<'a, 'b> {
     clock: &'b mut LoopClock,
     max_samples: usize,
     control_period_s: f64,
+    pacer: &'b mut Pacer,
 }
 
 impl Devices<'_, '_> {
@@ -620,7 +672,10 @@ impl Devices<'_, '_> {
         };
         let mut first_command_s = None;
         if reason.response() == Response::RetractAndHold {
+            // The first retraction step goes at once; the rest are paced.
+            self.pacer.restart();
             while let Some(step) = retractor.next_retract_step() {
+                self.pacer.wait();
                 if let Err(r) = self.retraction_step(step, layer, detected, &mut first_command_s) {
                     safe.retract_aborted = Some(r);
                     break;
@@ -633,6 +688,8 @@ impl Devices<'_, '_> {
         let retracted =
             reason.response() == Response::RetractAndHold && safe.retract_aborted.is_none();
         if retracted {
+            // Let the last retraction step reach the arm before holding.
+            self.pacer.wait();
             match self.arm.hold() {
                 Ok(()) => safe.arm_left = ArmLeft::Held,
                 Err(e) => safe.errors.push(format!("hold: {e}")),

@@ -317,3 +317,78 @@ fn a_trial_config_file_is_validated_on_load() {
     assert_eq!(c.max_steps, 40);
     assert_eq!(c.safety, nti::safety_layer::SafetyLayerConfig::default());
 }
+
+#[test]
+fn a_paced_loop_and_its_retraction_send_one_command_per_control_period() {
+    let perception = Perception::new(PerceptionConfig::default());
+    let mut config = TrialConfig {
+        max_steps: 50,
+        control_period_s: 0.02,
+        pace_to_wall_clock: true,
+        ..Default::default()
+    };
+    config.safety.max_prosthesis_age_s = None;
+    let mut arm = TimedArm {
+        inner: FakeArm {
+            force_spike_at: Some(6),
+            ..FakeArm::new()
+        },
+        reads: Vec::new(),
+    };
+    let log = run_autonomous_trial(
+        &mut arm,
+        &mut FakeCamera { tube: true, t: 0.0 },
+        &mut nti::hardware::NoProsthesis,
+        &mut FakePolicy { confidence: 0.9 },
+        &perception,
+        &config,
+        &mut || None,
+        &mut |_, _, _| {},
+    )
+    .unwrap();
+    assert!(matches!(
+        log.end,
+        TrialEnd::Halted(HaltReason::EeForce { .. })
+    ));
+    assert!(log.retract_steps >= 2);
+    // Each step and each retraction step starts by reading the arm. The
+    // k-th read of the loop comes no earlier than k periods after the first
+    // (a fixed schedule: a late wake-up does not shift the rest), and so do
+    // the retraction's reads after its first, which follows the halt at
+    // once (1 ms of timer slack).
+    let forward = log.steps.len();
+    assert_eq!(arm.reads.len(), forward + log.retract_steps);
+    let period = config.control_period_s;
+    for reads in [&arm.reads[..forward], &arm.reads[forward..]] {
+        for (k, t) in reads.iter().enumerate() {
+            let since = (*t - reads[0]).as_secs_f64();
+            assert!(
+                since >= k as f64 * period - 1e-3,
+                "read {k} came {since} s after the first"
+            );
+        }
+    }
+    assert!(log.halt_to_command_s.unwrap() < period);
+}
+
+/// Records when each step read the arm.
+struct TimedArm {
+    inner: FakeArm,
+    reads: Vec<std::time::Instant>,
+}
+
+impl Arm for TimedArm {
+    fn state(&mut self) -> Result<ArmState, IiwaError> {
+        self.reads.push(std::time::Instant::now());
+        self.inner.state()
+    }
+    fn command(&mut self, target: PlanarPose) -> Result<(), IiwaError> {
+        self.inner.command(target)
+    }
+    fn hold(&mut self) -> Result<(), IiwaError> {
+        self.inner.hold()
+    }
+    fn stop(&mut self) -> Result<(), IiwaError> {
+        self.inner.stop()
+    }
+}
