@@ -12,7 +12,10 @@
 //! for the final table).
 
 use clap::Parser;
-use nti::experiment::{collect_demonstrations, run_trials, SeedSet};
+use nti::experiment::{
+    collect_demonstrations, oracle_training_episodes, run_oracle_trials, run_trials, SeedSet,
+    ORACLE_EXTRA_STATE,
+};
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::{training_episodes, trial_metrics, TrialConfig};
 use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, FilterConfig};
@@ -77,6 +80,10 @@ struct Args {
     /// choose the checkpoint by closed-loop success.
     #[arg(long)]
     score_checkpoints: bool,
+    /// Diagnostic: train and run an oracle that also sees the five prosthesis channels
+    /// (privileged information; never shipped).
+    #[arg(long)]
+    oracle: bool,
     /// Score this checkpoint instead of training one (the recipe flags are then ignored).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
@@ -137,6 +144,9 @@ fn run(a: Args) -> Result<(), String> {
     let kept = filter_dataset(&dataset, &filter).kept_positions();
     let mut cfg = PolicyConfig::small(a.variant);
     cfg.use_vae = !a.no_vae;
+    if a.oracle {
+        cfg.state_dim += ORACLE_EXTRA_STATE;
+    }
     cfg.loss.form = match a.loss.as_str() {
         "paper" => LossForm::Paper,
         "detached" => LossForm::DetachedConfidence,
@@ -163,7 +173,12 @@ fn run(a: Args) -> Result<(), String> {
             started,
         );
     }
-    let episodes = training_episodes(&dataset, &kept, &perception).map_err(|e| e.to_string())?;
+    let episodes = if a.oracle {
+        oracle_training_episodes(&dataset, &kept, &perception)
+    } else {
+        training_episodes(&dataset, &kept, &perception)
+    }
+    .map_err(|e| e.to_string())?;
     eprintln!(
         "[{:4.0} s] {} of {} demonstrations kept",
         started.elapsed().as_secs_f64(),
@@ -259,7 +274,12 @@ fn score(
         policy
             .set_ensemble(ensemble(spec, a.variant)?)
             .map_err(|e| e.to_string())?;
-        let logs = run_trials(
+        let run = if a.oracle {
+            run_oracle_trials
+        } else {
+            run_trials
+        };
+        let logs = run(
             &mut policy,
             perception,
             &phantom,
@@ -282,7 +302,7 @@ fn score(
         let line = json!({
             "tag": a.tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
             "demos": a.demos, "kept": kept, "dart": a.dart, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": a.loss,
-            "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "window": window, "checkpoint": a.checkpoint, "seed": a.seed,
+            "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "window": window, "checkpoint": a.checkpoint, "seed": a.seed,
             "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": started.elapsed().as_secs_f64(),
         });
         writeln!(out, "{line}").map_err(|e| e.to_string())?;

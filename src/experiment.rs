@@ -314,6 +314,102 @@ pub fn run_trials(
         .collect()
 }
 
+/// **Diagnostic only, never shipped**: a policy that is also given the five prosthesis
+/// channels (privileged: a patient has no force-sensing prosthesis), appended to its
+/// state as at recording time. Trained on [`oracle_training_episodes`] and run by
+/// [`run_oracle_trials`], it measures how much the missing information costs.
+pub struct ProsthesisOracle<'a> {
+    inner: &'a mut dyn Policy,
+    phantom: nti_sim::SharedPhantom,
+}
+
+impl Policy for ProsthesisOracle<'_> {
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    fn act(
+        &mut self,
+        observation: &nti_policy::Observation,
+    ) -> Result<nti_policy::PolicyAction, nti_policy::PolicyError> {
+        let mut seen = observation.clone();
+        let forces = self.phantom.borrow().last_prosthesis().value.forces_n;
+        seen.state.extend(forces.iter().map(|&f| f as f32));
+        self.inner.act(&seen)
+    }
+}
+
+/// The prosthesis channels a [`ProsthesisOracle`] adds to the state.
+pub const ORACLE_EXTRA_STATE: usize = 5;
+
+/// [`training_episodes`] with each step's recorded prosthesis channels appended to the
+/// state (state `[x, z, θ, Fx, Fy, Fz, F_x, F_y, F_z, F1, F2]`): the oracle's training data.
+pub fn oracle_training_episodes(
+    dataset: &Dataset,
+    positions: &[usize],
+    perception: &Perception,
+) -> Result<Vec<TrainingEpisode>, Error> {
+    let plain = training_episodes(dataset, positions, perception)?;
+    plain
+        .into_iter()
+        .zip(positions)
+        .map(|(ep, &p)| {
+            let entry = dataset.episode(p)?;
+            let d = ep.state_dim();
+            let mut states = Vec::with_capacity(ep.len() * (d + ORACLE_EXTRA_STATE));
+            for (t, v) in entry.values.iter().enumerate().take(ep.len()) {
+                states.extend_from_slice(ep.state(t));
+                states.extend(v.prosthesis.forces_n.iter().map(|&f| f as f32));
+            }
+            Ok(TrainingEpisode::new(
+                ep.image_shape(),
+                ep.images().to_vec(),
+                d + ORACLE_EXTRA_STATE,
+                states,
+                ep.action_dim(),
+                ep.actions().to_vec(),
+            )?)
+        })
+        .collect()
+}
+
+/// [`run_trials`] for a policy trained on [`oracle_training_episodes`]: each trial's
+/// policy sees the phantom's prosthesis channels too.
+pub fn run_oracle_trials(
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seeds: Range<u64>,
+    config: &TrialConfig,
+) -> Result<Vec<(u64, TrialLog)>, Error> {
+    let mut out = Vec::new();
+    for seed in seeds {
+        let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
+        let mut arm = nti_sim::PhantomArm::new(shared.clone());
+        let mut cam = nti_sim::PhantomCamera::new(shared.clone(), *camera);
+        let mut forces = nti_sim::PhantomForceSensor::new(shared.clone());
+        let mut judge =
+            || nti_sim::termination(&shared.borrow()).map(|r| r.map_err(|m| format!("{m:?}")));
+        let mut oracle = ProsthesisOracle {
+            inner: &mut *policy,
+            phantom: shared.clone(),
+        };
+        let log = crate::system::run_autonomous_trial(
+            &mut arm,
+            &mut cam,
+            &mut forces,
+            &mut oracle,
+            perception,
+            config,
+            &mut judge,
+            &mut |_, _, _| {},
+        )?;
+        out.push((seed, log));
+    }
+    Ok(out)
+}
+
 /// A group of trials in a [`Study`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Group {

@@ -348,6 +348,47 @@ impl Trainer {
         self.windows[idx]
     }
 
+    /// The normalised inputs of step `offset` of each window of `batch`: images
+    /// (B, C, H, W), states (B, state_dim), target chunks (B, k, action_dim) and their
+    /// padding flags (B, k).
+    fn batch_tensors(
+        &self,
+        episodes: &[TrainingEpisode],
+        batch: &[(usize, usize)],
+        offset: usize,
+    ) -> Result<(Tensor, Tensor, Tensor, Tensor), PolicyError> {
+        let cfg = &self.cfg;
+        let (b, k) = (batch.len(), cfg.chunk_size);
+        let dev = self.model.device();
+        let mut img = Vec::new();
+        let mut st = Vec::new();
+        let mut act = Vec::new();
+        let mut pad = Vec::new();
+        for &(e, t) in batch {
+            let ep = &episodes[e];
+            img.extend_from_slice(ep.image(t + offset));
+            st.extend_from_slice(ep.state(t + offset));
+            let (a, p) = ep.action_chunk(t + offset, k);
+            act.extend(a);
+            pad.extend(p);
+        }
+        self.stats
+            .image
+            .normalise(&mut img, cfg.image_height * cfg.image_width);
+        self.stats.state.normalise(&mut st, 1);
+        self.stats.action.normalise(&mut act, 1);
+        Ok((
+            Tensor::from_vec(
+                img,
+                (b, cfg.image_channels, cfg.image_height, cfg.image_width),
+                dev,
+            )?,
+            Tensor::from_vec(st, (b, cfg.state_dim), dev)?,
+            Tensor::from_vec(act, (b, k, cfg.action_dim), dev)?,
+            Tensor::from_vec(pad, (b, k), dev)?,
+        ))
+    }
+
     /// Loss of a batch of windows, unrolled over the recurrent window.
     fn batch_loss(
         &self,
@@ -361,37 +402,10 @@ impl Trainer {
         } else {
             1
         };
-        let b = batch.len();
-        let k = cfg.chunk_size;
-        let dev = self.model.device();
         let mut previous: Option<Tensor> = None;
         let mut total: Option<Tensor> = None;
         for j in 0..window {
-            let mut img = Vec::new();
-            let mut st = Vec::new();
-            let mut act = Vec::new();
-            let mut pad = Vec::new();
-            for &(e, t) in batch {
-                let ep = &episodes[e];
-                img.extend_from_slice(ep.image(t + j));
-                st.extend_from_slice(ep.state(t + j));
-                let (a, p) = ep.action_chunk(t + j, k);
-                act.extend(a);
-                pad.extend(p);
-            }
-            self.stats
-                .image
-                .normalise(&mut img, cfg.image_height * cfg.image_width);
-            self.stats.state.normalise(&mut st, 1);
-            self.stats.action.normalise(&mut act, 1);
-            let img = Tensor::from_vec(
-                img,
-                (b, cfg.image_channels, cfg.image_height, cfg.image_width),
-                dev,
-            )?;
-            let st = Tensor::from_vec(st, (b, cfg.state_dim), dev)?;
-            let act = Tensor::from_vec(act, (b, k, cfg.action_dim), dev)?;
-            let pad = Tensor::from_vec(pad, (b, k), dev)?;
+            let (img, st, act, pad) = self.batch_tensors(episodes, batch, j)?;
             let out = self.model.forward_impl(
                 &StepInput {
                     image: &img,
@@ -540,27 +554,15 @@ impl Trainer {
         }
         let cfg = &self.cfg;
         let (k, a) = (cfg.chunk_size, cfg.action_dim);
-        let dev = self.model.device();
         let mut l1 = vec![0f64; k];
         let mut conf = vec![0f64; k];
         let mut count = vec![0usize; k];
-        for ep in &self.val_episodes {
+        for (e, ep) in self.val_episodes.iter().enumerate() {
             let mut previous: Option<Tensor> = None;
             for t in 0..ep.len() {
-                let mut img = ep.image(t).to_vec();
-                let mut st = ep.state(t).to_vec();
-                let (mut act, pad) = ep.action_chunk(t, k);
-                self.stats
-                    .image
-                    .normalise(&mut img, cfg.image_height * cfg.image_width);
-                self.stats.state.normalise(&mut st, 1);
-                self.stats.action.normalise(&mut act, 1);
-                let img = Tensor::from_vec(
-                    img,
-                    (1, cfg.image_channels, cfg.image_height, cfg.image_width),
-                    dev,
-                )?;
-                let st = Tensor::from_vec(st, (1, cfg.state_dim), dev)?;
+                let (img, st, act, pad) = self.batch_tensors(&self.val_episodes, &[(e, t)], 0)?;
+                let act = act.flatten_all()?.to_vec1::<f32>()?;
+                let pad = pad.flatten_all()?.to_vec1::<f32>()?;
                 let out = self.model.forward_step(
                     &StepInput {
                         image: &img,
@@ -575,10 +577,10 @@ impl Trainer {
                     None => None,
                 };
                 for j in (0..k).filter(|&j| pad[j] == 0.0) {
-                    let e: f32 = (0..a)
+                    let err: f32 = (0..a)
                         .map(|d| (pred[j * a + d] - act[j * a + d]).abs())
                         .sum();
-                    l1[j] += f64::from(e) / a as f64;
+                    l1[j] += f64::from(err) / a as f64;
                     conf[j] += c.as_ref().map_or(1.0, |c| f64::from(c[j]));
                     count[j] += 1;
                 }
