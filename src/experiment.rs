@@ -323,6 +323,13 @@ pub struct ProsthesisOracle<'a> {
     phantom: nti_sim::SharedPhantom,
 }
 
+impl<'a> ProsthesisOracle<'a> {
+    /// Wraps `inner`, reading the prosthesis of `phantom` at every step.
+    pub fn new(inner: &'a mut dyn Policy, phantom: nti_sim::SharedPhantom) -> Self {
+        ProsthesisOracle { inner, phantom }
+    }
+}
+
 impl Policy for ProsthesisOracle<'_> {
     fn reset(&mut self) {
         self.inner.reset();
@@ -391,10 +398,7 @@ pub fn run_oracle_trials(
         let mut forces = nti_sim::PhantomForceSensor::new(shared.clone());
         let mut judge =
             || nti_sim::termination(&shared.borrow()).map(|r| r.map_err(|m| format!("{m:?}")));
-        let mut oracle = ProsthesisOracle {
-            inner: &mut *policy,
-            phantom: shared.clone(),
-        };
+        let mut oracle = ProsthesisOracle::new(&mut *policy, shared.clone());
         let log = crate::system::run_autonomous_trial(
             &mut arm,
             &mut cam,

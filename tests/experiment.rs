@@ -2,7 +2,8 @@
 //! demonstration seeds, keeps finished trainings and trials, and refuses a directory made
 //! with other settings.
 
-use nti::experiment::{Group, Recipe, SeedSet, Study};
+use nti::experiment::{Group, ProsthesisOracle, Recipe, SeedSet, Study};
+use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_policy::{TrainConfig, Variant};
 use nti_sim::OperatorKind;
 
@@ -32,6 +33,31 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
         .map(|i| demos.episode(i).unwrap().meta.source.seed.unwrap())
         .collect();
     assert_eq!(seeds, SeedSet::Demonstration.seeds(3).collect::<Vec<_>>());
+
+    // The oracle's training data: each step's state gains the recorded prosthesis forces.
+    let perception = nti::perception::Perception::new(nti::perception::PerceptionConfig {
+        image_width: 64,
+        image_height: 48,
+        ..Default::default()
+    });
+    let plain = nti::system::training_episodes(&demos, &[0], &perception).unwrap();
+    let oracle = nti::experiment::oracle_training_episodes(&demos, &[0], &perception).unwrap();
+    assert_eq!(
+        oracle[0].state_dim(),
+        6 + nti::experiment::ORACLE_EXTRA_STATE
+    );
+    let values = &demos.episode(0).unwrap().values;
+    for t in [0, oracle[0].len() / 2, oracle[0].len() - 1] {
+        assert_eq!(&oracle[0].state(t)[..6], plain[0].state(t));
+        let recorded: Vec<f32> = values[t]
+            .prosthesis
+            .forces_n
+            .iter()
+            .map(|&f| f as f32)
+            .collect();
+        assert_eq!(&oracle[0].state(t)[6..], recorded.as_slice());
+    }
+    assert_eq!(oracle[0].actions(), plain[0].actions());
 
     let val = SeedSet::Validation.seeds(1);
     let group = Group::Policy {
@@ -73,4 +99,46 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
         .unwrap()
         .to_string();
     assert!(err.contains("other settings"), "{err}");
+}
+
+/// Records the states it is given and holds still.
+struct Recorder(Vec<Vec<f32>>);
+
+impl Policy for Recorder {
+    fn reset(&mut self) {}
+    fn act(&mut self, o: &Observation) -> Result<PolicyAction, PolicyError> {
+        self.0.push(o.state.clone());
+        Ok(PolicyAction {
+            action: vec![0.0; 3],
+            confidence: 1.0,
+        })
+    }
+}
+
+#[test]
+fn the_oracle_appends_the_phantoms_prosthesis_forces_to_the_state() {
+    let phantom =
+        nti_sim::share(nti_sim::Phantom::new(nti_sim::PhantomConfig::default(), 5).unwrap());
+    phantom
+        .borrow_mut()
+        .step(nti_core::PoseIncrement::new(0.002, 0.0, 0.0))
+        .unwrap();
+    let mut inner = Recorder(Vec::new());
+    let mut oracle = ProsthesisOracle::new(&mut inner, phantom.clone());
+    let obs = Observation {
+        image_shape: [1, 1, 1],
+        image: vec![0.0],
+        state: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
+    };
+    oracle.act(&obs).unwrap();
+    let want: Vec<f32> = phantom
+        .borrow()
+        .last_prosthesis()
+        .value
+        .forces_n
+        .iter()
+        .map(|&f| f as f32)
+        .collect();
+    assert_eq!(inner.0[0][..6], obs.state[..]);
+    assert_eq!(inner.0[0][6..], want[..]);
 }
