@@ -164,6 +164,16 @@ impl OnlineEnsemble {
                     c.len()
                 )));
             }
+            // A weight outside (0, 1] could move the action outside the predictions.
+            if let Some((i, v)) = c
+                .iter()
+                .enumerate()
+                .find(|(_, v)| !(v.is_finite() && **v > 0.0 && **v <= 1.0))
+            {
+                return Err(PolicyError::Ensemble(format!(
+                    "confidence {i} is {v}: confidences must be positive and at most 1"
+                )));
+            }
         }
         if let Some(i) = actions.iter().position(|v| !v.is_finite()) {
             return Err(PolicyError::Ensemble(format!(

@@ -271,4 +271,12 @@ fn malformed_chunks_are_rejected_with_what_is_wrong() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("confidences must be positive"), "{err}");
+    // A negative, NaN or above-one weight would let the action leave the predictions.
+    for bad in [-0.5f32, f32::NAN, 1.5] {
+        let err = e
+            .push(&[1.0, 2.0], Some(&[0.5, bad]))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("confidence 1 is"), "{err}");
+    }
 }
