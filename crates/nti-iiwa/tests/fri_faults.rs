@@ -438,3 +438,19 @@ fn soak_at_1_khz_with_every_fault() {
     );
     assert!(t.stale > 0 && t.malformed > 0 && t.wrong_id > 0);
 }
+
+/// An invalid guard configuration is refused when the client starts, naming the field,
+/// instead of leaving a client that silently only holds.
+#[test]
+fn a_client_with_an_invalid_guard_does_not_start() {
+    let mut cfg = FriConfig::new(SocketAddr::from(([127, 0, 0, 1], 30200)));
+    cfg.bind_addr = SocketAddr::from(([127, 0, 0, 1], 0));
+    cfg.guard = GuardConfig {
+        cycle_s: f64::NAN,
+        ..GuardConfig::default()
+    };
+    let err = nti_iiwa::fri::FriArm::start(cfg)
+        .err()
+        .expect("started with a NaN cycle");
+    assert!(err.to_string().contains("cycle_s"), "{err}");
+}

@@ -217,6 +217,8 @@ impl FriArm {
                 cfg.force_damping
             )));
         }
+        // A guard that cannot be built would leave the client holding without saying why.
+        cfg.guard.validate()?;
         let socket = UdpSocket::bind(cfg.bind_addr)?;
         socket.set_read_timeout(Some(Duration::from_millis(20)))?;
         let local_addr = socket.local_addr()?;
@@ -632,6 +634,8 @@ impl PacketHandler {
                 SessionState::CommandingWait | SessionState::CommandingActive
             );
             if entering || self.guard.is_none() {
+                // The configuration was validated at start, so this fails only for the
+                // robot's pose (out of the plane the guard works in): then hold, below.
                 self.guard = CommandGuard::new(self.cfg.lbr, self.cfg.guard, ipo, now_s).ok();
             }
             let hold = GuardOutput {
