@@ -449,8 +449,8 @@ fn a_client_with_an_invalid_guard_does_not_start() {
         cycle_s: f64::NAN,
         ..GuardConfig::default()
     };
-    let err = nti_iiwa::fri::FriArm::start(cfg)
-        .err()
-        .expect("started with a NaN cycle");
+    let Err(err) = nti_iiwa::fri::FriArm::start(cfg) else {
+        panic!("started with a NaN cycle");
+    };
     assert!(err.to_string().contains("cycle_s"), "{err}");
 }
