@@ -393,20 +393,13 @@ pub fn run_oracle_trials(
     let mut out = Vec::new();
     for seed in seeds {
         let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
-        let mut arm = nti_sim::PhantomArm::new(shared.clone());
-        let mut cam = nti_sim::PhantomCamera::new(shared.clone(), *camera);
-        let mut forces = nti_sim::PhantomForceSensor::new(shared.clone());
-        let mut judge =
-            || nti_sim::termination(&shared.borrow()).map(|r| r.map_err(|m| format!("{m:?}")));
         let mut oracle = ProsthesisOracle::new(&mut *policy, shared.clone());
-        let log = crate::system::run_autonomous_trial(
-            &mut arm,
-            &mut cam,
-            &mut forces,
+        let log = crate::system::run_shared_phantom_trial(
+            shared,
             &mut oracle,
             perception,
+            camera,
             config,
-            &mut judge,
             &mut |_, _, _| {},
         )?;
         out.push((seed, log));

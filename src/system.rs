@@ -807,6 +807,20 @@ pub fn run_phantom_trial(
     on_step: &mut StepHook<'_>,
 ) -> Result<TrialLog, Error> {
     let shared = nti_sim::share(nti_sim::Phantom::new(*phantom, seed)?);
+    run_shared_phantom_trial(shared, policy, perception, camera, config, on_step)
+}
+
+/// [`run_phantom_trial`] on a phantom the caller already holds (to read its privileged
+/// state from a policy wrapper, for instance): its arm, camera and force sensor behind
+/// the device traits, and [`nti_sim::termination`] as the judge.
+pub fn run_shared_phantom_trial(
+    shared: nti_sim::SharedPhantom,
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    camera: &CameraConfig,
+    config: &TrialConfig,
+    on_step: &mut StepHook<'_>,
+) -> Result<TrialLog, Error> {
     let mut arm = nti_sim::PhantomArm::new(shared.clone());
     let mut cam = nti_sim::PhantomCamera::new(shared.clone(), *camera);
     let mut forces = nti_sim::PhantomForceSensor::new(shared.clone());
