@@ -1,19 +1,20 @@
 //! Reporting benchmark of nti-data: write and load a dataset of synthetic
-//! phantom-like episodes, build the cached training set, and make a full
-//! pass over its samples.
+//! phantom-like episodes, build the decoded-frame cache (decode, downsample,
+//! disk cache write, then from the disk cache), and make a full pass over
+//! the cached frames.
 //!
 //! ```text
 //! cargo run --release --example data_bench -- [--episodes 50] [--steps 150]
 //!     [--width 640] [--height 480] [--png fast|balanced|none]
-//!     [--durability fsync|rename] [--train-width 160] [--train-height 120]
-//!     [--chunk 80] [--batch 8] [--noise 2] [--dir PATH]
+//!     [--durability fsync|rename] [--cache-width 160] [--cache-height 120]
+//!     [--noise 2] [--dir PATH]
 //! ```
 
 use image::{Rgb, RgbImage};
 use nti_core::{Force3, PlanarPose, PoseIncrement, ProsthesisSample};
 use nti_data::{
     filter_dataset, Dataset, DatasetInfo, DatasetWriter, Durability, EpisodeSource, FilterConfig,
-    Outcome, PngCompression, StepValues, TrainingConfig, TrainingSet, WriterConfig,
+    FrameCache, FrameCacheConfig, Outcome, PngCompression, StepValues, WriterConfig,
 };
 use std::path::PathBuf;
 use std::time::Instant;
@@ -25,10 +26,8 @@ struct Args {
     height: u32,
     png: PngCompression,
     durability: Durability,
-    train_width: u32,
-    train_height: u32,
-    chunk: usize,
-    batch: usize,
+    cache_width: u32,
+    cache_height: u32,
     noise: u32,
     dir: Option<PathBuf>,
 }
@@ -41,10 +40,8 @@ fn parse() -> Result<Args, String> {
         height: 480,
         png: PngCompression::Fast,
         durability: Durability::Fsync,
-        train_width: 160,
-        train_height: 120,
-        chunk: 80,
-        batch: 8,
+        cache_width: 160,
+        cache_height: 120,
         noise: 2,
         dir: None,
     };
@@ -57,10 +54,8 @@ fn parse() -> Result<Args, String> {
             "--steps" => a.steps = num(value()?)?,
             "--width" => a.width = num(value()?)? as u32,
             "--height" => a.height = num(value()?)? as u32,
-            "--train-width" => a.train_width = num(value()?)? as u32,
-            "--train-height" => a.train_height = num(value()?)? as u32,
-            "--chunk" => a.chunk = num(value()?)?,
-            "--batch" => a.batch = num(value()?)?,
+            "--cache-width" => a.cache_width = num(value()?)? as u32,
+            "--cache-height" => a.cache_height = num(value()?)? as u32,
             "--noise" => a.noise = num(value()?)? as u32,
             "--dir" => a.dir = Some(PathBuf::from(value()?)),
             "--png" => {
@@ -241,47 +236,45 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let positions: Vec<usize> = (0..dataset.len()).collect();
     let cache = root.join("cache");
-    let config = TrainingConfig {
-        chunk_size: a.chunk,
-        image_width_px: a.train_width,
-        image_height_px: a.train_height,
-        normalize: true,
+    let config = FrameCacheConfig {
+        size_px: Some((a.cache_width, a.cache_height)),
         cache_dir: Some(cache.clone()),
         threads: 0,
     };
     let t0 = Instant::now();
-    let set = TrainingSet::build(&dataset, &positions, config.clone())?;
+    let frames = FrameCache::build(&dataset, &positions, &config)?;
     println!(
-        "training set:   {:8.2} s  (decode + resize to {}x{} + cache write, {} samples)",
+        "frame cache:    {:8.2} s  (decode + resize to {}x{} + cache write, {} frames)",
         t0.elapsed().as_secs_f64(),
-        a.train_width,
-        a.train_height,
-        set.len()
+        a.cache_width,
+        a.cache_height,
+        frames.frame_count()
     );
     let t0 = Instant::now();
-    let set = TrainingSet::build(&dataset, &positions, config)?;
+    let frames = FrameCache::build(&dataset, &positions, &config)?;
     println!(
         "from disk cache:{:8.2} s  ({} of {} episodes from cache, {:.1} MiB)",
         t0.elapsed().as_secs_f64(),
-        set.cache_hits(),
+        frames.cache_hits(),
         dataset.len(),
         dir_size(&cache) as f64 / (1 << 20) as f64
     );
 
     let t0 = Instant::now();
-    let mut checksum = 0.0f64;
-    let order: Vec<usize> = (0..set.len()).collect();
-    for chunk in order.chunks(a.batch) {
-        let b = set.batch(chunk)?;
-        checksum += f64::from(b.images[0]) + f64::from(b.actions[0]);
+    let mut checksum = 0u64;
+    for &p in &positions {
+        for k in 0..dataset.episode(p)?.values.len() {
+            checksum += frames
+                .frame(p, k)?
+                .iter()
+                .map(|&v| u64::from(v))
+                .sum::<u64>();
+        }
     }
     let pass_s = t0.elapsed().as_secs_f64();
     println!(
-        "full pass:      {pass_s:8.2} s  ({} batches of {}, chunk {}, {:.1} us/sample; checksum {checksum:.3})",
-        set.len().div_ceil(a.batch),
-        a.batch,
-        a.chunk,
-        1e6 * pass_s / set.len() as f64
+        "full pass:      {pass_s:8.2} s  ({:.1} us/frame; checksum {checksum})",
+        1e6 * pass_s / frames.frame_count().max(1) as f64
     );
     Ok(())
 }

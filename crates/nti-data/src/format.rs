@@ -1,5 +1,5 @@
-//! The on-disk schema: feature names, `info.json`, and per-episode
-//! `meta.json`. See `docs/data-format.md` in the repository for the layout.
+//! The on-disk schema: the directory layout (file and directory names),
+//! feature names, `info.json`, and per-episode `meta.json`. See `docs/data-format.md` in the repository for the layout.
 
 use crate::episode::{EpisodeSource, Outcome};
 use crate::DataError;
@@ -11,6 +11,38 @@ use std::collections::BTreeMap;
 pub const FORMAT_NAME: &str = "nti-dataset";
 /// The schema version this crate writes and reads.
 pub const SCHEMA_VERSION: u32 = 1;
+
+// The directory layout (docs/data-format.md): one place that the writer
+// and the reader both name.
+
+/// Name of the dataset description file.
+pub const INFO_FILE: &str = "info.json";
+/// Directory of finished episodes.
+pub const EPISODES_DIR: &str = "episodes";
+/// Directory of episodes being written.
+pub const TMP_DIR: &str = ".tmp";
+/// Per-episode metadata file.
+pub const META_FILE: &str = "meta.json";
+/// Per-episode numeric arrays.
+pub const DATA_FILE: &str = "data.safetensors";
+/// Per-episode frame directory.
+pub const CAM1_DIR: &str = "cam1";
+/// The list of finished episodes.
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// The writer's lock file.
+pub const LOCK_FILE: &str = ".lock";
+/// The step journal of an episode being written (in its `.tmp/` directory).
+pub const JOURNAL_FILE: &str = "steps.jsonl";
+
+/// The directory name of episode `index`.
+pub fn episode_dir_name(index: usize) -> String {
+    format!("episode_{index:06}")
+}
+
+/// The file name of frame `step` in an episode's `cam1/`.
+pub fn frame_file_name(step: usize) -> String {
+    format!("frame_{step:06}.png")
+}
 
 /// Feature names, LeRobot style.
 pub mod features {

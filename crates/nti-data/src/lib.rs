@@ -1,10 +1,11 @@
 //! Crash-safe demonstration episodes on disk for learned robotic
 //! intubation: the episode model, a LeRobot-style dataset directory
 //! (versioned `info.json`, numeric arrays in safetensors, Camera-1 frames as
-//! PNG), a validating loader, a fixed-rate [`Recorder`], force filtering
-//! with nti-forces (the paper's 70 % rule), per-feature statistics, and a
-//! cached [`TrainingSet`] of observation / action-chunk samples for
-//! nti-policy.
+//! PNG), a validating loader, force filtering with nti-forces (the paper's
+//! 70 % rule), per-feature statistics, and an optional [`FrameCache`] of
+//! decoded frames. Nothing here is shaped around one policy: turning an
+//! episode into a model's training example is the application's job (the
+//! nti umbrella does it with the same perception as at run time).
 //!
 //! ```
 //! use image::RgbImage;
@@ -37,29 +38,22 @@
 //!
 //! The on-disk format is described in `docs/data-format.md` and in the
 //! [`format`](mod@format) module.
-#![deny(missing_docs)]
-
+pub mod cache;
 pub mod episode;
 pub mod filter;
 pub mod format;
 pub mod reader;
-pub mod recorder;
 pub mod stats;
-pub mod training;
 pub mod writer;
 
+pub use cache::{FrameCache, FrameCacheConfig};
 pub use episode::{Episode, EpisodeSource, Outcome, Pose6, Step, StepValues};
 pub use filter::{filter_dataset, EpisodeVerdict, FilterConfig, FilterReport};
 pub use format::{
     features, DatasetInfo, EpisodeMeta, FeatureSpec, Manifest, FORMAT_NAME, SCHEMA_VERSION,
 };
 pub use reader::{Dataset, EpisodeEntry};
-pub use recorder::{
-    CameraSource, Command, CommandSource, Observation, Pacing, Recorder, RecorderConfig, RobotLink,
-    RobotReading, SourceResult,
-};
-pub use stats::{DatasetStats, FeatureStats};
-pub use training::{TrainingBatch, TrainingConfig, TrainingSample, TrainingSet};
+pub use stats::{DatasetStats, FeatureSummary};
 pub use writer::{DatasetWriter, Durability, EpisodeWriter, PngCompression, WriterConfig};
 
 use std::path::PathBuf;
@@ -182,25 +176,17 @@ pub enum DataError {
         /// What is wrong.
         message: String,
     },
-    /// A recorder source failed.
-    #[error("recorder: {source_name} failed at step {step}: {message}")]
-    Source {
-        /// Which source (`robot`, `camera`, `forces`, `command`).
-        source_name: &'static str,
-        /// The step being recorded.
-        step: usize,
-        /// The source's message.
-        message: String,
-    },
     /// There is no episode with this position in the dataset.
     #[error("episode {0} is not in the dataset")]
     NoSuchEpisode(usize),
-    /// There is no training sample with this index.
-    #[error("sample {index} is out of range (the training set has {len})")]
-    NoSuchSample {
-        /// The index asked for.
-        index: usize,
-        /// The number of samples.
+    /// A [`FrameCache`] has no such frame.
+    #[error("step {step} is past the {len} cached frames of episode {position}")]
+    NoSuchFrame {
+        /// The episode's position in the dataset.
+        position: usize,
+        /// The step asked for.
+        step: usize,
+        /// The number of cached frames of that episode.
         len: usize,
     },
     /// A configuration value is unusable.

@@ -8,13 +8,12 @@
 //! every episode `manifest.json` lists is there with its length. Only
 //! regular files are opened (a FIFO or device in place of a file is an
 //! error, not a hang). Frames are decoded on demand ([`Dataset::read_frame`])
-//! or once into a training cache ([`crate::TrainingSet`]).
+//! or once into a [`crate::FrameCache`].
 
 use crate::episode::{Episode, Pose6, Step, StepValues};
-use crate::format::{features, DatasetInfo, EpisodeMeta, Manifest};
-use crate::writer::{
-    episode_dir_name, frame_file_name, CAM1_DIR, DATA_FILE, EPISODES_DIR, INFO_FILE, MANIFEST_FILE,
-    META_FILE, TMP_DIR,
+use crate::format::{
+    episode_dir_name, features, frame_file_name, DatasetInfo, EpisodeMeta, Manifest, CAM1_DIR,
+    DATA_FILE, EPISODES_DIR, INFO_FILE, MANIFEST_FILE, META_FILE, TMP_DIR,
 };
 use crate::DataError;
 use image::{ImageFormat, ImageReader, RgbImage};

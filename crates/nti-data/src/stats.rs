@@ -1,5 +1,6 @@
-//! Per-feature statistics (mean, standard deviation, minimum, maximum) for
-//! normalising a policy's inputs and outputs.
+//! Per-feature statistics of a dataset (mean, standard deviation, minimum,
+//! maximum, count): a description of the data, not a normaliser (a policy
+//! keeps its own).
 
 use crate::format::features;
 use crate::reader::Dataset;
@@ -9,7 +10,7 @@ use std::collections::BTreeMap;
 
 /// Statistics of one feature, per component.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FeatureStats {
+pub struct FeatureSummary {
     /// Mean of each component.
     pub mean: Vec<f64>,
     /// Population standard deviation of each component.
@@ -22,7 +23,7 @@ pub struct FeatureStats {
     pub count: usize,
 }
 
-impl FeatureStats {
+impl FeatureSummary {
     /// Statistics of `rows` (each of the same width). Two passes, so the
     /// variance has no cancellation error.
     pub fn of_rows<const N: usize>(rows: &[[f64; N]]) -> Self {
@@ -55,25 +56,6 @@ impl FeatureStats {
             count: n,
         }
     }
-
-    /// `(x − mean) / std` in place; components with a standard deviation
-    /// below `1e-8` are only centred (they are constant in the data).
-    pub fn normalize(&self, x: &mut [f32]) {
-        for (j, v) in x.iter_mut().enumerate() {
-            let k = j % self.mean.len();
-            let s = if self.std[k] < 1e-8 { 1.0 } else { self.std[k] };
-            *v = ((f64::from(*v) - self.mean[k]) / s) as f32;
-        }
-    }
-
-    /// The inverse of [`FeatureStats::normalize`].
-    pub fn denormalize(&self, x: &mut [f32]) {
-        for (j, v) in x.iter_mut().enumerate() {
-            let k = j % self.mean.len();
-            let s = if self.std[k] < 1e-8 { 1.0 } else { self.std[k] };
-            *v = (f64::from(*v) * s + self.mean[k]) as f32;
-        }
-    }
 }
 
 /// Statistics of the numeric features of a set of episodes, by feature
@@ -82,7 +64,7 @@ impl FeatureStats {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetStats {
     /// Per feature.
-    pub features: BTreeMap<String, FeatureStats>,
+    pub features: BTreeMap<String, FeatureSummary>,
 }
 
 impl DatasetStats {
@@ -108,25 +90,31 @@ impl DatasetStats {
             }
         }
         let mut features = BTreeMap::from([
-            (features::STATE.to_string(), FeatureStats::of_rows(&state)),
+            (features::STATE.to_string(), FeatureSummary::of_rows(&state)),
             (
                 features::EE_FORCE.to_string(),
-                FeatureStats::of_rows(&force),
+                FeatureSummary::of_rows(&force),
             ),
-            (features::ACTION.to_string(), FeatureStats::of_rows(&action)),
+            (
+                features::ACTION.to_string(),
+                FeatureSummary::of_rows(&action),
+            ),
             (
                 features::PROSTHESIS.to_string(),
-                FeatureStats::of_rows(&prosthesis),
+                FeatureSummary::of_rows(&prosthesis),
             ),
         ]);
         if all_pose6 {
-            features.insert(features::POSE6D.to_string(), FeatureStats::of_rows(&pose6));
+            features.insert(
+                features::POSE6D.to_string(),
+                FeatureSummary::of_rows(&pose6),
+            );
         }
         Ok(Self { features })
     }
 
     /// The statistics of `feature`.
-    pub fn get(&self, feature: &str) -> Result<&FeatureStats, DataError> {
+    pub fn get(&self, feature: &str) -> Result<&FeatureSummary, DataError> {
         self.features
             .get(feature)
             .ok_or_else(|| DataError::Config(format!("no statistics for feature '{feature}'")))
@@ -139,15 +127,11 @@ mod tests {
 
     #[test]
     fn stats_of_known_rows() {
-        let s = FeatureStats::of_rows(&[[1.0, 10.0], [3.0, 10.0]]);
+        let s = FeatureSummary::of_rows(&[[1.0, 10.0], [3.0, 10.0]]);
         assert_eq!(s.mean, vec![2.0, 10.0]);
         assert_eq!(s.std, vec![1.0, 0.0]);
         assert_eq!(s.min, vec![1.0, 10.0]);
         assert_eq!(s.max, vec![3.0, 10.0]);
-        let mut x = [3.0_f32, 12.0, 1.0, 10.0];
-        s.normalize(&mut x);
-        assert_eq!(x, [1.0, 2.0, -1.0, 0.0]);
-        s.denormalize(&mut x);
-        assert_eq!(x, [3.0, 12.0, 1.0, 10.0]);
+        assert_eq!(s.count, 2);
     }
 }

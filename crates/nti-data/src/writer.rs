@@ -20,7 +20,10 @@
 //! by a process that no longer exists is taken over.
 
 use crate::episode::{EpisodeSource, Outcome, StepValues};
-use crate::format::{features, DatasetInfo, EpisodeMeta, Manifest};
+use crate::format::{
+    episode_dir_name, features, frame_file_name, DatasetInfo, EpisodeMeta, Manifest, CAM1_DIR,
+    DATA_FILE, EPISODES_DIR, INFO_FILE, JOURNAL_FILE, LOCK_FILE, MANIFEST_FILE, META_FILE, TMP_DIR,
+};
 use crate::DataError;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ImageEncoder, RgbImage};
@@ -30,35 +33,6 @@ use serde::{Deserialize, Serialize};
 use std::fs::{self, File};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-
-/// Name of the dataset description file.
-pub const INFO_FILE: &str = "info.json";
-/// Directory of finished episodes.
-pub const EPISODES_DIR: &str = "episodes";
-/// Directory of episodes being written.
-pub const TMP_DIR: &str = ".tmp";
-/// Per-episode metadata file.
-pub const META_FILE: &str = "meta.json";
-/// Per-episode numeric arrays.
-pub const DATA_FILE: &str = "data.safetensors";
-/// Per-episode frame directory.
-pub const CAM1_DIR: &str = "cam1";
-/// The list of finished episodes.
-pub const MANIFEST_FILE: &str = "manifest.json";
-/// The writer's lock file.
-pub const LOCK_FILE: &str = ".lock";
-/// The step journal of an episode being written (in its `.tmp/` directory).
-pub const JOURNAL_FILE: &str = "steps.jsonl";
-
-/// The directory name of episode `index`.
-pub fn episode_dir_name(index: usize) -> String {
-    format!("episode_{index:06}")
-}
-
-/// The file name of frame `step` in an episode's `cam1/`.
-pub fn frame_file_name(step: usize) -> String {
-    format!("frame_{step:06}.png")
-}
 
 /// How hard PNG frames are compressed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -718,7 +692,7 @@ impl EpisodeWriter<'_> {
                 f64_bytes(v.iter().map(|s| s.pose6.unwrap_or_default().to_array())),
             ));
         }
-        let data_path = self.tmp_dir.join(crate::writer::DATA_FILE);
+        let data_path = self.tmp_dir.join(DATA_FILE);
         let st_err = |e: safetensors::SafeTensorError| DataError::Safetensors {
             path: data_path.clone(),
             message: e.to_string(),

@@ -1,9 +1,9 @@
 //! Behaviour of nti-data end to end: round trips, crash safety, every
-//! corruption's error, force filtering, the recorder, statistics and
-//! training samples.
+//! corruption's error, force filtering, aborted episodes, statistics and
+//! the decoded-frame cache.
 
 use image::{Rgb, RgbImage};
-use nti_core::{Force3, PlanarPose, PoseIncrement, ProsthesisSample, Stamped};
+use nti_core::{Force3, PlanarPose, PoseIncrement, ProsthesisSample};
 use nti_data::*;
 use std::fs;
 use std::path::Path;
@@ -795,168 +795,21 @@ mod filtering {
     }
 }
 
-mod recording {
+mod aborted {
     use super::*;
 
-    /// A rig whose arm integrates increments exactly and whose camera draws
-    /// the arm's x position into the frame.
-    struct Rig {
-        pose: PlanarPose,
-        sent: Vec<PoseIncrement>,
-        fail_read_at: Option<usize>,
-        reads: usize,
-    }
-
-    impl RobotLink for Rig {
-        fn read(&mut self) -> SourceResult<RobotReading> {
-            self.reads += 1;
-            if Some(self.reads - 1) == self.fail_read_at {
-                return Err("FRI connection lost".into());
-            }
-            Ok(RobotReading {
-                pose: self.pose,
-                pose6: None,
-                ee_force: Force3::new(0.0, 0.0, -1.0),
-            })
-        }
-        fn send(&mut self, a: PoseIncrement) -> SourceResult<()> {
-            self.pose = self.pose.compose(&a);
-            self.sent.push(a);
-            Ok(())
-        }
-    }
-
-    struct Ramp(usize);
-    impl nti_forces::ForceSource for Ramp {
-        fn read_sample(
-            &mut self,
-        ) -> Result<Option<Stamped<ProsthesisSample>>, nti_forces::ForceError> {
-            self.0 += 1;
-            Ok(Some(Stamped::new(
-                0.0,
-                ProsthesisSample::new([0.01 * self.0 as f64, 0.0, 0.0, 0.0, 0.0]),
-            )))
-        }
-    }
-
-    fn rig() -> Rig {
-        Rig {
-            pose: PlanarPose::new(0.5, 0.3, 0.0),
-            sent: Vec::new(),
-            fail_read_at: None,
-            reads: 0,
-        }
-    }
-
-    fn free(max_steps: usize) -> Recorder {
-        Recorder::new(RecorderConfig {
-            max_steps,
-            pacing: Pacing::Free,
-        })
-    }
-
     #[test]
-    fn records_observation_and_action_of_each_tick_until_the_operator_finishes() {
+    fn an_aborted_episode_keeps_its_steps_and_reason_and_is_never_used_for_training_by_default() {
         let dir = tempfile::tempdir().unwrap();
         let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
-        let mut robot = rig();
-        let mut camera = || -> SourceResult<Option<RgbImage>> { Ok(Some(frame(0, 0))) };
-        let mut operator = |o: &Observation<'_>| -> SourceResult<Command> {
-            Ok(if o.robot.pose.x_m >= 0.5099 {
-                Command::Finish(Outcome::Success)
-            } else {
-                Command::Move(PoseIncrement::new(0.002, 0.0, 0.0))
-            })
-        };
-        let episode = w
-            .begin_episode(EpisodeSource {
-                operator: "scripted".into(),
-                seed: None,
-            })
-            .unwrap();
-        let meta = free(100)
-            .record(
-                episode,
-                &mut robot,
-                &mut camera,
-                &mut Ramp(0),
-                &mut operator,
-            )
-            .unwrap();
-        // x goes 0.500, 0.502, ..., 0.508 (5 moves), then 0.510 finishes.
-        assert_eq!(meta.length, 5);
-        assert_eq!(meta.outcome, Outcome::Success);
-        assert_eq!(robot.sent.len(), 5);
-        let d = Dataset::open(dir.path()).unwrap();
-        let v = &d.episode(0).unwrap().values;
-        for (k, s) in v.iter().enumerate() {
-            assert!((s.time_s - 0.1 * k as f64).abs() < 1e-12);
-            assert!((s.pose.x_m - (0.5 + 0.002 * k as f64)).abs() < 1e-12);
-            assert_eq!(s.action, PoseIncrement::new(0.002, 0.0, 0.0));
-            assert_eq!(s.ee_force, Force3::new(0.0, 0.0, -1.0));
-            assert!((s.prosthesis.forces_n[0] - 0.01 * (k + 1) as f64).abs() < 1e-12);
+        let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
+        for k in 0..4 {
+            e.push(values(k, [0.0; 5]), &frame(0, k)).unwrap();
         }
-    }
-
-    #[test]
-    fn the_step_limit_ends_an_episode_as_a_failure() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
-        let mut camera = || -> SourceResult<Option<RgbImage>> { Ok(Some(frame(0, 0))) };
-        let mut hold = |_: &Observation<'_>| -> SourceResult<Command> {
-            Ok(Command::Move(PoseIncrement::ZERO))
-        };
-        let episode = w.begin_episode(EpisodeSource::default()).unwrap();
-        let meta = free(7)
-            .record(episode, &mut rig(), &mut camera, &mut Ramp(0), &mut hold)
+        let meta = e
+            .finish_aborted("robot failed at step 4: FRI connection lost")
             .unwrap();
-        assert_eq!((meta.length, meta.outcome), (7, Outcome::Failure));
-    }
-
-    #[test]
-    fn an_exhausted_camera_ends_an_episode_as_aborted() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
-        let mut n = 0;
-        let mut camera = || -> SourceResult<Option<RgbImage>> {
-            n += 1;
-            Ok((n <= 3).then(|| frame(0, n)))
-        };
-        let mut hold = |_: &Observation<'_>| -> SourceResult<Command> {
-            Ok(Command::Move(PoseIncrement::ZERO))
-        };
-        let episode = w.begin_episode(EpisodeSource::default()).unwrap();
-        let meta = free(50)
-            .record(episode, &mut rig(), &mut camera, &mut Ramp(0), &mut hold)
-            .unwrap();
-        assert_eq!((meta.length, meta.outcome), (3, Outcome::Aborted));
-    }
-
-    #[test]
-    fn a_source_error_stops_the_robot_keeps_the_episode_as_aborted_and_is_returned() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
-        let mut robot = Rig {
-            fail_read_at: Some(4),
-            ..rig()
-        };
-        let mut camera = || -> SourceResult<Option<RgbImage>> { Ok(Some(frame(0, 0))) };
-        let mut forward = |_: &Observation<'_>| -> SourceResult<Command> {
-            Ok(Command::Move(PoseIncrement::new(0.001, 0.0, 0.0)))
-        };
-        let episode = w.begin_episode(EpisodeSource::default()).unwrap();
-        let err = free(50)
-            .record(episode, &mut robot, &mut camera, &mut Ramp(0), &mut forward)
-            .unwrap_err();
-        match err {
-            DataError::Source {
-                source_name: "robot",
-                step: 4,
-                message,
-            } => assert!(message.contains("FRI")),
-            e => panic!("{e}"),
-        }
-        assert_eq!(robot.sent.last(), Some(&PoseIncrement::ZERO));
+        assert_eq!((meta.length, meta.outcome), (4, Outcome::Aborted));
         let d = Dataset::open(dir.path()).unwrap();
         assert_eq!(d.len(), 1);
         assert!(d.abandoned().is_empty());
@@ -993,38 +846,9 @@ mod recording {
             .iter()
             .all(|r| !r.contains("aborted")));
     }
-
-    #[test]
-    fn real_time_pacing_keeps_the_rate() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(50.0, W, H, "")).unwrap();
-        let mut camera = || -> SourceResult<Option<RgbImage>> { Ok(Some(frame(0, 0))) };
-        let mut hold = |_: &Observation<'_>| -> SourceResult<Command> {
-            Ok(Command::Move(PoseIncrement::ZERO))
-        };
-        let episode = w.begin_episode(EpisodeSource::default()).unwrap();
-        let rec = Recorder::new(RecorderConfig {
-            max_steps: 6,
-            pacing: Pacing::RealTime,
-        });
-        rec.record(episode, &mut rig(), &mut camera, &mut Ramp(0), &mut hold)
-            .unwrap();
-        let d = Dataset::open(dir.path()).unwrap();
-        let v = &d.episode(0).unwrap().values;
-        // Tick k is never early: t_k >= k / 50 s.
-        for (k, s) in v.iter().enumerate() {
-            assert!(
-                s.time_s >= 0.02 * k as f64 - 1e-9,
-                "step {k} at {} s",
-                s.time_s
-            );
-        }
-        // And the loop does not stall (a generous bound: CI machines are shared).
-        assert!(v[5].time_s < 5.0);
-    }
 }
 
-mod training {
+mod statistics {
     use super::*;
 
     #[test]
@@ -1043,53 +867,49 @@ mod training {
         assert_eq!(s.get("action").unwrap().count, 10);
         assert!(s.get("observation.pose6d").is_err());
     }
+}
 
-    fn raw_config(k: usize) -> TrainingConfig {
-        TrainingConfig {
-            chunk_size: k,
-            image_width_px: W,
-            image_height_px: H,
-            normalize: false,
-            ..TrainingConfig::default()
+mod frame_cache {
+    use super::*;
+
+    fn at(size_px: Option<(u32, u32)>) -> FrameCacheConfig {
+        FrameCacheConfig {
+            size_px,
+            ..FrameCacheConfig::default()
         }
     }
 
     #[test]
-    fn a_sample_holds_the_observation_at_t_and_the_padded_chunk_t_to_t_plus_k() {
+    fn frames_come_back_exactly_at_the_dataset_resolution() {
         let dir = tempfile::tempdir().unwrap();
         dataset(dir.path(), 2, 5);
         let d = Dataset::open(dir.path()).unwrap();
-        let set = TrainingSet::build(&d, &[1], raw_config(4)).unwrap();
-        assert_eq!(set.len(), 5);
-        let s = set.sample(3).unwrap();
-        assert_eq!((s.episode_position, s.step), (1, 3));
-        let v = values(3, [0.0; 5]);
-        assert_eq!(s.state, v.pose.to_array().map(|x| x as f32).to_vec());
-        assert_eq!(s.ee_force, v.ee_force.to_array().map(|x| x as f32).to_vec());
-        // Actions 3 and 4 exist; rows 2 and 3 of the chunk are padding.
-        assert_eq!(s.action_is_pad, vec![false, false, true, true]);
+        let cache = FrameCache::build(&d, &[1], &at(None)).unwrap();
+        assert_eq!(cache.frame_shape(), [H as usize, W as usize, 3]);
+        assert_eq!(cache.frame_count(), 5);
+        assert_eq!(cache.positions(), vec![1]);
+        assert_eq!(cache.frame(1, 3).unwrap(), frame(1, 3).as_raw().as_slice());
+        assert_eq!(cache.frame_image(1, 4).unwrap(), frame(1, 4));
         assert_eq!(
-            &s.actions[0..3],
-            &values(3, [0.0; 5]).action.to_array().map(|x| x as f32)
+            cache.episode_frames(1).unwrap().len(),
+            5 * (W * H * 3) as usize
         );
-        assert_eq!(
-            &s.actions[3..6],
-            &values(4, [0.0; 5]).action.to_array().map(|x| x as f32)
-        );
-        assert_eq!(&s.actions[6..12], &[0.0; 6]);
-        // The image is the frame, channel-first, in [0, 1].
-        let f = frame(1, 3);
-        let (x, y) = (5usize, 7usize);
-        let p = f.get_pixel(x as u32, y as u32);
-        let hw = (W * H) as usize;
-        let at = y * W as usize + x;
-        assert_eq!(s.image[at], f32::from(p[0]) / 255.0);
-        assert_eq!(s.image[hw + at], f32::from(p[1]) / 255.0);
-        assert_eq!(s.image[2 * hw + at], f32::from(p[2]) / 255.0);
+        assert!(matches!(
+            cache.frame(1, 5),
+            Err(DataError::NoSuchFrame {
+                position: 1,
+                step: 5,
+                len: 5
+            })
+        ));
+        assert!(matches!(
+            cache.frame(0, 0),
+            Err(DataError::NoSuchEpisode(0))
+        ));
     }
 
     #[test]
-    fn frames_are_downsampled_to_the_training_resolution() {
+    fn frames_are_downsampled_to_the_requested_resolution() {
         let dir = tempfile::tempdir().unwrap();
         let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
         let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
@@ -1104,19 +924,13 @@ mod training {
         e.push(values(0, [0.0; 5]), &img).unwrap();
         e.finish(Outcome::Success).unwrap();
         let d = Dataset::open(dir.path()).unwrap();
-        let cfg = TrainingConfig {
-            image_width_px: 8,
-            image_height_px: 6,
-            ..raw_config(2)
-        };
-        let set = TrainingSet::build(&d, &[0], cfg).unwrap();
-        assert_eq!(set.image_shape(), [3, 6, 8]);
-        let s = set.sample(0).unwrap();
-        assert_eq!(s.image.len(), 3 * 6 * 8);
+        // 32 x 24 to 7 x 5 is not an integer factor: the general filter.
+        let cache = FrameCache::build(&d, &[0], &at(Some((7, 5)))).unwrap();
+        assert_eq!(cache.frame_shape(), [5, 7, 3]);
+        let f = cache.frame_image(0, 0).unwrap();
         // Far from the edge the colours are pure.
-        assert_eq!(s.image[0], 1.0); // red at (0, 0)
-        assert_eq!(s.image[2 * 48 + 7], 1.0); // blue at (7, 0)
-        assert_eq!(s.image[7], 0.0); // no red at (7, 0)
+        assert_eq!(f.get_pixel(0, 0), &Rgb([255, 0, 0]));
+        assert_eq!(f.get_pixel(6, 0), &Rgb([0, 0, 255]));
     }
 
     #[test]
@@ -1131,19 +945,25 @@ mod training {
         e.push(values(0, [0.0; 5]), &img).unwrap();
         e.finish(Outcome::Success).unwrap();
         let d = Dataset::open(dir.path()).unwrap();
-        let cfg = TrainingConfig {
-            image_width_px: W / 4,
-            image_height_px: H / 4,
-            ..raw_config(1)
-        };
-        let set = TrainingSet::build(&d, &[0], cfg).unwrap();
-        let f = set.frame_u8(0).unwrap();
+        let cache = FrameCache::build(&d, &[0], &at(Some((W / 4, H / 4)))).unwrap();
+        let f = cache.frame(0, 0).unwrap();
         assert_eq!(f.len(), 8 * 6 * 3);
         assert!(f.chunks_exact(3).all(|p| p == [50, 7, 255]));
     }
 
     #[test]
-    fn image_stats_are_per_channel_over_every_cached_pixel() {
+    fn a_zero_size_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        dataset(dir.path(), 1, 2);
+        let d = Dataset::open(dir.path()).unwrap();
+        assert!(matches!(
+            FrameCache::build(&d, &[0], &at(Some((0, 4)))),
+            Err(DataError::Config(_))
+        ));
+    }
+
+    #[test]
+    fn channel_stats_are_per_channel_over_every_cached_pixel() {
         let dir = tempfile::tempdir().unwrap();
         let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
         let mut e = w.begin_episode(EpisodeSource::default()).unwrap();
@@ -1160,9 +980,9 @@ mod training {
         .unwrap();
         e.finish(Outcome::Success).unwrap();
         let d = Dataset::open(dir.path()).unwrap();
-        let s = TrainingSet::build(&d, &[0], raw_config(1))
+        let s = FrameCache::build(&d, &[0], &at(None))
             .unwrap()
-            .image_stats();
+            .channel_stats();
         assert_eq!(s.count, 2 * (W * H) as usize);
         assert_eq!(s.mean, vec![0.5, 0.2, 1.0]);
         assert_eq!(s.std, vec![0.5, 0.0, 0.0]);
@@ -1171,86 +991,42 @@ mod training {
     }
 
     #[test]
-    fn normalised_samples_use_the_set_statistics() {
-        let dir = tempfile::tempdir().unwrap();
-        dataset(dir.path(), 1, 5);
-        let d = Dataset::open(dir.path()).unwrap();
-        let set = TrainingSet::build(
-            &d,
-            &[0],
-            TrainingConfig {
-                normalize: true,
-                ..raw_config(2)
-            },
-        )
-        .unwrap();
-        // x = 0.5 + 0.002 k: mean at k = 2, std 0.002 * sqrt(2).
-        let s = set.sample(4).unwrap();
-        assert!(
-            (s.state[0] - 2.0 / 2f32.sqrt()).abs() < 1e-4,
-            "{}",
-            s.state[0]
-        );
-        assert!((set.sample(2).unwrap().state[0]).abs() < 1e-4);
-    }
-
-    #[test]
-    fn a_batch_stacks_samples_in_order() {
-        let dir = tempfile::tempdir().unwrap();
-        dataset(dir.path(), 2, 3);
-        let d = Dataset::open(dir.path()).unwrap();
-        let set = TrainingSet::build(&d, &[0, 1], raw_config(2)).unwrap();
-        assert_eq!(set.len(), 6);
-        let b = set.batch(&[5, 0]).unwrap();
-        let img = 3 * (W * H) as usize;
-        assert_eq!(b.images.len(), 2 * img);
-        assert_eq!(b.actions.len(), 2 * 2 * 3);
-        assert_eq!(b.action_is_pad, vec![0, 1, 0, 0]);
-        let s5 = set.sample(5).unwrap();
-        assert_eq!(&b.images[..img], &s5.image[..]);
-        assert_eq!(&b.state[..3], &s5.state[..]);
-        assert!(matches!(
-            set.batch(&[6]),
-            Err(DataError::NoSuchSample { index: 6, len: 6 })
-        ));
-    }
-
-    #[test]
-    fn episode_ranges_cover_each_episode_in_step_order() {
+    fn episodes_are_cached_in_the_order_given() {
         let dir = tempfile::tempdir().unwrap();
         let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
         write_episode(&mut w, 0, 2);
         write_episode(&mut w, 1, 4);
         write_episode(&mut w, 2, 3);
         let d = Dataset::open(dir.path()).unwrap();
-        let set = TrainingSet::build(&d, &[2, 0], raw_config(1)).unwrap();
-        assert_eq!(set.episode_ranges(), vec![0..3, 3..5]);
-        let s = set.sample(3 + 1).unwrap();
-        assert_eq!((s.episode_position, s.step), (0, 1));
+        let cache = FrameCache::build(&d, &[2, 0], &at(None)).unwrap();
+        assert_eq!(cache.positions(), vec![2, 0]);
+        assert_eq!(cache.frame_count(), 5);
+        assert_eq!(cache.frame_image(0, 1).unwrap(), frame(0, 1));
+        assert_eq!(cache.frame_image(2, 2).unwrap(), frame(2, 2));
     }
 
     #[test]
     fn the_disk_cache_is_reused_and_invalidated_when_a_frame_changes() {
         let dir = tempfile::tempdir().unwrap();
         dataset(dir.path(), 2, 3);
-        let cache = dir.path().join("cache");
-        let cfg = TrainingConfig {
-            cache_dir: Some(cache.clone()),
-            ..raw_config(2)
+        let cfg = FrameCacheConfig {
+            cache_dir: Some(dir.path().join("cache")),
+            threads: 2,
+            ..FrameCacheConfig::default()
         };
         let d = Dataset::open(dir.path()).unwrap();
-        let first = TrainingSet::build(&d, &[0, 1], cfg.clone()).unwrap();
+        let first = FrameCache::build(&d, &[0, 1], &cfg).unwrap();
         assert_eq!(first.cache_hits(), 0);
-        let second = TrainingSet::build(&d, &[0, 1], cfg.clone()).unwrap();
+        let second = FrameCache::build(&d, &[0, 1], &cfg).unwrap();
         assert_eq!(second.cache_hits(), 2);
-        assert_eq!(second.sample(4).unwrap(), first.sample(4).unwrap());
+        assert_eq!(second.frame(1, 1).unwrap(), first.frame(1, 1).unwrap());
         // Replace one frame of episode 1 with a different picture.
         let p = ep_dir(dir.path(), 1).join("cam1/frame_000001.png");
         std::thread::sleep(std::time::Duration::from_millis(20));
         RgbImage::from_pixel(W, H, Rgb([9, 9, 9])).save(&p).unwrap();
         let d = Dataset::open(dir.path()).unwrap();
-        let third = TrainingSet::build(&d, &[0, 1], cfg).unwrap();
+        let third = FrameCache::build(&d, &[0, 1], &cfg).unwrap();
         assert_eq!(third.cache_hits(), 1);
-        assert_eq!(third.sample(4).unwrap().image[0], 9.0 / 255.0);
+        assert_eq!(&third.frame(1, 1).unwrap()[..3], &[9, 9, 9]);
     }
 }

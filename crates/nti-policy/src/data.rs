@@ -140,3 +140,56 @@ impl TrainingEpisode {
         (values, pad)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 3-step episode whose state and action of step t are `t` and `10 t`.
+    fn ramp() -> TrainingEpisode {
+        TrainingEpisode::new(
+            [1, 1, 2],
+            (0..6).map(|i| i as f32).collect(),
+            1,
+            vec![0.0, 1.0, 2.0],
+            2,
+            vec![0.0, 0.5, 10.0, 10.5, 20.0, 20.5],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_observation_of_step_t_is_its_image_and_state() {
+        let e = ramp();
+        assert_eq!(e.len(), 3);
+        assert_eq!(e.image(1), &[2.0, 3.0]);
+        assert_eq!(e.state(2), &[2.0]);
+    }
+
+    #[test]
+    fn the_chunk_of_step_t_is_actions_t_to_t_plus_k_padded_with_the_last() {
+        let e = ramp();
+        let (a, pad) = e.action_chunk(0, 2);
+        assert_eq!(a, vec![0.0, 0.5, 10.0, 10.5]);
+        assert_eq!(pad, vec![0.0, 0.0]);
+        // Steps 3 and 4 are past the end: the last action, flagged as padding.
+        let (a, pad) = e.action_chunk(1, 4);
+        assert_eq!(a, vec![10.0, 10.5, 20.0, 20.5, 20.0, 20.5, 20.0, 20.5]);
+        assert_eq!(pad, vec![0.0, 0.0, 1.0, 1.0]);
+    }
+
+    #[test]
+    fn lengths_that_disagree_and_non_finite_values_are_refused() {
+        let short = TrainingEpisode::new([1, 1, 2], vec![0.0; 5], 1, vec![0.0; 3], 2, vec![0.0; 6]);
+        assert!(short.unwrap_err().to_string().contains("images"));
+        let nan = TrainingEpisode::new(
+            [1, 1, 2],
+            vec![0.0; 6],
+            1,
+            vec![0.0, f32::NAN, 0.0],
+            2,
+            vec![0.0; 6],
+        );
+        assert!(nan.unwrap_err().to_string().contains("step 1"));
+    }
+}

@@ -45,8 +45,6 @@
 //! assert!(step.confidence > 0.0 && step.confidence < 1.0);
 //! # Ok::<(), nti_policy::PolicyError>(())
 //! ```
-#![deny(missing_docs)]
-
 use std::path::PathBuf;
 
 mod backbone;
@@ -54,7 +52,6 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod ensemble;
-pub mod from_nti_data;
 pub mod lerobot;
 pub mod loss;
 pub mod model;
@@ -67,7 +64,6 @@ pub mod validate;
 pub use config::{BackboneConfig, LrSchedule, PolicyConfig, TrainConfig, Variant};
 pub use data::TrainingEpisode;
 pub use ensemble::{EnsembleConfig, EnsembledAction, IndexOrder, OnlineEnsemble, Weighting};
-pub use from_nti_data::{episodes_from_training_set, train_small_racct};
 pub use lerobot::load_lerobot;
 pub use loss::{LossConfig, LossForm};
 pub use model::{is_trainable, parameter_count, ChunkingModel, StepInput, StepOutput};
