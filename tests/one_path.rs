@@ -1,0 +1,170 @@
+//! One path from episode to training example: the training example that
+//! `nti::system::training_episode` builds for a recorded frame is exactly the
+//! observation the autonomous loop hands the policy for that frame (the same
+//! perception of the same pixels, the same state vector), bit for bit.
+
+use nti::perception::{state_vector, Perception, PerceptionConfig};
+use nti::system::{
+    record_episode, run_shared_phantom_trial, training_episode, write_episode, StepLog, TrialConfig,
+};
+use nti_data::{Dataset, DatasetInfo, DatasetWriter, EpisodeSource, Outcome, StepValues};
+use nti_policy::{Observation, Policy, PolicyAction, PolicyError, TrainingEpisode};
+use nti_sim::{
+    CameraConfig, Controller, OperatorKind, Phantom, PhantomConfig, ScriptedOperator, SharedPhantom,
+};
+use std::cell::RefCell;
+use std::rc::Rc;
+
+const SEED: u64 = 11;
+/// Control steps of each episode (kept short: every frame is perceived twice).
+const STEPS: usize = 8;
+
+/// A phantom whose episodes end after [`STEPS`] control steps.
+fn short_phantom() -> PhantomConfig {
+    let mut phantom = PhantomConfig::default();
+    phantom.control.timeout_s = STEPS as f64 / phantom.control.control_rate_hz;
+    phantom
+}
+
+/// Asserts that step `k` of `episode` is `observation`, exactly.
+fn assert_same(episode: &TrainingEpisode, k: usize, observation: &Observation) {
+    assert_eq!(episode.image_shape(), observation.image_shape, "step {k}");
+    let (image, state) = (episode.image(k), episode.state(k));
+    assert!(
+        image
+            .iter()
+            .map(|v| v.to_bits())
+            .eq(observation.image.iter().map(|v| v.to_bits())),
+        "step {k}: the training image differs from the loop's"
+    );
+    assert!(
+        state
+            .iter()
+            .map(|v| v.to_bits())
+            .eq(observation.state.iter().map(|v| v.to_bits())),
+        "step {k}: training state {state:?}, loop state {:?}",
+        observation.state
+    );
+}
+
+/// The experienced scripted operator as the policy (it reads the phantom),
+/// keeping every observation the loop hands it.
+struct WatchingPolicy {
+    phantom: SharedPhantom,
+    operator: ScriptedOperator,
+    seen: Rc<RefCell<Vec<Observation>>>,
+}
+
+impl Policy for WatchingPolicy {
+    fn reset(&mut self) {}
+    fn act(&mut self, observation: &Observation) -> Result<PolicyAction, PolicyError> {
+        self.seen.borrow_mut().push(observation.clone());
+        let increment = self.operator.act(&self.phantom.borrow());
+        Ok(PolicyAction {
+            action: increment.to_array().iter().map(|&v| v as f32).collect(),
+            confidence: 1.0,
+        })
+    }
+}
+
+#[test]
+fn the_training_example_of_a_frame_the_loop_saw_is_the_observation_it_fed_the_policy() {
+    let perception = Perception::new(PerceptionConfig::default());
+    let camera = CameraConfig::default();
+    let phantom = nti_sim::share(Phantom::new(PhantomConfig::default(), SEED).unwrap());
+    let seen = Rc::new(RefCell::new(Vec::new()));
+    let mut policy = WatchingPolicy {
+        phantom: phantom.clone(),
+        operator: ScriptedOperator::new(OperatorKind::Experienced, SEED),
+        seen: seen.clone(),
+    };
+    let mut config = TrialConfig {
+        max_steps: STEPS,
+        ..TrialConfig::default()
+    };
+    config.safety.lost_tube_patience_steps = 1000;
+    config.safety.min_confidence = 0.0;
+    // Record what the loop logs and shows of each step: its frame, pose,
+    // force and the increment it sent.
+    let mut recorded: Vec<(StepLog, image::RgbImage)> = Vec::new();
+    let log = run_shared_phantom_trial(
+        phantom,
+        &mut policy,
+        &perception,
+        &camera,
+        &config,
+        &mut |step, frame, _| recorded.push((*step, frame.clone())),
+    )
+    .unwrap();
+    assert!(
+        log.steps.len() >= 3,
+        "the trial ran {} steps",
+        log.steps.len()
+    );
+    let seen = seen.borrow();
+    assert_eq!(seen.len(), recorded.len());
+
+    // Those steps as a dataset episode, as a recorder would store them.
+    let dir = tempfile::tempdir().unwrap();
+    let mut writer = DatasetWriter::create(
+        dir.path(),
+        DatasetInfo::new(10.0, camera.width, camera.height, "one path"),
+    )
+    .unwrap();
+    let mut episode = writer.begin_episode(EpisodeSource::default()).unwrap();
+    for (step, frame) in &recorded {
+        let values = StepValues {
+            time_s: step.time_s,
+            pose: step.pose,
+            pose6: None,
+            ee_force: step.ee_force,
+            action: step.action,
+            prosthesis: nti_core::ProsthesisSample::zero(),
+        };
+        episode.push(values, frame).unwrap();
+    }
+    episode.finish(Outcome::Success).unwrap();
+
+    let dataset = Dataset::open(dir.path()).unwrap();
+    let training = training_episode(&dataset, 0, &perception).unwrap();
+    assert_eq!(training.len(), seen.len());
+    for (k, observation) in seen.iter().enumerate() {
+        assert_same(&training, k, observation);
+        // The action of the example is the increment the loop sent.
+        let sent = recorded[k].0.action.to_array().map(|v| v as f32);
+        assert_eq!(&training.actions()[3 * k..3 * k + 3], &sent, "step {k}");
+    }
+    // The mask image is not blank: the comparison is of real perception.
+    assert!(seen.iter().any(|o| o.image.iter().any(|&v| v > 0.0)));
+}
+
+#[test]
+fn a_recorded_demonstration_becomes_the_observations_the_loop_would_build() {
+    let perception = Perception::new(PerceptionConfig::default());
+    let camera = CameraConfig::default();
+    let mut operator = ScriptedOperator::new(OperatorKind::Novice, SEED);
+    let record = record_episode(&short_phantom(), &camera, &mut operator, SEED).unwrap();
+    assert!(record.steps.len() >= 3);
+    let dir = tempfile::tempdir().unwrap();
+    let mut writer = DatasetWriter::create(
+        dir.path(),
+        DatasetInfo::new(10.0, camera.width, camera.height, "one path"),
+    )
+    .unwrap();
+    write_episode(&mut writer, &record, "novice", SEED).unwrap();
+    let dataset = Dataset::open(dir.path()).unwrap();
+    let training = training_episode(&dataset, 0, &perception).unwrap();
+    assert_eq!(training.len(), record.steps.len());
+    for (k, step) in record.steps.iter().enumerate() {
+        // What the loop builds from this frame and this arm state.
+        let frame = step.frame.as_ref().unwrap();
+        let observation = Observation {
+            image_shape: perception.image_shape(),
+            image: perception.perceive(frame).image,
+            state: state_vector(&step.pose, &step.ee_force),
+        };
+        assert_same(&training, k, &observation);
+        let action = step.action.to_array().map(|v| v as f32);
+        assert_eq!(&training.actions()[3 * k..3 * k + 3], &action, "step {k}");
+    }
+}
