@@ -4,7 +4,11 @@
 //!
 //! ```text
 //! cargo run --release --example policy_bench -- [--paper-batch 2] [--steps 3] [--no-train]
+//!     [--only small|paper] [--json]
 //! ```
+//!
+//! `--json` prints one object instead of text: `small_infer_ms`, `small_train_ms`,
+//! `paper_infer_ms`, `paper_train_ms` (null where not run), `threads`, `loadavg`.
 
 use std::time::Instant;
 
@@ -34,23 +38,32 @@ fn episode(cfg: &PolicyConfig, len: usize) -> TrainingEpisode {
     .expect("synthetic episode")
 }
 
+/// Milliseconds per inference step and per training step (None when not run).
+type Timings = (f64, Option<f64>);
+
 fn bench(
     name: &str,
     cfg: &PolicyConfig,
     batch: usize,
     steps: usize,
     train_too: bool,
-) -> Result<(), nti_policy::PolicyError> {
+    quiet: bool,
+) -> Result<Timings, nti_policy::PolicyError> {
+    let say = |s: String| {
+        if !quiet {
+            println!("{s}");
+        }
+    };
     let varmap = VarMap::new();
     let t0 = Instant::now();
     let model = ChunkingModel::new(cfg, &varmap, 0, &Device::Cpu)?;
-    println!(
+    say(format!(
         "{name}: {:?}, {} parameters, {} image tokens, built in {:.2} s",
         cfg.variant(),
         parameter_count(&varmap),
         cfg.n_image_tokens(),
         t0.elapsed().as_secs_f64()
-    );
+    ));
     let stats = NormStats::identity(cfg.image_channels, cfg.state_dim, cfg.action_dim);
     let mut policy = ChunkingPolicy::new(model, varmap, stats)?;
     let ep = episode(cfg, 1);
@@ -65,13 +78,13 @@ fn bench(
     for _ in 0..n {
         policy.act(&obs)?;
     }
-    println!(
-        "{name}: inference per control step (batch 1, act + ensemble): {:.1} ms",
-        t.elapsed().as_secs_f64() * 1e3 / n as f64
-    );
+    let infer_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    say(format!(
+        "{name}: inference per control step (batch 1, act + ensemble): {infer_ms:.1} ms"
+    ));
 
     if !train_too {
-        return Ok(());
+        return Ok((infer_ms, None));
     }
     let mut tcfg = cfg.clone();
     tcfg.recurrent_window = 1;
@@ -88,46 +101,86 @@ fn bench(
     for _ in 0..steps {
         trainer.step()?;
     }
-    println!(
-        "{name}: training step (batch {batch}, one unrolled step): {:.1} ms",
-        t.elapsed().as_secs_f64() * 1e3 / steps as f64
-    );
-    Ok(())
+    let train_ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    say(format!(
+        "{name}: training step (batch {batch}, one unrolled step): {train_ms:.1} ms"
+    ));
+    Ok((infer_ms, Some(train_ms)))
+}
+
+fn json_number(v: Option<f64>) -> String {
+    v.map_or_else(|| "null".to_string(), |v| format!("{v:.3}"))
 }
 
 fn main() -> Result<(), nti_policy::PolicyError> {
     let mut paper_batch = 2;
     let mut steps = 3;
     let mut train_too = true;
+    let mut json = false;
+    let mut only: Option<String> = None;
+    let usage = || -> ! {
+        eprintln!(
+            "usage: policy_bench [--paper-batch N] [--steps N] [--no-train] [--only small|paper] [--json]"
+        );
+        std::process::exit(2);
+    };
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
-        if a == "--no-train" {
-            train_too = false;
-            continue;
-        }
-        let v = args.next().and_then(|v| v.parse().ok());
-        match (a.as_str(), v) {
-            ("--paper-batch", Some(v)) => paper_batch = v,
-            ("--steps", Some(v)) => steps = v,
-            _ => {
-                eprintln!("usage: policy_bench [--paper-batch N] [--steps N] [--no-train]");
-                std::process::exit(2);
-            }
+        match a.as_str() {
+            "--no-train" => train_too = false,
+            "--json" => json = true,
+            "--only" => match args.next() {
+                Some(v) if v == "small" || v == "paper" => only = Some(v),
+                _ => usage(),
+            },
+            "--paper-batch" | "--steps" => match args.next().and_then(|v| v.parse().ok()) {
+                Some(v) if a == "--steps" => steps = v,
+                Some(v) => paper_batch = v,
+                None => usage(),
+            },
+            _ => usage(),
         }
     }
-    bench(
-        "small",
-        &PolicyConfig::small(Variant::Racct),
-        8,
-        steps * 4,
-        train_too,
-    )?;
-    bench(
-        "paper",
-        &PolicyConfig::paper(Variant::Racct),
-        paper_batch,
-        steps,
-        train_too,
-    )?;
+    let run = |name: &str| only.as_deref().is_none_or(|o| o == name);
+    let small = if run("small") {
+        Some(bench(
+            "small",
+            &PolicyConfig::small(Variant::Racct),
+            8,
+            steps * 4,
+            train_too,
+            json,
+        )?)
+    } else {
+        None
+    };
+    let paper = if run("paper") {
+        Some(bench(
+            "paper",
+            &PolicyConfig::paper(Variant::Racct),
+            paper_batch,
+            steps,
+            train_too,
+            json,
+        )?)
+    } else {
+        None
+    };
+    if json {
+        let loadavg = std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| {
+            s.split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<f64>().ok())
+        });
+        println!(
+            "{{\"small_infer_ms\": {}, \"small_train_ms\": {}, \"paper_infer_ms\": {}, \"paper_train_ms\": {}, \"paper_batch\": {paper_batch}, \"threads\": {}, \"loadavg\": {}}}",
+            json_number(small.map(|t| t.0)),
+            json_number(small.and_then(|t| t.1)),
+            json_number(paper.map(|t| t.0)),
+            json_number(paper.and_then(|t| t.1)),
+            candle_core::utils::get_num_threads(),
+            json_number(loadavg),
+        );
+    }
     Ok(())
 }

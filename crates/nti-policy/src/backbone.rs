@@ -1,10 +1,11 @@
 //! Image feature extractors: ResNet-18 with frozen batch norm (torchvision's names,
 //! `conv1`, `bn1`, `layer1.0.conv1`, …, `layer2.0.downsample.0`) and a small CNN.
 
-use candle_core::{Module, Tensor};
+use candle_core::Tensor;
 use candle_nn::{Init, VarBuilder};
 
 use crate::config::BackboneConfig;
+use crate::nn::fast;
 
 /// Convolution weight (out, in, k, k) with He-normal (fan-out) init as torchvision.
 fn conv_weight(
@@ -42,20 +43,49 @@ impl FrozenBatchNorm {
     }
 }
 
-impl Module for FrozenBatchNorm {
-    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let c = self.weight.dim(0)?;
+impl FrozenBatchNorm {
+    /// The per-channel `(scale, shift)` of `y = x · scale + shift`, detached.
+    fn scale_shift(&self) -> candle_core::Result<(Tensor, Tensor)> {
         let scale = (self.weight.detach() / (self.running_var.detach() + 1e-5)?.sqrt()?)?;
         let shift = (self.bias.detach() - (self.running_mean.detach() * &scale)?)?;
-        x.broadcast_mul(&scale.reshape((1, c, 1, 1))?)?
-            .broadcast_add(&shift.reshape((1, c, 1, 1))?)
+        Ok((scale, shift))
+    }
+
+    /// `bn(conv2d(x, w))`, then a ReLU when `relu`: the batch norm folded into the
+    /// convolution (`w · scale` per output channel, `shift` as its bias), so that one
+    /// fused kernel does convolution, bias and ReLU. The kernel's gradient flows
+    /// through the fold; the batch norm's buffers get none.
+    fn conv(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        stride: usize,
+        pad: usize,
+        relu: bool,
+    ) -> candle_core::Result<Tensor> {
+        let (scale, shift) = self.scale_shift()?;
+        let c = scale.dim(0)?;
+        if !fast::applies(x) {
+            // Candle's stock ops, unfused: convolution, then batch norm.
+            let y = x
+                .conv2d(w, pad, stride, 1, 1)?
+                .broadcast_mul(&scale.reshape((1, c, 1, 1))?)?
+                .broadcast_add(&shift.reshape((1, c, 1, 1))?)?;
+            return if relu { y.relu() } else { Ok(y) };
+        }
+        let w = w.broadcast_mul(&scale.reshape((c, 1, 1, 1))?)?;
+        fast::conv2d_bias_act(x, &w, &shift, stride, pad, relu)
     }
 }
 
-/// 3x3, stride-2, padding-1 max-pool written as the maximum of nine strided views, so
-/// that it has a backward pass. Its input follows a ReLU (≥ 0), so zero padding is
-/// exact.
+/// 3x3, stride-2, padding-1 max-pool. Its input follows a ReLU (≥ 0), so zero padding
+/// is exact. On the CPU a fused kernel ([`fast::max_pool_3x3_s2`]); elsewhere the
+/// maximum of nine strided views, so that it has a backward pass (Candle's max-pool
+/// backward needs kernel == stride).
 fn max_pool_3x3_s2(x: &Tensor) -> candle_core::Result<Tensor> {
+    if fast::applies(x) {
+        return fast::max_pool_3x3_s2(x);
+    }
     let (_, _, h, w) = x.dims4()?;
     let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
     // Pad so that every view of length 2·n starting at offset ≤ 2 fits.
@@ -114,14 +144,13 @@ impl BasicBlock {
     }
 
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let y = x.conv2d(&self.conv1, 1, self.stride, 1, 1)?;
-        let y = self.bn1.forward(&y)?.relu()?;
-        let y = self.bn2.forward(&y.conv2d(&self.conv2, 1, 1, 1, 1)?)?;
+        let y = self.bn1.conv(x, &self.conv1, self.stride, 1, true)?;
+        let y = self.bn2.conv(&y, &self.conv2, 1, 1, false)?;
         let shortcut = match &self.downsample {
-            Some((w, bn)) => bn.forward(&x.conv2d(w, 0, self.stride, 1, 1)?)?,
+            Some((w, bn)) => bn.conv(x, w, self.stride, 0, false)?,
             None => x.clone(),
         };
-        (y + shortcut)?.relu()
+        fast::add_relu(&y, &shortcut)
     }
 }
 
@@ -182,7 +211,7 @@ impl Backbone {
     pub(crate) fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         match self {
             Backbone::ResNet18 { conv1, bn1, layers } => {
-                let y = bn1.forward(&x.conv2d(conv1, 3, 2, 1, 1)?)?.relu()?;
+                let y = bn1.conv(x, conv1, 2, 3, true)?;
                 let mut y = max_pool_3x3_s2(&y)?;
                 for block in layers {
                     y = block.forward(&y)?;
@@ -192,11 +221,7 @@ impl Backbone {
             Backbone::SmallCnn { convs } => {
                 let mut y = x.clone();
                 for (w, b) in convs {
-                    let c = b.dim(0)?;
-                    y = y
-                        .conv2d(w, 1, 2, 1, 1)?
-                        .broadcast_add(&b.reshape((1, c, 1, 1))?)?
-                        .relu()?;
+                    y = fast::conv2d_bias_act(&y, w, b, 2, 1, true)?;
                 }
                 Ok(y)
             }

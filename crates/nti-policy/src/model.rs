@@ -11,8 +11,8 @@ use candle_nn::{Init, VarBuilder, VarMap};
 use crate::backbone::{is_frozen_batch_norm, Backbone};
 use crate::config::PolicyConfig;
 use crate::nn::{
-    embedding, sinusoidal_1d, sinusoidal_2d, Ctx, DecoderLayer, EncoderLayer, LayerNorm, Linear,
-    SeededInit,
+    embedding, fast, sinusoidal_1d, sinusoidal_2d, Ctx, DecoderLayer, EncoderLayer, LayerNorm,
+    Linear, SeededInit,
 };
 use crate::PolicyError;
 
@@ -260,9 +260,14 @@ impl ChunkingModel {
 
         // Encoder tokens: [z, state, image features (row-major)].
         let feat = self.backbone.forward(input.image)?;
-        let feat = feat
-            .conv2d(&self.img_proj_weight, 0, 1, 1, 1)?
-            .broadcast_add(&self.img_proj_bias.reshape((1, d, 1, 1))?)?;
+        let feat = fast::conv2d_bias_act(
+            &feat,
+            &self.img_proj_weight,
+            &self.img_proj_bias,
+            1,
+            0,
+            false,
+        )?;
         let (_, _, fh, fw) = feat.dims4()?;
         if fh * fw != self.image_pos.dim(0)? {
             candle_core::bail!("feature map {fh}x{fw} does not match the configured image size");
@@ -324,4 +329,156 @@ pub fn is_trainable(name: &str, cfg: &PolicyConfig) -> bool {
 /// Number of parameters of a model (every tensor of its checkpoint, frozen included).
 pub fn parameter_count(varmap: &VarMap) -> usize {
     varmap.all_vars().iter().map(|v| v.elem_count()).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor};
+    use candle_nn::VarMap;
+
+    use super::*;
+    use crate::config::BackboneConfig;
+    use crate::nn::fast::with_stock_ops;
+    use crate::Variant;
+
+    fn pattern(shape: &[usize], seed: f32) -> Tensor {
+        let n: usize = shape.iter().product();
+        let v: Vec<f32> = (0..n)
+            .map(|i| (i as f32 * 0.37 + seed).sin() * 0.8)
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    /// Forward outputs of the fast kernels and of Candle's stock ops, and the gradient
+    /// of every trained tensor, agree (ResNet with frozen batch norm and the small CNN).
+    #[test]
+    fn fast_kernels_match_stock_candle_in_outputs_and_gradients() {
+        for backbone in [
+            BackboneConfig::ResNet18 { base_width: 4 },
+            BackboneConfig::SmallCnn {
+                channels: vec![4, 8, 8],
+            },
+        ] {
+            let cfg = PolicyConfig {
+                image_channels: 3,
+                image_height: 64,
+                image_width: 64,
+                chunk_size: 4,
+                backbone,
+                dim_model: 16,
+                n_heads: 2,
+                dim_feedforward: 32,
+                latent_dim: 4,
+                ..PolicyConfig::small(Variant::Racct)
+            };
+            let varmap = VarMap::new();
+            let model = ChunkingModel::new(&cfg, &varmap, 3, &Device::Cpu).unwrap();
+            // Non-trivial frozen batch-norm statistics.
+            for (name, var) in varmap.data().lock().unwrap().iter() {
+                if is_frozen_batch_norm(name) {
+                    let n = var.elem_count();
+                    let v = if name.ends_with("running_var") {
+                        (pattern(&[n], 1.0).abs().unwrap() + 0.5).unwrap()
+                    } else {
+                        pattern(&[n], name.len() as f32)
+                    };
+                    var.set(&v).unwrap();
+                }
+            }
+            let image = pattern(&[2, 3, 64, 64], 0.5).relu().unwrap();
+            let state = pattern(&[2, cfg.state_dim], 2.0);
+            let actions = pattern(&[2, 4, cfg.action_dim], 3.0);
+            let pad = Tensor::zeros((2, 4), DType::F32, &Device::Cpu).unwrap();
+            let run = || {
+                let input = StepInput {
+                    image: &image,
+                    state: &state,
+                    target: Some((&actions, &pad)),
+                };
+                let out = model.forward_impl(&input, None, &mut Ctx::eval()).unwrap();
+                let loss = (out.actions.sqr().unwrap().sum_all().unwrap()
+                    + out.confidence.clone().unwrap().sum_all().unwrap())
+                .unwrap();
+                (out, loss.backward().unwrap())
+            };
+            let (fast, fast_grads) = run();
+            let (stock, stock_grads) = with_stock_ops(run);
+            assert!(max_diff(&fast.actions, &stock.actions) < 1e-5);
+            assert!(max_diff(&fast.decoder_out, &stock.decoder_out) < 1e-5);
+            let vars = varmap.data().lock().unwrap();
+            let mut compared = 0;
+            for (name, var) in vars.iter() {
+                let (Some(f), Some(s)) = (fast_grads.get(var), stock_grads.get(var)) else {
+                    assert!(
+                        fast_grads.get(var).is_none() && stock_grads.get(var).is_none(),
+                        "{name}: a gradient on one path only"
+                    );
+                    continue;
+                };
+                let scale = s.abs().unwrap().max_keepdim(0).unwrap();
+                let scale = scale.flatten_all().unwrap().max(0).unwrap();
+                let scale = scale.to_scalar::<f32>().unwrap().max(1.0);
+                assert!(max_diff(f, s) < 1e-4 * scale, "{name}");
+                compared += 1;
+            }
+            assert!(compared > 20);
+        }
+    }
+
+    /// The shipped small RACCT gives the same outputs with the fast kernels as with
+    /// Candle's stock ops.
+    #[test]
+    fn shipped_model_outputs_are_unchanged_by_the_fast_kernels() {
+        let dir = std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../testdata/models/racct-small"
+        ));
+        let policy = crate::ChunkingPolicy::load(dir).unwrap();
+        let model = policy.model();
+        let cfg = model.config();
+        let image = pattern(
+            &[1, cfg.image_channels, cfg.image_height, cfg.image_width],
+            0.1,
+        )
+        .gt(0.3)
+        .unwrap()
+        .to_dtype(DType::F32)
+        .unwrap();
+        let state = pattern(&[1, cfg.state_dim], 0.7);
+        let run = || {
+            let input = StepInput {
+                image: &image,
+                state: &state,
+                target: None,
+            };
+            let first = model.forward_step(&input, None).unwrap();
+            let second = model
+                .forward_step(&input, Some(&first.decoder_out))
+                .unwrap();
+            (first, second)
+        };
+        let (f1, f2) = run();
+        let (s1, s2) = with_stock_ops(run);
+        assert!(max_diff(&f1.actions, &s1.actions) < 1e-5);
+        assert!(max_diff(&f2.actions, &s2.actions) < 1e-5);
+        assert!(
+            max_diff(
+                f2.confidence.as_ref().unwrap(),
+                s2.confidence.as_ref().unwrap()
+            ) < 1e-5
+        );
+    }
 }

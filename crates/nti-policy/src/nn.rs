@@ -4,6 +4,9 @@
 //! Everything here is written with ops that Candle can differentiate: a plain layer norm
 //! (the fused one has no backward), [`candle_nn::ops::softmax`] in attention, and a
 //! max-pool built from strided views (Candle's max-pool backward needs kernel == stride).
+//! [`fast`] holds the CPU kernels (fused convolution, max-pool) with their backward.
+
+pub(crate) mod fast;
 
 use std::sync::Mutex;
 

@@ -1,0 +1,895 @@
+//! CPU kernels for the backbone, as Candle custom ops with their backward passes:
+//! a 2-D convolution fused with a per-channel bias and an optional ReLU, and the 3x3,
+//! stride-2, padding-1 max-pool of ResNet's stem.
+//!
+//! Candle 0.11's CPU convolution builds its im2col tile by tile with scattered writes
+//! and differentiates through `conv_transpose2d`, a direct loop; these ops instead
+//! build one im2col matrix per image row by row (contiguous writes, both cores), run
+//! one gemm per image, and give the input gradient by gemm + col2im and the weight
+//! gradient by gemm, skipping the gradients nobody asked for (the input image's, the
+//! frozen batch norm's shift). Results are deterministic run to run: every output
+//! element is written by one thread in a fixed order, and gemm splits over output
+//! blocks, not over the reduction.
+//!
+//! The module depends only on `candle-core`, `gemm` and `rayon`, and falls back to
+//! Candle's stock ops on any device but the CPU or any dtype but f32.
+
+use std::cell::RefCell;
+
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor};
+use gemm::{gemm, Parallelism};
+use rayon::prelude::*;
+
+/// Geometry of one convolution (square kernel, symmetric padding, no dilation).
+#[derive(Clone, Copy, Debug)]
+struct Geom {
+    b: usize,
+    c: usize,
+    h: usize,
+    w: usize,
+    co: usize,
+    k: usize,
+    stride: usize,
+    pad: usize,
+    ho: usize,
+    wo: usize,
+}
+
+impl Geom {
+    fn new(x: &[usize], w: &[usize], stride: usize, pad: usize) -> candle_core::Result<Self> {
+        let (&[b, c, h, wi], &[co, ci, kh, kw]) = (x, w) else {
+            candle_core::bail!("conv2d wants 4-D input and kernel, got {x:?} and {w:?}");
+        };
+        if ci != c || kh != kw || stride == 0 || h + 2 * pad < kh || wi + 2 * pad < kw {
+            candle_core::bail!("conv2d: input {x:?} does not fit kernel {w:?}");
+        }
+        Ok(Geom {
+            b,
+            c,
+            h,
+            w: wi,
+            co,
+            k: kh,
+            stride,
+            pad,
+            ho: (h + 2 * pad - kh) / stride + 1,
+            wo: (wi + 2 * pad - kw) / stride + 1,
+        })
+    }
+
+    /// Rows of the im2col matrix (C·k·k).
+    fn kdim(&self) -> usize {
+        self.c * self.k * self.k
+    }
+
+    /// Output pixels per image.
+    fn n(&self) -> usize {
+        self.ho * self.wo
+    }
+
+    /// A 1x1, stride-1, unpadded convolution is a plain matrix product.
+    fn is_pointwise(&self) -> bool {
+        self.k == 1 && self.stride == 1 && self.pad == 0
+    }
+
+    fn in_len(&self) -> usize {
+        self.c * self.h * self.w
+    }
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Test switch: route this thread's calls through Candle's stock ops.
+    static STOCK: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with Candle's stock ops in place of these kernels (tests compare the two).
+#[cfg(test)]
+pub(crate) fn with_stock_ops<R>(f: impl FnOnce() -> R) -> R {
+    STOCK.with(|s| s.set(true));
+    let r = f();
+    STOCK.with(|s| s.set(false));
+    r
+}
+
+/// Whether the fast kernels serve this tensor (f32 on the CPU).
+pub(crate) fn applies(x: &Tensor) -> bool {
+    #[cfg(test)]
+    if STOCK.with(|s| s.get()) {
+        return false;
+    }
+    x.device().is_cpu() && x.dtype() == DType::F32
+}
+
+fn threads() -> Parallelism {
+    match candle_core::utils::get_num_threads() {
+        0 | 1 => Parallelism::None,
+        n => Parallelism::Rayon(n),
+    }
+}
+
+/// A contiguous f32 slice of a storage, or an error.
+fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
+    let CpuStorage::F32(v) = s else {
+        candle_core::bail!("fast kernels take f32 tensors");
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => candle_core::bail!("fast kernels take contiguous tensors"),
+    }
+}
+
+/// Row-major `dst (m, n) [+]= lhs (m, k) · rhs (k, n)`, each operand given by its row
+/// and column strides.
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [f32],
+    accumulate: bool,
+    lhs: &[f32],
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: &[f32],
+    (rhs_rs, rhs_cs): (usize, usize),
+) {
+    assert!(dst.len() >= m * n, "gemm destination too short");
+    assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
+    assert!(k == 0 || n == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
+    // SAFETY: the asserts above keep every index gemm reads or writes inside the slices;
+    // `dst` is borrowed mutably, so nothing else aliases it.
+    unsafe {
+        gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.as_ptr(),
+            lhs_cs as isize,
+            lhs_rs as isize,
+            rhs.as_ptr(),
+            rhs_cs as isize,
+            rhs_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            threads(),
+        )
+    }
+}
+
+thread_local! {
+    /// im2col scratch kept across calls (the large matrices would otherwise be fresh
+    /// pages, zeroed by the kernel, at every layer of every step).
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    SCRATCH.with(|s| {
+        let mut s = s.borrow_mut();
+        if s.len() < len {
+            s.resize(len, 0.0);
+        }
+        f(&mut s[..len])
+    })
+}
+
+/// The im2col matrix (C·k·k, Ho·Wo) of one image (C, H, W), zeros at the padding.
+fn im2col(g: &Geom, img: &[f32], col: &mut [f32]) {
+    let n = g.n();
+    col.par_chunks_mut(n).enumerate().for_each(|(r, row)| {
+        let (c, ky, kx) = (r / (g.k * g.k), (r / g.k) % g.k, r % g.k);
+        let plane = &img[c * g.h * g.w..(c + 1) * g.h * g.w];
+        for oy in 0..g.ho {
+            let out = &mut row[oy * g.wo..(oy + 1) * g.wo];
+            let iy = (oy * g.stride + ky) as isize - g.pad as isize;
+            if iy < 0 || iy >= g.h as isize {
+                out.fill(0.0);
+                continue;
+            }
+            let src = &plane[iy as usize * g.w..(iy as usize + 1) * g.w];
+            // Output columns whose input column ix = ox·s + kx − p lies in [0, W).
+            let lo = (g.pad.saturating_sub(kx)).div_ceil(g.stride).min(g.wo);
+            let hi = if g.w + g.pad > kx {
+                ((g.w + g.pad - kx - 1) / g.stride + 1).min(g.wo)
+            } else {
+                0
+            }
+            .max(lo);
+            out[..lo].fill(0.0);
+            out[hi..].fill(0.0);
+            if lo == hi {
+                continue;
+            }
+            let first = lo * g.stride + kx - g.pad;
+            if g.stride == 1 {
+                out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
+            } else {
+                for (o, s) in out[lo..hi]
+                    .iter_mut()
+                    .zip(src[first..].iter().step_by(g.stride))
+                {
+                    *o = *s;
+                }
+            }
+        }
+    });
+}
+
+/// Adds the im2col-shaped gradient `col` (C·k·k, Ho·Wo) back onto the image gradient
+/// (C, H, W), one channel per task (each channel's rows touch only its own plane).
+fn col2im(g: &Geom, col: &[f32], img: &mut [f32]) {
+    let n = g.n();
+    let kk = g.k * g.k;
+    img.par_chunks_mut(g.h * g.w)
+        .enumerate()
+        .for_each(|(c, plane)| {
+            plane.fill(0.0);
+            for kr in 0..kk {
+                let (ky, kx) = (kr / g.k, kr % g.k);
+                let row = &col[(c * kk + kr) * n..(c * kk + kr + 1) * n];
+                for oy in 0..g.ho {
+                    let iy = (oy * g.stride + ky) as isize - g.pad as isize;
+                    if iy < 0 || iy >= g.h as isize {
+                        continue;
+                    }
+                    let dst = &mut plane[iy as usize * g.w..(iy as usize + 1) * g.w];
+                    let src = &row[oy * g.wo..(oy + 1) * g.wo];
+                    for (ox, v) in src.iter().enumerate() {
+                        let ix = (ox * g.stride + kx) as isize - g.pad as isize;
+                        if ix >= 0 && (ix as usize) < g.w {
+                            dst[ix as usize] += v;
+                        }
+                    }
+                }
+            }
+        });
+}
+
+/// `relu(conv2d(x, w) + b)` (or without the ReLU): the forward op.
+struct ConvBiasAct {
+    stride: usize,
+    pad: usize,
+    relu: bool,
+}
+
+impl CustomOp3 for ConvBiasAct {
+    fn name(&self) -> &'static str {
+        "nti-conv2d-bias-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let g = Geom::new(xl.dims(), wl.dims(), self.stride, self.pad)?;
+        let (x, w, bias) = (slice(xs, xl)?, slice(ws, wl)?, slice(bs, bl)?);
+        if bias.len() != g.co {
+            candle_core::bail!("conv2d bias has {} channels, wanted {}", bias.len(), g.co);
+        }
+        let (n, kd) = (g.n(), g.kdim());
+        let mut out = vec![0f32; g.b * g.co * n];
+        for (img, dst) in x.chunks(g.in_len()).zip(out.chunks_mut(g.co * n)) {
+            if g.is_pointwise() {
+                matmul((g.co, n, kd), dst, false, w, (kd, 1), img, (n, 1));
+            } else {
+                with_scratch(kd * n, |col| {
+                    im2col(&g, img, col);
+                    matmul((g.co, n, kd), dst, false, w, (kd, 1), col, (n, 1));
+                });
+            }
+            let relu = self.relu;
+            dst.par_chunks_mut(n).zip(bias).for_each(|(row, &b)| {
+                if relu {
+                    row.iter_mut().for_each(|v| *v = (*v + b).max(0.0));
+                } else {
+                    row.iter_mut().for_each(|v| *v += b);
+                }
+            });
+        }
+        Ok((CpuStorage::F32(out), (g.b, g.co, g.ho, g.wo).into()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad = if self.relu {
+            grad.contiguous()?
+                .apply_op2_no_bwd(&res.contiguous()?, &ReluGrad)?
+        } else {
+            grad.contiguous()?
+        };
+        let gx = if x.track_op() {
+            Some(grad.apply_op2_no_bwd(
+                w,
+                &ConvGradInput {
+                    stride: self.stride,
+                    pad: self.pad,
+                    in_h: x.dim(2)?,
+                    in_w: x.dim(3)?,
+                },
+            )?)
+        } else {
+            None
+        };
+        let gw = if w.track_op() {
+            Some(x.apply_op2_no_bwd(
+                &grad,
+                &ConvGradWeight {
+                    stride: self.stride,
+                    pad: self.pad,
+                    k: w.dim(2)?,
+                },
+            )?)
+        } else {
+            None
+        };
+        let gb = if b.track_op() {
+            Some(grad.sum((0, 2, 3))?)
+        } else {
+            None
+        };
+        Ok((gx, gw, gb))
+    }
+}
+
+/// `grad · (res > 0)`: the gradient through a ReLU given its output.
+struct ReluGrad;
+
+impl CustomOp2 for ReluGrad {
+    fn name(&self) -> &'static str {
+        "nti-relu-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        gs: &CpuStorage,
+        gl: &Layout,
+        rs: &CpuStorage,
+        rl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (g, r) = (slice(gs, gl)?, slice(rs, rl)?);
+        if g.len() != r.len() {
+            candle_core::bail!("relu gradient of {} values for {}", g.len(), r.len());
+        }
+        let mut out = vec![0f32; g.len()];
+        out.par_chunks_mut(1 << 14)
+            .zip(g.par_chunks(1 << 14).zip(r.par_chunks(1 << 14)))
+            .for_each(|(o, (g, r))| {
+                for ((o, g), r) in o.iter_mut().zip(g).zip(r) {
+                    *o = if *r > 0.0 { *g } else { 0.0 };
+                }
+            });
+        Ok((CpuStorage::F32(out), gl.shape().clone()))
+    }
+}
+
+/// Gradient of the convolution's input: `col2im(Wᵀ · grad)` per image.
+struct ConvGradInput {
+    stride: usize,
+    pad: usize,
+    in_h: usize,
+    in_w: usize,
+}
+
+impl CustomOp2 for ConvGradInput {
+    fn name(&self) -> &'static str {
+        "nti-conv2d-grad-input"
+    }
+
+    fn cpu_fwd(
+        &self,
+        gs: &CpuStorage,
+        gl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (&[b, _, _, _], &[_, c, _, _]) = (gl.dims(), wl.dims()) else {
+            candle_core::bail!("conv2d gradient wants 4-D tensors");
+        };
+        let g = Geom::new(
+            &[b, c, self.in_h, self.in_w],
+            wl.dims(),
+            self.stride,
+            self.pad,
+        )?;
+        if gl.dims() != [g.b, g.co, g.ho, g.wo] {
+            candle_core::bail!("conv2d output gradient {:?} does not fit", gl.dims());
+        }
+        let (grad, w) = (slice(gs, gl)?, slice(ws, wl)?);
+        let (n, kd) = (g.n(), g.kdim());
+        let mut out = vec![0f32; g.b * g.in_len()];
+        for (gr, dst) in grad.chunks(g.co * n).zip(out.chunks_mut(g.in_len())) {
+            // Wᵀ (kd, co) reads W (co, kd) with swapped strides.
+            if g.is_pointwise() {
+                matmul((kd, n, g.co), dst, false, w, (1, kd), gr, (n, 1));
+            } else {
+                with_scratch(kd * n, |col| {
+                    matmul((kd, n, g.co), col, false, w, (1, kd), gr, (n, 1));
+                    col2im(&g, col, dst);
+                });
+            }
+        }
+        Ok((
+            CpuStorage::F32(out),
+            (g.b, g.c, self.in_h, self.in_w).into(),
+        ))
+    }
+}
+
+/// Gradient of the convolution's kernel: `Σ_b grad_b · im2col(x_b)ᵀ`.
+struct ConvGradWeight {
+    stride: usize,
+    pad: usize,
+    k: usize,
+}
+
+impl CustomOp2 for ConvGradWeight {
+    fn name(&self) -> &'static str {
+        "nti-conv2d-grad-weight"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (&[_, c, _, _], &[_, co, _, _]) = (xl.dims(), gl.dims()) else {
+            candle_core::bail!("conv2d gradient wants 4-D tensors");
+        };
+        let g = Geom::new(xl.dims(), &[co, c, self.k, self.k], self.stride, self.pad)?;
+        if gl.dims() != [g.b, g.co, g.ho, g.wo] {
+            candle_core::bail!("conv2d output gradient {:?} does not fit", gl.dims());
+        }
+        let (x, grad) = (slice(xs, xl)?, slice(gs, gl)?);
+        let (n, kd) = (g.n(), g.kdim());
+        let mut out = vec![0f32; g.co * kd];
+        for (i, (img, gr)) in x.chunks(g.in_len()).zip(grad.chunks(g.co * n)).enumerate() {
+            // colᵀ (n, kd) reads col (kd, n) with swapped strides.
+            if g.is_pointwise() {
+                matmul((g.co, kd, n), &mut out, i > 0, gr, (n, 1), img, (1, n));
+            } else {
+                with_scratch(kd * n, |col| {
+                    im2col(&g, img, col);
+                    matmul((g.co, kd, n), &mut out, i > 0, gr, (n, 1), col, (1, n));
+                });
+            }
+        }
+        Ok((CpuStorage::F32(out), (g.co, g.c, g.k, g.k).into()))
+    }
+}
+
+/// `relu(conv2d(x, w, stride, pad) + b)` (no ReLU when `relu` is false), `x` (B, C, H,
+/// W), `w` (C_out, C, k, k), `b` (C_out); differentiable in all three.
+pub(crate) fn conv2d_bias_act(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    stride: usize,
+    pad: usize,
+    relu: bool,
+) -> candle_core::Result<Tensor> {
+    if !applies(x) {
+        let c = b.dim(0)?;
+        let y = x
+            .conv2d(w, pad, stride, 1, 1)?
+            .broadcast_add(&b.reshape((1, c, 1, 1))?)?;
+        return if relu { y.relu() } else { Ok(y) };
+    }
+    x.contiguous()?.apply_op3(
+        &w.contiguous()?,
+        &b.contiguous()?,
+        ConvBiasAct { stride, pad, relu },
+    )
+}
+
+/// `relu(a + b)` of two same-shape tensors: the residual join.
+struct AddRelu;
+
+impl CustomOp2 for AddRelu {
+    fn name(&self) -> &'static str {
+        "nti-add-relu"
+    }
+
+    fn cpu_fwd(
+        &self,
+        as_: &CpuStorage,
+        al: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (a, b) = (slice(as_, al)?, slice(bs, bl)?);
+        if al.dims() != bl.dims() {
+            candle_core::bail!("add-relu of {:?} and {:?}", al.dims(), bl.dims());
+        }
+        let mut out = vec![0f32; a.len()];
+        out.par_chunks_mut(1 << 14)
+            .zip(a.par_chunks(1 << 14).zip(b.par_chunks(1 << 14)))
+            .for_each(|(o, (a, b))| {
+                for ((o, a), b) in o.iter_mut().zip(a).zip(b) {
+                    *o = (a + b).max(0.0);
+                }
+            });
+        Ok((CpuStorage::F32(out), al.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let g = grad
+            .contiguous()?
+            .apply_op2_no_bwd(&res.contiguous()?, &ReluGrad)?;
+        Ok((a.track_op().then(|| g.clone()), b.track_op().then_some(g)))
+    }
+}
+
+/// `relu(a + b)`, one pass (and one node of the backward graph) instead of two.
+pub(crate) fn add_relu(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    if !applies(a) {
+        return (a + b)?.relu();
+    }
+    a.contiguous()?.apply_op2(&b.contiguous()?, AddRelu)
+}
+
+/// ResNet's 3x3, stride-2, padding-1 max-pool of a non-negative map (it follows a
+/// ReLU, so the zero padding is exact); the gradient goes to the first maximum of each
+/// window in row-major order.
+struct MaxPool3s2;
+
+impl MaxPool3s2 {
+    fn out_size(n: usize) -> usize {
+        (n - 1) / 2 + 1
+    }
+}
+
+impl CustomOp1 for MaxPool3s2 {
+    fn name(&self) -> &'static str {
+        "nti-max-pool-3x3-s2"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let &[b, c, h, w] = l.dims() else {
+            candle_core::bail!("max-pool wants a 4-D input, got {:?}", l.dims());
+        };
+        let x = slice(s, l)?;
+        let (ho, wo) = (Self::out_size(h), Self::out_size(w));
+        let mut out = vec![0f32; b * c * ho * wo];
+        out.par_chunks_mut(ho * wo)
+            .zip(x.par_chunks(h * w))
+            .for_each(|(dst, src)| {
+                for oy in 0..ho {
+                    let rows = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h);
+                    for ox in 0..wo {
+                        let cols = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w);
+                        let mut m = 0f32;
+                        for y in rows.clone() {
+                            for v in &src[y * w + cols.start..y * w + cols.end] {
+                                m = m.max(*v);
+                            }
+                        }
+                        dst[oy * wo + ox] = m;
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(out), (b, c, ho, wo).into()))
+    }
+
+    fn bwd(
+        &self,
+        arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some(
+            arg.apply_op2_no_bwd(&grad.contiguous()?, &MaxPoolGrad)?,
+        ))
+    }
+}
+
+/// Gradient of [`MaxPool3s2`]: args (input, output gradient).
+struct MaxPoolGrad;
+
+impl CustomOp2 for MaxPoolGrad {
+    fn name(&self) -> &'static str {
+        "nti-max-pool-3x3-s2-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let &[b, c, h, w] = xl.dims() else {
+            candle_core::bail!("max-pool gradient wants a 4-D input");
+        };
+        let (ho, wo) = (MaxPool3s2::out_size(h), MaxPool3s2::out_size(w));
+        if gl.dims() != [b, c, ho, wo] {
+            candle_core::bail!("max-pool output gradient {:?} does not fit", gl.dims());
+        }
+        let (x, grad) = (slice(xs, xl)?, slice(gs, gl)?);
+        let mut out = vec![0f32; b * c * h * w];
+        out.par_chunks_mut(h * w)
+            .zip(x.par_chunks(h * w).zip(grad.par_chunks(ho * wo)))
+            .for_each(|(dst, (src, gr))| {
+                for oy in 0..ho {
+                    let rows = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h);
+                    for ox in 0..wo {
+                        let cols = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w);
+                        // First maximum in row-major order; with the implicit zero
+                        // padding the maximum is ≥ 0.
+                        let (mut m, mut at) = (0f32, None);
+                        for y in rows.clone() {
+                            for x in cols.clone() {
+                                let v = src[y * w + x];
+                                if v > m || at.is_none() && v >= m {
+                                    m = v;
+                                    at = Some(y * w + x);
+                                }
+                            }
+                        }
+                        if let Some(i) = at {
+                            dst[i] += gr[oy * wo + ox];
+                        }
+                    }
+                }
+            });
+        Ok((CpuStorage::F32(out), xl.shape().clone()))
+    }
+}
+
+/// 3x3, stride-2, padding-1 max-pool of a non-negative (B, C, H, W) map.
+pub(crate) fn max_pool_3x3_s2(x: &Tensor) -> candle_core::Result<Tensor> {
+    if !applies(x) {
+        candle_core::bail!("the fast max-pool runs on the CPU in f32");
+    }
+    x.contiguous()?.apply_op1(MaxPool3s2)
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor, Var};
+
+    use super::*;
+
+    fn seeded(shape: &[usize], seed: u64) -> Tensor {
+        let n: usize = shape.iter().product();
+        let v: Vec<f32> = (0..n)
+            .map(|i| {
+                let h = (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seed;
+                ((h >> 40) % 2001) as f32 / 1000.0 - 1.0
+            })
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    fn stock_relu(y: &Tensor, b: &Tensor, relu: bool) -> Tensor {
+        let c = b.dim(0).unwrap();
+        let y = y.broadcast_add(&b.reshape((1, c, 1, 1)).unwrap()).unwrap();
+        if relu {
+            y.relu().unwrap()
+        } else {
+            y
+        }
+    }
+
+    /// The convolution from Candle's differentiable primitives (padding, index_select,
+    /// matmul), a reference for shapes where Candle's own conv2d backward fails.
+    fn reference_conv(x: &Tensor, w: &Tensor, s: usize, p: usize) -> Tensor {
+        let (b, c, h, wi) = x.dims4().unwrap();
+        let (co, _, k, _) = w.dims4().unwrap();
+        let (ho, wo) = ((h + 2 * p - k) / s + 1, (wi + 2 * p - k) / s + 1);
+        let xp = x
+            .pad_with_zeros(2, p, p)
+            .unwrap()
+            .pad_with_zeros(3, p, p)
+            .unwrap();
+        let idx = |off: usize, n: usize| {
+            let v: Vec<u32> = (0..n).map(|o| (off + s * o) as u32).collect();
+            Tensor::from_vec(v, n, &Device::Cpu).unwrap()
+        };
+        let mut out: Option<Tensor> = None;
+        for ky in 0..k {
+            for kx in 0..k {
+                let v = xp
+                    .index_select(&idx(ky, ho), 2)
+                    .unwrap()
+                    .index_select(&idx(kx, wo), 3)
+                    .unwrap()
+                    .reshape((b, c, ho * wo))
+                    .unwrap();
+                let wk = w
+                    .narrow(2, ky, 1)
+                    .unwrap()
+                    .narrow(3, kx, 1)
+                    .unwrap()
+                    .reshape((1, co, c))
+                    .unwrap()
+                    .broadcast_as((b, co, c))
+                    .unwrap();
+                let y = wk.matmul(&v).unwrap();
+                out = Some(match out {
+                    Some(o) => (o + y).unwrap(),
+                    None => y,
+                });
+            }
+        }
+        out.unwrap().reshape((b, co, ho, wo)).unwrap()
+    }
+
+    /// Forward and all three gradients against the convolution built from Candle's
+    /// stock differentiable ops, + bias + ReLU.
+    #[test]
+    fn fused_convolution_and_its_gradients_match_candle() {
+        // (batch, c_in, h, w, c_out, k, stride, pad, relu): the backbone's kinds.
+        let cases = [
+            (2, 3, 13, 11, 4, 7, 2, 3, true),
+            (2, 4, 9, 10, 5, 3, 1, 1, true),
+            (1, 4, 9, 10, 6, 3, 2, 1, false),
+            (2, 4, 9, 10, 6, 1, 2, 0, false),
+            (2, 5, 6, 7, 3, 1, 1, 0, false),
+            (1, 2, 3, 2, 3, 3, 2, 1, true),
+        ];
+        for (i, &(b, c, h, w, co, k, s, p, relu)) in cases.iter().enumerate() {
+            let x = Var::from_tensor(&seeded(&[b, c, h, w], i as u64)).unwrap();
+            let wt =
+                Var::from_tensor(&(seeded(&[co, c, k, k], 100 + i as u64) * 0.3).unwrap()).unwrap();
+            let bias = Var::from_tensor(&(seeded(&[co], 200 + i as u64) * 0.2).unwrap()).unwrap();
+            let up = seeded(
+                &[b, co, (h + 2 * p - k) / s + 1, (w + 2 * p - k) / s + 1],
+                7,
+            );
+
+            let fast = conv2d_bias_act(&x, &wt, &bias, s, p, relu).unwrap();
+            assert!(
+                max_diff(
+                    &fast,
+                    &stock_relu(&x.conv2d(&wt, p, s, 1, 1).unwrap(), &bias, relu)
+                ) < 1e-5,
+                "case {i} forward against Candle's conv2d"
+            );
+            let stock = reference_conv(&x, &wt, s, p)
+                .broadcast_add(&bias.reshape((1, co, 1, 1)).unwrap())
+                .unwrap();
+            let stock = if relu { stock.relu().unwrap() } else { stock };
+            assert!(max_diff(&fast, &stock) < 1e-5, "case {i} forward");
+
+            let gf = (&fast * &up)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let gs = (&stock * &up)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            for (name, v) in [("input", &x), ("kernel", &wt), ("bias", &bias)] {
+                let (a, e) = (gf.get(v).unwrap(), gs.get(v).unwrap());
+                assert!(max_diff(a, e) < 1e-4, "case {i} {name} gradient");
+            }
+        }
+    }
+
+    #[test]
+    fn untracked_input_gets_no_gradient_and_results_are_deterministic() {
+        let x = seeded(&[2, 3, 10, 12], 1);
+        let w = Var::from_tensor(&seeded(&[4, 3, 3, 3], 2)).unwrap();
+        let b = Tensor::zeros(4, DType::F32, &Device::Cpu).unwrap();
+        let run = || {
+            let y = conv2d_bias_act(&x, &w, &b, 1, 1, true).unwrap();
+            let g = y.sqr().unwrap().sum_all().unwrap().backward().unwrap();
+            assert!(g.get(&x).is_none() && g.get(&b).is_none());
+            (
+                y.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                g.get(&w)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap(),
+            )
+        };
+        assert_eq!(run(), run());
+    }
+
+    /// Max-pool against the maximum of nine shifted views, and its gradient against a
+    /// finite difference.
+    #[test]
+    fn max_pool_matches_views_and_routes_the_gradient_to_the_maximum() {
+        for (h, w) in [(7, 9), (8, 6), (1, 1), (2, 3)] {
+            let x = seeded(&[2, 3, h, w], (h * w) as u64).relu().unwrap();
+            let y = max_pool_3x3_s2(&x).unwrap();
+            let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+            assert_eq!(y.dims(), [2, 3, ho, wo]);
+            let xv = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let yv = y.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            for plane in 0..6 {
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        let mut m = 0f32;
+                        for iy in (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h) {
+                            for ix in (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w) {
+                                m = m.max(xv[plane * h * w + iy * w + ix]);
+                            }
+                        }
+                        assert_eq!(yv[plane * ho * wo + oy * wo + ox], m);
+                    }
+                }
+            }
+            // The gradient of Σ up · pool(x) is `up` scattered to each window's maximum.
+            let xv_var = Var::from_tensor(&x).unwrap();
+            let up = seeded(&[2, 3, ho, wo], 9);
+            let g = (max_pool_3x3_s2(&xv_var).unwrap() * &up)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let gx = g.get(&xv_var).unwrap();
+            let total = gx.sum_all().unwrap().to_scalar::<f32>().unwrap();
+            let want = up.sum_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!((total - want).abs() < 1e-4);
+            let eps = 1e-2f32;
+            let gv = gx.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            for i in (0..xv.len()).step_by(5) {
+                if xv[i] <= 0.0 {
+                    continue;
+                }
+                let mut bumped = xv.clone();
+                bumped[i] += eps;
+                let xb = Tensor::from_vec(bumped, x.shape(), &Device::Cpu).unwrap();
+                let f = |t: &Tensor| {
+                    (max_pool_3x3_s2(t).unwrap() * &up)
+                        .unwrap()
+                        .sum_all()
+                        .unwrap()
+                        .to_scalar::<f32>()
+                        .unwrap()
+                };
+                let fd = (f(&xb) - f(&x)) / eps;
+                assert!(
+                    (fd - gv[i]).abs() < 1e-2,
+                    "({h}, {w}) element {i}: {fd} vs {}",
+                    gv[i]
+                );
+            }
+        }
+    }
+}
