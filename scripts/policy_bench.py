@@ -1,7 +1,12 @@
 """PyTorch (CPU) timings of the same models as `cargo run --release --example policy_bench`:
 inference per control step at batch 1 and one training step (confidence loss + 10 KL,
-AdamW), for the small and paper RACCT presets. Run: python scripts/policy_bench.py [paper_batch] [steps]"""
+AdamW), for the small and paper RACCT presets.
 
+Run: python scripts/policy_bench.py [paper_batch] [steps] [--threads N] [--only small|paper]
+[--no-train] [--json]; --json prints one object with small_infer_ms, small_train_ms,
+paper_infer_ms, paper_train_ms (null where not run), as policy_bench --json does."""
+
+import json
 import os
 import sys
 import time
@@ -38,7 +43,7 @@ def loss_fn(a, c, target, mu, log_var, eps=0.2, lam=0.1, kl_w=10.0):
     return (first - second).mean() + kl_w * kl
 
 
-def bench(name, batch, steps):
+def bench(name, batch, steps, train_too=True, quiet=False):
     cfg = preset(name)
     model = Model(cfg)
     n = sum(v.numel() for v in model.state_dict().values())
@@ -52,7 +57,10 @@ def bench(name, batch, steps):
         for _ in range(reps):
             _, _, prev, _, _ = model(image, state, prev=prev)
         infer = (time.perf_counter() - t) / reps
-    print(f"{name}: {n} parameters; torch inference per control step (batch 1): {infer * 1e3:.1f} ms")
+    if not quiet:
+        print(f"{name}: {n} parameters; torch inference per control step (batch 1): {infer * 1e3:.1f} ms")
+    if not train_too:
+        return infer * 1e3, None
     model.train()
     backbone = [p for k, p in model.named_parameters() if k.startswith("backbone.")]
     rest = [p for k, p in model.named_parameters() if not k.startswith("backbone.")]
@@ -74,12 +82,41 @@ def bench(name, batch, steps):
     for _ in range(steps):
         step()
     train = (time.perf_counter() - t) / steps
-    print(f"{name}: torch training step (batch {batch}, one unrolled step): {train * 1e3:.1f} ms")
+    if not quiet:
+        print(f"{name}: torch training step (batch {batch}, one unrolled step): {train * 1e3:.1f} ms")
+    return infer * 1e3, train * 1e3
+
+
+def main(argv):
+    args, flags = [], {"--json": False, "--no-train": False}
+    threads, only = 2, None
+    it = iter(argv)
+    for a in it:
+        if a in flags:
+            flags[a] = True
+        elif a == "--threads":
+            threads = int(next(it))
+        elif a == "--only":
+            only = next(it)
+        else:
+            args.append(a)
+    paper_batch = int(args[0]) if len(args) > 0 else 2
+    steps = int(args[1]) if len(args) > 1 else 3
+    torch.set_num_threads(threads)
+    quiet = flags["--json"]
+    train_too = not flags["--no-train"]
+    if not quiet:
+        print("torch", torch.__version__, "threads", torch.get_num_threads())
+    out = {"small_infer_ms": None, "small_train_ms": None, "paper_infer_ms": None,
+           "paper_train_ms": None, "paper_batch": paper_batch, "threads": torch.get_num_threads(),
+           "torch": torch.__version__}
+    for name, batch, n in (("small", 8, steps * 4), ("paper", paper_batch, steps)):
+        if only in (None, name):
+            out[f"{name}_infer_ms"], out[f"{name}_train_ms"] = bench(name, batch, n, train_too, quiet)
+    out["loadavg"] = os.getloadavg()[0]
+    if quiet:
+        print(json.dumps(out))
 
 
 if __name__ == "__main__":
-    paper_batch = int(sys.argv[1]) if len(sys.argv) > 1 else 2
-    steps = int(sys.argv[2]) if len(sys.argv) > 2 else 3
-    print("torch", torch.__version__, "threads", torch.get_num_threads())
-    bench("small", 8, steps * 4)
-    bench("paper", paper_batch, steps)
+    main(sys.argv[1:])
