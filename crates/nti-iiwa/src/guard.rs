@@ -26,7 +26,7 @@
 //!    setpoint until the next target.
 
 use crate::arm::{Arm, ArmState};
-use crate::kinematics::{Elbow, Lbr};
+use crate::kinematics::{wrap_pi, Elbow, Lbr};
 use crate::IiwaError;
 use nti_core::{IncrementLimits, PlanarPose};
 use serde::{Deserialize, Serialize};
@@ -547,16 +547,6 @@ impl CommandGuard {
         let mut free = self.lbr;
         free.limits.position_rad = [TAU; 7];
         free.planar_ik(setpoint, self.elbow).ok()
-    }
-}
-
-/// `a` wrapped into (−π, π].
-pub(crate) fn wrap_pi(a: f64) -> f64 {
-    let t = a.rem_euclid(TAU);
-    if t > PI {
-        t - TAU
-    } else {
-        t
     }
 }
 

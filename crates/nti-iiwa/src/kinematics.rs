@@ -391,7 +391,7 @@ impl Lbr {
                 }
             }
         };
-        let q = [0.0, q2, 0.0, q4, 0.0, crate::guard::wrap_pi(q6), 0.0];
+        let q = [0.0, q2, 0.0, q4, 0.0, wrap_pi(q6), 0.0];
         if let Some((joint, value_rad, limit_rad)) = self.limits.first_violation(&q, 0.0) {
             return Err(IiwaError::JointLimit {
                 joint: joint + 1,
@@ -515,4 +515,15 @@ pub fn project_planar(pose: &Isometry3<f64>) -> PlanarPose {
         pose.translation.z,
         m[(0, 2)].atan2(m[(2, 2)]),
     )
+}
+
+/// `a` wrapped into (−π, π].
+pub(crate) fn wrap_pi(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let t = a.rem_euclid(TAU);
+    if t > PI {
+        t - TAU
+    } else {
+        t
+    }
 }

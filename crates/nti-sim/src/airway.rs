@@ -20,25 +20,8 @@
 //! stiffness and the sensor it belongs to. Contact queries go through a
 //! uniform grid so that a rod node looks at a handful of segments only.
 
-use crate::rod::ContactConfig;
+use crate::contact::{ContactConfig, WallKind};
 use serde::{Deserialize, Serialize};
-
-/// What a wall segment is made of and which sensor, if any, it belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum WallKind {
-    /// The face around the nostril (skin over bone); not sensed.
-    Face,
-    /// The nostril ring (soft silicone, Shore 30A); carries the 3-D sensor.
-    Nostril,
-    /// Rigid printed wall, not sensed.
-    Rigid,
-    /// Nasal-cavity roof near the sphenoid: the 1-D sensor F1 (rigid).
-    Sphenoid,
-    /// Posterior pharyngeal wall on the outside of the bend: the 1-D sensor F2 (rigid).
-    PosteriorPharynx,
-    /// The collapsed oesophagus (soft).
-    Oesophagus,
-}
 
 /// Dimensions of the airway, metres. Defaults are adult anatomy as in
 /// PHANTOM.md; the episode sampler scales them by about ±10 %.

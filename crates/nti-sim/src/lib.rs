@@ -150,6 +150,7 @@
 #![deny(missing_docs)]
 
 pub mod airway;
+pub mod contact;
 pub mod devices;
 pub mod episode;
 pub mod operator;
@@ -157,7 +158,8 @@ pub mod phantom;
 pub mod render;
 pub mod rod;
 
-pub use airway::{Airway, AirwayConfig, Region, WallKind};
+pub use airway::{Airway, AirwayConfig, Region};
+pub use contact::{ContactConfig, WallKind};
 pub use devices::{
     share, PhantomArm, PhantomCamera, PhantomForceSensor, ScriptedTeleop, SharedPhantom,
 };
@@ -170,7 +172,7 @@ pub use phantom::{
     RandomisationConfig, SensorConfig, TrueForces,
 };
 pub use render::{Camera, CameraConfig};
-pub use rod::{Contact, ContactConfig, Rod, SolveReport, SolverConfig, TubeConfig};
+pub use rod::{Contact, Rod, SolveReport, SolverConfig, TubeConfig};
 
 /// Errors of nti-sim.
 #[derive(Debug, thiserror::Error)]

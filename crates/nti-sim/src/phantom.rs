@@ -8,8 +8,9 @@
 //! are sampled at 100 Hz). The device traits are implemented on
 //! [`crate::devices`] handles that share one phantom.
 
-use crate::airway::{Airway, AirwayConfig, Region, WallKind};
-use crate::rod::{ContactConfig, Rod, SolverConfig, TubeConfig};
+use crate::airway::{Airway, AirwayConfig, Region};
+use crate::contact::{ContactConfig, WallKind};
+use crate::rod::{Rod, SolverConfig, TubeConfig};
 use crate::SimError;
 use nti_core::{Force3, IncrementLimits, PlanarPose, PoseIncrement, ProsthesisSample, Stamped};
 use rand::{Rng, SeedableRng};

@@ -341,7 +341,7 @@ pub fn schematic(
     shapes: &[Vec<[f64; 2]>],
     size_px: u32,
 ) -> RgbImage {
-    use crate::airway::WallKind;
+    use crate::contact::WallKind;
     let (x0, x1, z0, z1) = (-0.26, 0.16, airway.config.bottom_z_m() - 0.005, 0.07);
     let s = size_px.max(64) as f64 / (x1 - x0);
     let h = ((z1 - z0) * s).ceil() as u32;

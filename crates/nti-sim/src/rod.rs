@@ -37,7 +37,8 @@
 //! a shape out of equilibrium. Tests check the accepted states against beam
 //! theory and virtual work.
 
-use crate::airway::{Airway, WallKind};
+use crate::airway::Airway;
+use crate::contact::{ContactConfig, WallKind};
 use crate::SimError;
 use serde::{Deserialize, Serialize};
 
@@ -74,63 +75,6 @@ impl Default for TubeConfig {
             bending_stiffness_nm2: 0.005,
             preform_radius_m: 0.150,
             preform_length_m: 0.130,
-        }
-    }
-}
-
-/// Contact and friction parameters.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ContactConfig {
-    /// Penalty stiffness of rigid printed walls per metre of tube, N/m².
-    pub rigid_stiffness_n_per_m2: f64,
-    /// Penalty stiffness of the soft silicone nostril per metre of tube, N/m².
-    pub nostril_stiffness_n_per_m2: f64,
-    /// Penalty stiffness of the collapsed oesophagus per metre of tube, N/m².
-    pub oesophagus_stiffness_n_per_m2: f64,
-    /// Penalty stiffness of the face (skin) per metre of tube, N/m².
-    pub face_stiffness_n_per_m2: f64,
-    /// Coulomb friction coefficient of the lubricated tube on the printed
-    /// walls, the face and the oesophagus.
-    pub friction_coefficient: f64,
-    /// Coulomb friction coefficient of the tube in the soft silicone nostril
-    /// ring (silicone grips PVC more than the printed resin does).
-    pub nostril_friction_coefficient: f64,
-    /// Slip below which friction acts as a stiff spring (stick), metres.
-    pub stick_slip_m: f64,
-}
-
-impl Default for ContactConfig {
-    fn default() -> Self {
-        Self {
-            rigid_stiffness_n_per_m2: 2.0e7,
-            nostril_stiffness_n_per_m2: 2.0e5,
-            oesophagus_stiffness_n_per_m2: 4.0e5,
-            face_stiffness_n_per_m2: 2.0e6,
-            friction_coefficient: 0.25,
-            nostril_friction_coefficient: 0.5,
-            stick_slip_m: 1.0e-4,
-        }
-    }
-}
-
-impl ContactConfig {
-    /// Friction coefficient against a wall of `kind`.
-    pub fn friction_for(&self, kind: WallKind) -> f64 {
-        match kind {
-            WallKind::Nostril => self.nostril_friction_coefficient,
-            _ => self.friction_coefficient,
-        }
-    }
-
-    /// Stiffness per metre of tube for a wall of `kind`, N/m².
-    pub fn stiffness_for(&self, kind: WallKind) -> f64 {
-        match kind {
-            WallKind::Nostril => self.nostril_stiffness_n_per_m2,
-            WallKind::Oesophagus => self.oesophagus_stiffness_n_per_m2,
-            WallKind::Face => self.face_stiffness_n_per_m2,
-            WallKind::Rigid | WallKind::Sphenoid | WallKind::PosteriorPharynx => {
-                self.rigid_stiffness_n_per_m2
-            }
         }
     }
 }
