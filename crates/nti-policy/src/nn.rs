@@ -10,7 +10,7 @@ pub(crate) mod fast;
 
 use std::sync::Mutex;
 
-use candle_core::{DType, Device, Module, Shape, Tensor, Var, D};
+use candle_core::{DType, Device, Module, Shape, Tensor, Var};
 use candle_nn::var_builder::SimpleBackend;
 use candle_nn::{Init, VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
@@ -151,18 +151,19 @@ impl SimpleBackend for SeededInit {
 
 /// `x W^T + b` over the last dimension of an input of any rank.
 pub(crate) fn affine(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> candle_core::Result<Tensor> {
-    let dims = x.dims().to_vec();
-    let last = dims[dims.len() - 1];
-    let rows = x.elem_count() / last.max(1);
-    let y = x.reshape((rows, last))?.matmul(&w.t()?)?;
-    let y = match b {
-        Some(b) => y.broadcast_add(b)?,
-        None => y,
-    };
-    let mut out = dims;
-    let n = out.len();
-    out[n - 1] = w.dim(0)?;
-    y.reshape(out)
+    match b {
+        Some(b) => fast::linear(x, w, b, false),
+        None => {
+            let dims = x.dims().to_vec();
+            let last = dims[dims.len() - 1];
+            let rows = x.elem_count() / last.max(1);
+            let y = x.reshape((rows, last))?.matmul(&w.t()?)?;
+            let mut out = dims;
+            let n = out.len();
+            out[n - 1] = w.dim(0)?;
+            y.reshape(out)
+        }
+    }
 }
 
 /// A fully connected layer (`weight` (out, in), `bias` (out)), PyTorch's default init.
@@ -188,6 +189,13 @@ impl Linear {
 impl Module for Linear {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         affine(x, &self.weight, Some(&self.bias))
+    }
+}
+
+impl Linear {
+    /// `relu(x W^T + b)` in one fused op.
+    pub(crate) fn forward_relu(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        fast::linear(x, &self.weight, &self.bias, true)
     }
 }
 
@@ -223,13 +231,7 @@ impl LayerNorm {
 
 impl Module for LayerNorm {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let mean = x.mean_keepdim(D::Minus1)?;
-        let centred = x.broadcast_sub(&mean)?;
-        let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-        let normed = centred.broadcast_div(&(var + self.eps)?.sqrt()?)?;
-        normed
-            .broadcast_mul(&self.weight)?
-            .broadcast_add(&self.bias)
+        fast::layer_norm(x, &self.weight, &self.bias, self.eps)
     }
 }
 
@@ -302,7 +304,7 @@ impl MultiheadAttention {
             Some(bias) => scores.broadcast_add(bias)?,
             None => scores,
         };
-        let attn = candle_nn::ops::softmax(&scores, D::Minus1)?;
+        let attn = fast::softmax_last_dim(&scores)?;
         let attn = ctx.dropout(&attn, self.dropout)?;
         let (bsz, _, lq, _) = attn.dims4()?;
         let out = attn.matmul(&v)?.transpose(1, 2)?.reshape((bsz, lq, d))?;
@@ -352,7 +354,7 @@ impl EncoderLayer {
         let x = self
             .norm1
             .forward(&(x + ctx.dropout(&attn, self.dropout)?)?)?;
-        let ff = self.linear1.forward(&x)?.relu()?;
+        let ff = self.linear1.forward_relu(&x)?;
         let ff = self.linear2.forward(&ctx.dropout(&ff, self.dropout)?)?;
         self.norm2.forward(&(x + ctx.dropout(&ff, self.dropout)?)?)
     }
@@ -418,7 +420,7 @@ impl DecoderLayer {
         let x = self
             .norm2
             .forward(&(x + ctx.dropout(&attn, self.dropout)?)?)?;
-        let ff = self.linear1.forward(&x)?.relu()?;
+        let ff = self.linear1.forward_relu(&x)?;
         let ff = self.linear2.forward(&ctx.dropout(&ff, self.dropout)?)?;
         self.norm3.forward(&(x + ctx.dropout(&ff, self.dropout)?)?)
     }

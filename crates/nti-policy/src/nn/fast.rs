@@ -550,6 +550,398 @@ pub(crate) fn add_relu(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     a.contiguous()?.apply_op2(&b.contiguous()?, AddRelu)
 }
 
+/// `x Wᵀ + b` over rows, then a ReLU when `relu`: `x` (rows, in), `W` (out, in),
+/// `b` (out).
+struct LinearAct {
+    relu: bool,
+}
+
+impl CustomOp3 for LinearAct {
+    fn name(&self) -> &'static str {
+        "nti-linear-act"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (&[rows, d_in], &[d_out, w_in]) = (xl.dims(), wl.dims()) else {
+            candle_core::bail!("linear wants (rows, in) and (out, in)");
+        };
+        let (x, w, b) = (slice(xs, xl)?, slice(ws, wl)?, slice(bs, bl)?);
+        if w_in != d_in || b.len() != d_out {
+            candle_core::bail!("linear: {:?} x {:?} + {}", xl.dims(), wl.dims(), b.len());
+        }
+        let mut out = vec![0f32; rows * d_out];
+        if d_out > 0 {
+            for row in out.chunks_mut(d_out) {
+                row.copy_from_slice(b);
+            }
+        }
+        // Wᵀ (in, out) reads W (out, in) with swapped strides.
+        matmul(
+            (rows, d_out, d_in),
+            &mut out,
+            true,
+            x,
+            (d_in, 1),
+            w,
+            (1, d_in),
+        );
+        if self.relu {
+            out.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        Ok((CpuStorage::F32(out), (rows, d_out).into()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = if self.relu {
+            grad.contiguous()?
+                .apply_op2_no_bwd(&res.contiguous()?, &ReluGrad)?
+        } else {
+            grad.contiguous()?
+        };
+        let gx = if x.track_op() {
+            Some(g.apply_op2_no_bwd(
+                w,
+                &MatMul {
+                    transpose_lhs: false,
+                },
+            )?)
+        } else {
+            None
+        };
+        let gw = if w.track_op() {
+            Some(g.apply_op2_no_bwd(
+                x,
+                &MatMul {
+                    transpose_lhs: true,
+                },
+            )?)
+        } else {
+            None
+        };
+        let gb = if b.track_op() { Some(g.sum(0)?) } else { None };
+        Ok((gx, gw, gb))
+    }
+}
+
+/// Row-major `a · b` (or `aᵀ · b`) of two contiguous matrices, no backward.
+struct MatMul {
+    transpose_lhs: bool,
+}
+
+impl CustomOp2 for MatMul {
+    fn name(&self) -> &'static str {
+        "nti-matmul"
+    }
+
+    fn cpu_fwd(
+        &self,
+        as_: &CpuStorage,
+        al: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (&[ar, ac], &[br, bc]) = (al.dims(), bl.dims()) else {
+            candle_core::bail!("matmul wants matrices");
+        };
+        let (a, b) = (slice(as_, al)?, slice(bs, bl)?);
+        let (m, k, lhs_strides) = if self.transpose_lhs {
+            (ac, ar, (1, ac))
+        } else {
+            (ar, ac, (ac, 1))
+        };
+        if k != br {
+            candle_core::bail!("matmul: {:?} by {:?}", al.dims(), bl.dims());
+        }
+        let mut out = vec![0f32; m * bc];
+        matmul((m, bc, k), &mut out, false, a, lhs_strides, b, (bc, 1));
+        Ok((CpuStorage::F32(out), (m, bc).into()))
+    }
+}
+
+/// `x Wᵀ + b` over the last dimension of an input of any rank, then a ReLU when
+/// `relu`; one gemm with the bias as its initial value (one backward node).
+pub(crate) fn linear(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    relu: bool,
+) -> candle_core::Result<Tensor> {
+    let dims = x.dims().to_vec();
+    let last = *dims.last().unwrap_or(&1);
+    let rows = x.elem_count() / last.max(1);
+    let mut out = dims;
+    let n = out.len();
+    out[n - 1] = w.dim(0)?;
+    let y = if applies(x) {
+        x.contiguous()?.reshape((rows, last))?.apply_op3(
+            &w.contiguous()?,
+            &b.contiguous()?,
+            LinearAct { relu },
+        )?
+    } else {
+        let y = x.reshape((rows, last))?.matmul(&w.t()?)?.broadcast_add(b)?;
+        if relu {
+            y.relu()?
+        } else {
+            y
+        }
+    };
+    y.reshape(out)
+}
+
+/// Layer norm over the last dimension, `(x − mean) / sqrt(var + eps) · w + b`.
+struct LayerNormOp {
+    eps: f32,
+}
+
+/// Per-row mean and 1 / sqrt(var + eps), two passes as PyTorch (centred variance).
+fn row_stats(row: &[f32], eps: f32) -> (f32, f32) {
+    let n = row.len() as f32;
+    let mean = row.iter().sum::<f32>() / n;
+    let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    (mean, 1.0 / (var + eps).sqrt())
+}
+
+impl CustomOp3 for LayerNormOp {
+    fn name(&self) -> &'static str {
+        "nti-layer-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (x, w, b) = (slice(xs, xl)?, slice(ws, wl)?, slice(bs, bl)?);
+        let d = w.len();
+        if d == 0 || b.len() != d || xl.dims().last() != Some(&d) {
+            candle_core::bail!("layer norm of {:?} with {} weights", xl.dims(), d);
+        }
+        let mut out = vec![0f32; x.len()];
+        out.par_chunks_mut(d)
+            .zip(x.par_chunks(d))
+            .with_min_len(64)
+            .for_each(|(o, r)| {
+                let (mean, inv) = row_stats(r, self.eps);
+                for (((o, v), w), b) in o.iter_mut().zip(r).zip(w).zip(b) {
+                    *o = (v - mean) * inv * w + b;
+                }
+            });
+        Ok((CpuStorage::F32(out), xl.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let d = w.dim(0)?;
+        let rows = x.elem_count() / d;
+        // (rows + 2, d): dx, then dw, then db.
+        let packed =
+            x.apply_op3_no_bwd(w, &grad.contiguous()?, &LayerNormGrad { eps: self.eps })?;
+        let gx = packed.narrow(0, 0, rows)?.reshape(x.shape())?;
+        let gw = packed.narrow(0, rows, 1)?.reshape(d)?;
+        let gb = packed.narrow(0, rows + 1, 1)?.reshape(d)?;
+        Ok((
+            x.track_op().then_some(gx),
+            w.track_op().then_some(gw),
+            b.track_op().then_some(gb),
+        ))
+    }
+}
+
+/// Backward of [`LayerNormOp`]: args (x, w, grad), result (rows + 2, d) packing dx,
+/// dw and db. The sums over rows run in fixed blocks added in order (deterministic).
+struct LayerNormGrad {
+    eps: f32,
+}
+
+impl CustomOp3 for LayerNormGrad {
+    fn name(&self) -> &'static str {
+        "nti-layer-norm-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (x, w, g) = (slice(xs, xl)?, slice(ws, wl)?, slice(gs, gl)?);
+        let d = w.len();
+        if d == 0 || g.len() != x.len() || x.len() % d != 0 {
+            candle_core::bail!("layer norm gradient of {:?}", xl.dims());
+        }
+        let rows = x.len() / d;
+        let mut out = vec![0f32; (rows + 2) * d];
+        let (dx, sums) = out.split_at_mut(rows * d);
+        const BLOCK: usize = 64;
+        let partial: Vec<Vec<f32>> = dx
+            .par_chunks_mut(BLOCK * d)
+            .zip(x.par_chunks(BLOCK * d).zip(g.par_chunks(BLOCK * d)))
+            .map(|(dxb, (xb, gb))| {
+                let mut acc = vec![0f32; 2 * d];
+                for ((dxr, xr), gr) in dxb.chunks_mut(d).zip(xb.chunks(d)).zip(gb.chunks(d)) {
+                    let (mean, inv) = row_stats(xr, self.eps);
+                    let (mut s1, mut s2) = (0f32, 0f32);
+                    for (i, (v, gv)) in xr.iter().zip(gr).enumerate() {
+                        let xhat = (v - mean) * inv;
+                        let gy = gv * w[i];
+                        s1 += gy;
+                        s2 += gy * xhat;
+                        acc[i] += gv * xhat;
+                        acc[d + i] += gv;
+                    }
+                    let (m1, m2) = (s1 / d as f32, s2 / d as f32);
+                    for (i, (o, v)) in dxr.iter_mut().zip(xr).enumerate() {
+                        let xhat = (v - mean) * inv;
+                        *o = inv * (gr[i] * w[i] - m1 - xhat * m2);
+                    }
+                }
+                acc
+            })
+            .collect();
+        for acc in partial {
+            for (s, a) in sums.iter_mut().zip(acc) {
+                *s += a;
+            }
+        }
+        Ok((CpuStorage::F32(out), (rows + 2, d).into()))
+    }
+}
+
+/// Layer norm over the last dimension (one node, one pass; PyTorch's formula).
+pub(crate) fn layer_norm(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    eps: f64,
+) -> candle_core::Result<Tensor> {
+    if !applies(x) {
+        let mean = x.mean_keepdim(candle_core::D::Minus1)?;
+        let centred = x.broadcast_sub(&mean)?;
+        let var = centred.sqr()?.mean_keepdim(candle_core::D::Minus1)?;
+        let normed = centred.broadcast_div(&(var + eps)?.sqrt()?)?;
+        return normed.broadcast_mul(w)?.broadcast_add(b);
+    }
+    x.contiguous()?.apply_op3(
+        &w.contiguous()?,
+        &b.contiguous()?,
+        LayerNormOp { eps: eps as f32 },
+    )
+}
+
+/// Softmax over the last dimension.
+struct Softmax;
+
+impl CustomOp1 for Softmax {
+    fn name(&self) -> &'static str {
+        "nti-softmax"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = slice(s, l)?;
+        let d = *l.dims().last().unwrap_or(&0);
+        if d == 0 {
+            candle_core::bail!("softmax over an empty dimension");
+        }
+        let mut out = vec![0f32; x.len()];
+        out.par_chunks_mut(d)
+            .zip(x.par_chunks(d))
+            .with_min_len(64)
+            .for_each(|(o, r)| {
+                let m = r.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+                let mut sum = 0f32;
+                for (o, v) in o.iter_mut().zip(r) {
+                    *o = (v - m).exp();
+                    sum += *o;
+                }
+                o.iter_mut().for_each(|v| *v /= sum);
+            });
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _arg: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        Ok(Some(
+            res.contiguous()?
+                .apply_op2_no_bwd(&grad.contiguous()?, &SoftmaxGrad)?,
+        ))
+    }
+}
+
+/// Backward of [`Softmax`]: args (y, grad), `y · (grad − Σ grad · y)` per row.
+struct SoftmaxGrad;
+
+impl CustomOp2 for SoftmaxGrad {
+    fn name(&self) -> &'static str {
+        "nti-softmax-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        ys: &CpuStorage,
+        yl: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (y, g) = (slice(ys, yl)?, slice(gs, gl)?);
+        let d = *yl.dims().last().unwrap_or(&0);
+        if d == 0 || y.len() != g.len() {
+            candle_core::bail!("softmax gradient of {:?}", yl.dims());
+        }
+        let mut out = vec![0f32; y.len()];
+        out.par_chunks_mut(d)
+            .zip(y.par_chunks(d).zip(g.par_chunks(d)))
+            .with_min_len(64)
+            .for_each(|(o, (y, g))| {
+                let dot: f32 = y.iter().zip(g).map(|(a, b)| a * b).sum();
+                for ((o, y), g) in o.iter_mut().zip(y).zip(g) {
+                    *o = y * (g - dot);
+                }
+            });
+        Ok((CpuStorage::F32(out), yl.shape().clone()))
+    }
+}
+
+/// Softmax over the last dimension (one node; its backward is one pass).
+pub(crate) fn softmax_last_dim(x: &Tensor) -> candle_core::Result<Tensor> {
+    if !applies(x) {
+        return candle_nn::ops::softmax(x, candle_core::D::Minus1);
+    }
+    x.contiguous()?.apply_op1(Softmax)
+}
+
 /// ResNet's 3x3, stride-2, padding-1 max-pool of a non-negative map (it follows a
 /// ReLU, so the zero padding is exact); the gradient goes to the first maximum of each
 /// window in row-major order.
