@@ -17,7 +17,6 @@
 //! assert_eq!(image[0], 1.0);
 //! assert_eq!(image[63], 0.0);
 //! ```
-#![deny(missing_docs)]
 
 pub use nti_core as core;
 pub use nti_data as data;

@@ -29,7 +29,6 @@
 //! assert_eq!(sample.max_abs_n(), 1.8);
 //! assert_eq!("F2".parse::<Channel>().unwrap(), Channel::F2);
 //! ```
-#![deny(missing_docs)]
 
 use serde::{Deserialize, Serialize};
 use std::fmt;

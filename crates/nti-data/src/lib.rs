@@ -38,6 +38,7 @@
 //!
 //! The on-disk format is described in `docs/data-format.md` and in the
 //! [`format`](mod@format) module.
+
 pub mod cache;
 pub mod episode;
 pub mod filter;

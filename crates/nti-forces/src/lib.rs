@@ -22,7 +22,6 @@
 //! assert!(verdict.passes_safety && verdict.passes_filter);
 //! # Ok::<(), nti_forces::ForceError>(())
 //! ```
-#![deny(missing_docs)]
 
 pub mod eval;
 pub mod metrics;

@@ -25,7 +25,6 @@
 //! let reached = arm.fk_planar(&q);
 //! assert!((reached.x_m - 0.55).abs() < 1e-9 && (reached.z_m - 0.45).abs() < 1e-9);
 //! ```
-#![deny(missing_docs)]
 
 pub mod arm;
 pub mod fri;

@@ -45,6 +45,7 @@
 //! assert!(step.confidence > 0.0 && step.confidence < 1.0);
 //! # Ok::<(), nti_policy::PolicyError>(())
 //! ```
+
 use std::path::PathBuf;
 
 mod backbone;

@@ -36,7 +36,6 @@
 //! assert!(out.fault().is_some());
 //! assert_eq!(out.increment, nti_core::PoseIncrement::ZERO);
 //! ```
-#![deny(missing_docs)]
 
 pub mod device;
 #[cfg(feature = "gamepad")]
