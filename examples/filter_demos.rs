@@ -8,7 +8,7 @@
 //! rejected episodes with the reasons.
 
 use clap::Parser;
-use nti_data::{filter_dataset, Dataset, FilterConfig};
+use nti_data::{filter_dataset, Dataset, ForceFilterConfig};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -26,7 +26,7 @@ struct Args {
 
 fn run(args: Args) -> Result<(), String> {
     let dataset = Dataset::open(&args.dataset).map_err(|e| e.to_string())?;
-    let mut filter = FilterConfig::default();
+    let mut filter = ForceFilterConfig::default();
     filter.thresholds.filter_fraction = args.fraction;
     let report = filter_dataset(&dataset, &filter);
     if args.json {

@@ -12,7 +12,7 @@ use clap::Parser;
 use nti::experiment::Recipe;
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::training_episodes;
-use nti_data::{filter_dataset, Dataset, FilterConfig};
+use nti_data::{filter_dataset, Dataset, ForceFilterConfig};
 use nti_forces::{plot_lines, NamedSeries};
 use nti_policy::{PolicyConfig, TrainConfig, Trainer, Variant};
 use std::process::ExitCode;
@@ -67,7 +67,7 @@ fn run(args: Args) -> Result<(), String> {
     let positions: Vec<usize> = if args.no_filter {
         (0..dataset.len()).collect()
     } else {
-        let mut filter = FilterConfig::default();
+        let mut filter = ForceFilterConfig::default();
         filter.thresholds.filter_fraction = args.filter_fraction;
         let report = filter_dataset(&dataset, &filter);
         eprintln!(

@@ -83,7 +83,7 @@ pub fn episode_load(data: &[u8]) {
     for i in 0..dataset.len() {
         let _ = dataset.load_episode(i);
     }
-    let _ = nti_data::filter_dataset(&dataset, &nti_data::FilterConfig::default());
+    let _ = nti_data::filter_dataset(&dataset, &nti_data::ForceFilterConfig::default());
 }
 
 /// A checkpoint directory: `config.json`, `stats.json` and `model.safetensors`,

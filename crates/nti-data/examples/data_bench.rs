@@ -13,8 +13,9 @@
 use image::{Rgb, RgbImage};
 use nti_core::{Force3, PlanarPose, PoseIncrement, ProsthesisSample};
 use nti_data::{
-    filter_dataset, Dataset, DatasetInfo, DatasetWriter, Durability, EpisodeSource, FilterConfig,
-    FrameCache, FrameCacheConfig, Outcome, PngCompression, StepValues, WriterConfig,
+    filter_dataset, Dataset, DatasetInfo, DatasetWriter, Durability, EpisodeSource,
+    ForceFilterConfig, FrameCache, FrameCacheConfig, Outcome, PngCompression, StepValues,
+    WriterConfig,
 };
 use std::path::PathBuf;
 use std::time::Instant;
@@ -226,7 +227,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
 
     let t0 = Instant::now();
-    let report = filter_dataset(&dataset, &FilterConfig::default());
+    let report = filter_dataset(&dataset, &ForceFilterConfig::default());
     println!(
         "force filter:   {:8.3} s  (kept {} of {}; 150 steps at 10 Hz = 15 s > 14 s rejects by time)",
         t0.elapsed().as_secs_f64(),

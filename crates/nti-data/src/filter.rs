@@ -17,7 +17,7 @@ use std::fmt;
 /// What the filter checks.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
-pub struct FilterConfig {
+pub struct ForceFilterConfig {
     /// How the metrics are computed (paper: F_th = 1.5 N, ln(1 + I)).
     pub metrics: MetricsConfig,
     /// The safety thresholds and the filter's fraction of them (paper: 20 s,
@@ -32,7 +32,7 @@ pub struct FilterConfig {
     pub include_aborted: bool,
 }
 
-impl Default for FilterConfig {
+impl Default for ForceFilterConfig {
     fn default() -> Self {
         Self {
             metrics: MetricsConfig::default(),
@@ -69,7 +69,7 @@ pub struct EpisodeVerdict {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FilterReport {
     /// The configuration used.
-    pub config: FilterConfig,
+    pub config: ForceFilterConfig,
     /// One verdict per episode, in dataset order.
     pub verdicts: Vec<EpisodeVerdict>,
 }
@@ -121,7 +121,7 @@ impl fmt::Display for FilterReport {
 }
 
 /// Filter every episode of `dataset` with `config`.
-pub fn filter_dataset(dataset: &Dataset, config: &FilterConfig) -> FilterReport {
+pub fn filter_dataset(dataset: &Dataset, config: &ForceFilterConfig) -> FilterReport {
     let verdicts = dataset
         .episodes()
         .iter()

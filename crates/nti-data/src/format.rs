@@ -241,7 +241,7 @@ pub struct EpisodeMeta {
     /// Why the recording was interrupted (a device error), for
     /// [`Outcome::Aborted`] episodes kept by [`crate::EpisodeWriter::finish_aborted`]
     /// or recovered by [`crate::DatasetWriter::open`]. Aborted episodes are never
-    /// used for training by default ([`crate::FilterConfig::include_aborted`]).
+    /// used for training by default ([`crate::ForceFilterConfig::include_aborted`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub abort_reason: Option<String>,
 }

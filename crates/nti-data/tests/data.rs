@@ -234,7 +234,7 @@ mod crash_safety {
         assert_eq!(d.load_episode(2).unwrap().steps[4].frame, frame(2, 4));
         assert_eq!(d.episode(3).unwrap().meta.episode_index, 3);
         // Never a training demonstration by default.
-        let report = filter_dataset(&d, &FilterConfig::default());
+        let report = filter_dataset(&d, &ForceFilterConfig::default());
         assert!(!report.kept_positions().contains(&2));
     }
 
@@ -732,7 +732,7 @@ mod filtering {
         });
 
         let d = Dataset::open(dir.path()).unwrap();
-        let report = filter_dataset(&d, &FilterConfig::default());
+        let report = filter_dataset(&d, &ForceFilterConfig::default());
         assert_eq!(report.kept_positions(), vec![0, 5]);
         let v = &report.verdicts;
         use nti_forces::Rule;
@@ -787,9 +787,9 @@ mod filtering {
         let mut w = DatasetWriter::create(dir.path(), DatasetInfo::new(10.0, W, H, "")).unwrap();
         force_episode(&mut w, 10, 0, Outcome::Failure, |_| 0.0);
         let d = Dataset::open(dir.path()).unwrap();
-        let cfg = FilterConfig {
+        let cfg = ForceFilterConfig {
             require_success: false,
-            ..FilterConfig::default()
+            ..ForceFilterConfig::default()
         };
         assert_eq!(filter_dataset(&d, &cfg).kept_positions(), vec![0]);
     }
@@ -825,20 +825,20 @@ mod aborted {
         );
         // Never used for training by default, even when failures are allowed.
         for cfg in [
-            FilterConfig::default(),
-            FilterConfig {
+            ForceFilterConfig::default(),
+            ForceFilterConfig {
                 require_success: false,
-                ..FilterConfig::default()
+                ..ForceFilterConfig::default()
             },
         ] {
             let report = filter_dataset(&d, &cfg);
             assert!(report.kept_positions().is_empty());
             assert!(report.verdicts[0].reasons[0].contains("aborted"));
         }
-        let cfg = FilterConfig {
+        let cfg = ForceFilterConfig {
             require_success: false,
             include_aborted: true,
-            ..FilterConfig::default()
+            ..ForceFilterConfig::default()
         };
         let report = filter_dataset(&d, &cfg);
         assert!(report.verdicts[0]

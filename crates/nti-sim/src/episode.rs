@@ -27,7 +27,7 @@ pub enum FailureMode {
 
 /// How an episode ended.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Outcome {
+pub struct EpisodeOutcome {
     /// Tip at least `success_depth_m` past the glottis inside the trachea.
     pub success: bool,
     /// The failure, when not a success.
@@ -89,7 +89,7 @@ pub struct EpisodeRecord {
     /// The episode's seed.
     pub seed: u64,
     /// The outcome.
-    pub outcome: Outcome,
+    pub outcome: EpisodeOutcome,
     /// One entry per control step.
     pub steps: Vec<StepObservation>,
     /// Every prosthesis sample (100 Hz by default).
@@ -183,7 +183,7 @@ pub fn run_episode(
         &SafetyThresholds::default(),
     )
     .map_err(|e| SimError::Config(format!("force trace of episode {seed}: {e}")))?;
-    let outcome = Outcome {
+    let outcome = EpisodeOutcome {
         success: result.is_ok(),
         failure: result.err(),
         duration_s: phantom.time_s(),

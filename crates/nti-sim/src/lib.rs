@@ -76,7 +76,8 @@ pub use devices::{
     share, PhantomArm, PhantomCamera, PhantomForceSensor, ScriptedTeleop, SharedPhantom,
 };
 pub use episode::{
-    run_episode, termination, EpisodeOptions, EpisodeRecord, FailureMode, Outcome, StepObservation,
+    run_episode, termination, EpisodeOptions, EpisodeOutcome, EpisodeRecord, FailureMode,
+    StepObservation,
 };
 pub use operator::{Controller, OperatorKind, OperatorProfile, ScriptedOperator};
 pub use phantom::{
