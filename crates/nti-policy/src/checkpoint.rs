@@ -9,7 +9,7 @@ use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
 use crate::config::PolicyConfig;
-use crate::normalize::NormStats;
+use crate::normalise::NormStats;
 use crate::PolicyError;
 
 /// Format tag written into `config.json`.

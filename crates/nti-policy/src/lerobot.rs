@@ -20,7 +20,7 @@ use crate::checkpoint::{assign, load_tensors, read_json};
 use crate::config::{BackboneConfig, PolicyConfig, Variant};
 use crate::ensemble::EnsembleConfig;
 use crate::model::ChunkingModel;
-use crate::normalize::{FeatureStats, NormStats};
+use crate::normalise::{FeatureStats, NormStats};
 use crate::policy::ChunkingPolicy;
 use crate::PolicyError;
 

@@ -57,7 +57,7 @@ pub mod lerobot;
 pub mod loss;
 pub mod model;
 mod nn;
-pub mod normalize;
+pub mod normalise;
 pub mod policy;
 pub mod train;
 pub mod validate;
@@ -68,7 +68,7 @@ pub use ensemble::{EnsembleConfig, EnsembledAction, IndexOrder, OnlineEnsemble, 
 pub use lerobot::load_lerobot;
 pub use loss::{LossConfig, LossForm};
 pub use model::{is_trainable, parameter_count, ChunkingModel, StepInput, StepOutput};
-pub use normalize::{FeatureStats, NormStats};
+pub use normalise::{FeatureStats, NormStats};
 pub use policy::{ChunkPrediction, ChunkingPolicy, Observation, Policy, PolicyAction};
 pub use train::{load_policy, train_policy, ChunkDiagnostics, StepRecord, TrainReport, Trainer};
 

@@ -11,7 +11,7 @@ use crate::checkpoint;
 use crate::config::PolicyConfig;
 use crate::ensemble::{EnsembleConfig, OnlineEnsemble};
 use crate::model::{ChunkingModel, StepInput};
-use crate::normalize::NormStats;
+use crate::normalise::NormStats;
 use crate::PolicyError;
 
 /// What the policy sees at one control step (raw, unnormalised values).

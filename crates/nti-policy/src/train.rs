@@ -19,12 +19,12 @@ use crate::data::TrainingEpisode;
 use crate::loss::{act_l1, confidence_variant_loss, kl_divergence};
 use crate::model::{is_trainable, ChunkingModel, StepInput};
 use crate::nn::Ctx;
-use crate::normalize::NormStats;
+use crate::normalise::NormStats;
 use crate::policy::ChunkingPolicy;
 use crate::PolicyError;
 
 /// Optimiser moments file of a training checkpoint.
-pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+pub const OPTIMISER_FILE: &str = "optimizer.safetensors";
 /// Step counter and loss history file of a training checkpoint.
 pub const TRAIN_STATE_FILE: &str = "train_state.json";
 
@@ -57,15 +57,16 @@ impl AdamW {
         let bc1 = 1.0 - BETA1.powi(t);
         let bc2 = 1.0 - BETA2.powi(t);
         for (p, g) in self.params.iter_mut().zip(grads) {
-            p.m = ((&p.m * BETA1)? + (g * (1.0 - BETA1))?)?;
-            p.v = ((&p.v * BETA2)? + (g.sqr()? * (1.0 - BETA2))?)?;
-            let m_hat = (&p.m / bc1)?;
-            let v_hat = (&p.v / bc2)?;
-            let step = (m_hat / (v_hat.sqrt()? + ADAM_EPS)?)?;
-            let w = p.var.as_tensor().detach();
-            let lr = p.lr * lr_factor;
-            let new = ((w * (1.0 - lr * self.weight_decay))? - (step * lr)?)?;
-            p.var.set(&new)?;
+            // Fused on the CPU (three in-place passes), the same bits as the composed ops.
+            let opt = crate::nn::fast::AdamW {
+                beta1: BETA1,
+                beta2: BETA2,
+                bias_correction: (bc1, bc2),
+                eps: ADAM_EPS,
+                lr: p.lr * lr_factor,
+                weight_decay: self.weight_decay,
+            };
+            crate::nn::fast::adamw_update(&p.var, &mut p.m, &mut p.v, g, &opt)?;
         }
         Ok(())
     }
@@ -281,7 +282,7 @@ impl Trainer {
             &wpath,
             &|_| false,
         )?;
-        let opath = dir.join(OPTIMIZER_FILE);
+        let opath = dir.join(OPTIMISER_FILE);
         let moments = checkpoint::load_tensors(&opath, &Device::Cpu)?;
         let mut trainer = Self::assemble(
             &cfg,
@@ -663,7 +664,7 @@ impl Trainer {
             moments.insert(format!("m.{}", p.name), p.m.clone());
             moments.insert(format!("v.{}", p.name), p.v.clone());
         }
-        checkpoint::save_tensors(&dir.join(OPTIMIZER_FILE), &moments)?;
+        checkpoint::save_tensors(&dir.join(OPTIMISER_FILE), &moments)?;
         checkpoint::write_json(
             &dir.join(TRAIN_STATE_FILE),
             &TrainState {
