@@ -2,10 +2,9 @@
 //! and the classical colour/brightness implementation ([`HsvSegmenter`]).
 
 use crate::mask::BinaryMask;
+use crate::morphology::BitMask;
 use crate::SegError;
-use image::{GrayImage, RgbImage};
-use imageproc::distance_transform::Norm;
-use imageproc::morphology::{close_mut, dilate, open_mut};
+use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
 /// Anything that turns a camera frame into a coarse tube mask (a classical
@@ -47,6 +46,9 @@ impl HsvRange {
 }
 
 /// Converts an 8-bit RGB pixel to `(hue °, saturation, value)`.
+///
+/// The hue lies in `[0, 360]` (360 and `-0.0` can occur through rounding),
+/// saturation and value in `[0, 1]`.
 pub fn rgb_to_hsv(rgb: [u8; 3]) -> (f32, f32, f32) {
     let [r, g, b] = rgb.map(|c| f32::from(c) / 255.0);
     let max = r.max(g).max(b);
@@ -55,7 +57,10 @@ pub fn rgb_to_hsv(rgb: [u8; 3]) -> (f32, f32, f32) {
     let hue = if delta <= 0.0 {
         0.0
     } else if max == r {
-        60.0 * ((g - b) / delta).rem_euclid(6.0)
+        // `((g - b) / delta).rem_euclid(6.0)` without the call to `fmodf`:
+        // the quotient lies in [-1, 1], where `% 6.0` is the identity.
+        let q = (g - b) / delta;
+        60.0 * if q < 0.0 { q + 6.0 } else { q }
     } else if max == g {
         60.0 * ((b - r) / delta + 2.0)
     } else {
@@ -128,6 +133,16 @@ impl Default for HsvSegmenterConfig {
 /// The classical colour/brightness segmenter: HSV thresholds, highlight
 /// acceptance near the line, morphological open and close (see
 /// [`HsvSegmenterConfig`]).
+///
+/// Fast and exact. The colour test is [`rgb_to_hsv`]'s arithmetic, operation
+/// for operation in `f32`, written without branches so that the compiler
+/// runs it on 4 to 16 pixels at once (with AVX2 or AVX-512 when the CPU has
+/// them, detected at run time; IEEE arithmetic gives the same bits on every
+/// path). The morphology works on bit-packed rows ([`crate::morphology`]).
+/// The mask is, pixel for pixel, the one the direct per-pixel conversion and
+/// imageproc's L∞ morphology give: `tests/coarse.rs` checks every one of
+/// the 2²⁴ colours, random ranges, and random and phantom frames against
+/// that reference.
 #[derive(Debug, Clone, Default)]
 pub struct HsvSegmenter {
     config: HsvSegmenterConfig,
@@ -145,6 +160,278 @@ impl HsvSegmenter {
     }
 }
 
+/// The bounds of both ranges as plain numbers, for [`classify_pixels`].
+#[derive(Debug, Clone, Copy)]
+struct LaneBounds {
+    /// Hue min, hue max, saturation min, max, value min, max.
+    line: [f32; 6],
+    line_wraps: bool,
+    bright: [f32; 6],
+    bright_wraps: bool,
+    has_bright: bool,
+}
+
+impl LaneBounds {
+    fn new(cfg: &HsvSegmenterConfig) -> Self {
+        let bounds = |r: &HsvRange| {
+            [
+                r.hue_min_deg,
+                r.hue_max_deg,
+                r.sat_min,
+                r.sat_max,
+                r.val_min,
+                r.val_max,
+            ]
+        };
+        // Without a highlight range, `has_bright` keeps every pixel out.
+        let bright = cfg.highlight.unwrap_or(cfg.line);
+        Self {
+            line: bounds(&cfg.line),
+            // As in `HsvRange::contains`: wrapping unless min <= max.
+            line_wraps: !(cfg.line.hue_min_deg <= cfg.line.hue_max_deg),
+            bright: bounds(&bright),
+            bright_wraps: !(bright.hue_min_deg <= bright.hue_max_deg),
+            has_bright: cfg.highlight.is_some(),
+        }
+    }
+}
+
+/// `HsvRange::contains` on plain bounds, without short-circuits.
+#[inline(always)]
+fn in_range(bounds: &[f32; 6], wraps: bool, h: f32, s: f32, v: f32) -> bool {
+    let hue_ok = if wraps {
+        (h >= bounds[0]) | (h <= bounds[1])
+    } else {
+        (h >= bounds[0]) & (h <= bounds[1])
+    };
+    hue_ok & (s >= bounds[2]) & (s <= bounds[3]) & (v >= bounds[4]) & (v <= bounds[5])
+}
+
+/// `c / 255` in `f32` for a byte `c`, as [`rgb_to_hsv`] computes it, with a
+/// multiplication in `f64` instead of a division: the product is within
+/// 1e-16 of `c / 255` and rounds to the same `f32` for all 256 bytes (a
+/// unit test checks each).
+#[inline(always)]
+fn unit(c: u8) -> f32 {
+    (f64::from(c) * (1.0 / 255.0)) as f32
+}
+
+/// For each pixel of `pixels` (RGB bytes), 1 in `line` when
+/// `bounds.line` contains its [`rgb_to_hsv`], and 1 in `bright` when the
+/// highlight range does and the line's does not.
+///
+/// The same operations as [`rgb_to_hsv`] without branches: plain
+/// comparisons for `f32::max`/`f32::min` (the same results without NaN),
+/// selects for the hue's cases, and `q + 6` for `q.rem_euclid(6.0)` with
+/// `q` in `[-1, 0)` (the only negative quotients). A zero `delta` or `max`
+/// gives NaN in the unused lanes of the selects, never in the result. The
+/// hue can differ from [`rgb_to_hsv`]'s only as `+0.0` against `-0.0`,
+/// which compare alike.
+#[inline(always)]
+fn classify_pixels(bounds: &LaneBounds, pixels: &[u8], line: &mut [u8], bright: &mut [u8]) {
+    for ((p, l), br) in pixels
+        .chunks_exact(3)
+        .zip(line.iter_mut())
+        .zip(bright.iter_mut())
+    {
+        let (r, g, b) = (unit(p[0]), unit(p[1]), unit(p[2]));
+        let rg_max = if r >= g { r } else { g };
+        let max = if rg_max >= b { rg_max } else { b };
+        let rg_min = if r <= g { r } else { g };
+        let min = if rg_min <= b { rg_min } else { b };
+        let delta = max - min;
+        let is_r = max == r;
+        let is_g = !is_r & (max == g);
+        let num = if is_r {
+            g - b
+        } else if is_g {
+            b - r
+        } else {
+            r - g
+        };
+        let q = num / delta;
+        let offset = if is_r {
+            if q < 0.0 {
+                6.0
+            } else {
+                0.0
+            }
+        } else if is_g {
+            2.0
+        } else {
+            4.0
+        };
+        let hue = if delta <= 0.0 {
+            0.0
+        } else {
+            60.0 * (q + offset)
+        };
+        let sat = if max <= 0.0 { 0.0 } else { delta / max };
+        let is_line = in_range(&bounds.line, bounds.line_wraps, hue, sat, max);
+        let is_bright =
+            bounds.has_bright & in_range(&bounds.bright, bounds.bright_wraps, hue, sat, max);
+        *l = u8::from(is_line);
+        *br = u8::from(is_bright & !is_line);
+    }
+}
+
+/// Packs up to 64 bytes of 0/1 into a word (byte `i` to bit `i`).
+#[inline(always)]
+fn pack_bits(bytes: &[u8]) -> u64 {
+    let mut word = 0u64;
+    for (k, chunk) in bytes.chunks(8).enumerate() {
+        let mut eight = [0u8; 8];
+        eight[..chunk.len()].copy_from_slice(chunk);
+        // The multiplication gathers the low bit of each byte into the top
+        // byte: byte i's bit (at 8i) times the constant's bit 7(8 - i) lands
+        // at 56 + i, and no other pair of bits meets in the top byte.
+        let bits = u64::from_le_bytes(eight).wrapping_mul(0x0102_0408_1020_4080) >> 56;
+        word |= bits << (8 * k);
+    }
+    word
+}
+
+/// The line and highlight-candidate bits of every row of `rgb` (`width`
+/// pixels a row) into `line` and `bright` (`stride` words a row).
+#[inline(always)]
+fn threshold_rows(
+    bounds: &LaneBounds,
+    rgb: &[u8],
+    width: usize,
+    stride: usize,
+    line: &mut [u64],
+    bright: &mut [u64],
+) {
+    let mut line_bytes = [0u8; 64];
+    let mut bright_bytes = [0u8; 64];
+    let rows = rgb.chunks_exact(3 * width);
+    let line_rows = line.chunks_exact_mut(stride);
+    let bright_rows = bright.chunks_exact_mut(stride);
+    for ((row, line_words), bright_words) in rows.zip(line_rows).zip(bright_rows) {
+        for ((pixels, lw), bw) in row
+            .chunks(3 * 64)
+            .zip(line_words.iter_mut())
+            .zip(bright_words.iter_mut())
+        {
+            let n = pixels.len() / 3;
+            let (l, b) = (&mut line_bytes[..n], &mut bright_bytes[..n]);
+            classify_pixels(bounds, pixels, l, b);
+            *lw = pack_bits(l);
+            *bw = pack_bits(b);
+        }
+    }
+}
+
+/// [`threshold_rows`] compiled for AVX-512 (16 lanes).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512dq,avx2")]
+fn threshold_rows_avx512(
+    bounds: &LaneBounds,
+    rgb: &[u8],
+    width: usize,
+    stride: usize,
+    line: &mut [u64],
+    bright: &mut [u64],
+) {
+    threshold_rows(bounds, rgb, width, stride, line, bright);
+}
+
+/// [`threshold_rows`] compiled for AVX2 (8 lanes).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn threshold_rows_avx2(
+    bounds: &LaneBounds,
+    rgb: &[u8],
+    width: usize,
+    stride: usize,
+    line: &mut [u64],
+    bright: &mut [u64],
+) {
+    threshold_rows(bounds, rgb, width, stride, line, bright);
+}
+
+/// Which compilation of [`threshold_rows`] runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kernel {
+    /// The target's baseline (SSE2 on x86-64).
+    Portable,
+    /// AVX2, when the CPU has it.
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    /// AVX-512, when the CPU has it.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Kernel {
+    /// The widest one this CPU runs.
+    fn best() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512bw")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+            {
+                return Self::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                return Self::Avx2;
+            }
+        }
+        Self::Portable
+    }
+
+    /// Every kernel this CPU runs.
+    #[cfg(test)]
+    fn available() -> Vec<Self> {
+        let mut out = vec![Self::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                out.push(Self::Avx2);
+            }
+            if Self::best() == Self::Avx512 {
+                out.push(Self::Avx512);
+            }
+        }
+        out
+    }
+}
+
+/// The line pixels and the highlight candidates of `frame` as bit images:
+/// `cfg.line.contains(rgb_to_hsv(p))`, and for a candidate the same with
+/// the highlight range and not a line pixel.
+fn threshold(
+    kernel: Kernel,
+    cfg: &HsvSegmenterConfig,
+    frame: &RgbImage,
+    line: &mut BitMask,
+    bright: &mut BitMask,
+) {
+    let (w, h) = (frame.width() as usize, frame.height() as usize);
+    line.reset(w, h);
+    bright.reset(w, h);
+    let stride = line.stride();
+    let bounds = LaneBounds::new(cfg);
+    let (rgb, l, b) = (frame.as_raw(), line.words_mut(), bright.words_mut());
+    match kernel {
+        Kernel::Portable => threshold_rows(&bounds, rgb, w, stride, l, b),
+        // SAFETY: `Kernel::best` chose these only after detecting the CPU
+        // features they are compiled for (and `available` the same).
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 => unsafe { threshold_rows_avx2(&bounds, rgb, w, stride, l, b) },
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx512 => unsafe { threshold_rows_avx512(&bounds, rgb, w, stride, l, b) },
+    }
+}
+
+/// The kernel [`Kernel::best`] picks, detected once.
+fn best_kernel() -> Kernel {
+    static BEST: std::sync::OnceLock<Kernel> = std::sync::OnceLock::new();
+    *BEST.get_or_init(Kernel::best)
+}
+
 impl CoarseSegmenter for HsvSegmenter {
     fn segment(&self, frame: &RgbImage) -> Result<BinaryMask, SegError> {
         let (w, h) = frame.dimensions();
@@ -155,34 +442,83 @@ impl CoarseSegmenter for HsvSegmenter {
             });
         }
         let cfg = &self.config;
-        let mut line = GrayImage::new(w, h);
-        let mut bright = GrayImage::new(w, h);
-        for ((p, l), b) in frame.pixels().zip(line.iter_mut()).zip(bright.iter_mut()) {
-            let (hue, s, v) = rgb_to_hsv(p.0);
-            if cfg.line.contains(hue, s, v) {
-                *l = 255;
-            } else if cfg.highlight.is_some_and(|r| r.contains(hue, s, v)) {
-                *b = 255;
-            }
-        }
+        let mut line = BitMask::default();
+        let mut bright = BitMask::default();
+        let mut a = BitMask::default();
+        let mut tmp = BitMask::default();
+        threshold(best_kernel(), cfg, frame, &mut line, &mut bright);
         if cfg.open_radius_px > 0 {
-            open_mut(&mut line, Norm::LInf, cfg.open_radius_px);
+            line.erode_into(cfg.open_radius_px, &mut a, &mut tmp);
+            a.dilate_into(cfg.open_radius_px, &mut line, &mut tmp);
         }
         let mut mask = line.clone();
         if cfg.highlight.is_some() && cfg.highlight_reach_px > 0 {
-            let near = dilate(&line, Norm::LInf, cfg.highlight_reach_px);
-            for ((m, n), b) in mask.iter_mut().zip(near.iter()).zip(bright.iter()) {
-                if *n != 0 && *b != 0 {
-                    *m = 255;
-                }
+            line.dilate_into(cfg.highlight_reach_px, &mut a, &mut tmp);
+            for ((m, &n), &b) in mask
+                .words_mut()
+                .iter_mut()
+                .zip(a.words())
+                .zip(bright.words())
+            {
+                *m |= n & b;
             }
         }
         if cfg.close_radius_px > 0 {
-            close_mut(&mut mask, Norm::LInf, cfg.close_radius_px);
+            mask.dilate_into(cfg.close_radius_px, &mut a, &mut tmp);
+            a.erode_into(cfg.close_radius_px, &mut mask, &mut tmp);
         }
         if cfg.grow_px > 0 {
-            mask = dilate(&mask, Norm::LInf, cfg.grow_px);
+            mask.dilate_into(cfg.grow_px, &mut a, &mut tmp);
+            std::mem::swap(&mut mask, &mut a);
         }
-        BinaryMask::from_gray(&mask)
+        let mut data = vec![0u8; w as usize * h as usize];
+        mask.write_bytes(&mut data);
+        Ok(BinaryMask::from_binary_vec(w, h, data))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unit_equals_the_division_for_every_byte() {
+        for c in 0..=255u8 {
+            assert_eq!(unit(c).to_bits(), (f32::from(c) / 255.0).to_bits(), "{c}");
+        }
+    }
+
+    #[test]
+    fn pack_bits_puts_byte_i_at_bit_i() {
+        for pattern in 0..=255u64 {
+            let bytes: Vec<u8> = (0..8).map(|i| ((pattern >> i) & 1) as u8).collect();
+            assert_eq!(pack_bits(&bytes), pattern);
+        }
+        let mut bytes = [0u8; 64];
+        for i in [0, 7, 8, 33, 62, 63] {
+            bytes[i] = 1;
+        }
+        let expected = [0, 7, 8, 33, 62, 63].iter().fold(0u64, |w, &i| w | 1 << i);
+        assert_eq!(pack_bits(&bytes), expected);
+        assert_eq!(pack_bits(&bytes[..40]), expected & ((1 << 40) - 1));
+    }
+
+    #[test]
+    fn every_kernel_gives_the_same_bits_for_every_colour() {
+        let cfg = HsvSegmenterConfig::default();
+        // One 256x256 frame per red value: (x, y) = (green, blue).
+        let kernels = Kernel::available();
+        for r in 0..=255u8 {
+            let frame = RgbImage::from_fn(256, 256, |g, b| image::Rgb([r, g as u8, b as u8]));
+            let run = |k: Kernel| {
+                let (mut line, mut bright) = (BitMask::default(), BitMask::default());
+                threshold(k, &cfg, &frame, &mut line, &mut bright);
+                (line, bright)
+            };
+            let portable = run(Kernel::Portable);
+            for &k in &kernels {
+                assert!(run(k) == portable, "{k:?}, red {r}");
+            }
+        }
     }
 }

@@ -44,6 +44,7 @@ pub mod coarse;
 pub mod fit;
 pub mod label;
 pub mod mask;
+pub mod morphology;
 pub mod overlay;
 pub mod skeleton;
 pub mod source;

@@ -1,91 +1,18 @@
-//! The HSV segmenter on synthetic phantom-like frames, and the image-sequence
-//! frame source.
+//! The HSV segmenter on synthetic phantom-like frames (and pixel for pixel
+//! against the straightforward reference implementation in `support`), and
+//! the image-sequence frame source.
 
 use image::{Rgb, RgbImage};
+use nti_seg::coarse::rgb_to_hsv;
 use nti_seg::{
-    CoarseSegmenter, FrameSource, HsvSegmenter, HsvSegmenterConfig, ImageSequence, SegError,
-    TrackerConfig, TubeTracker,
+    BinaryMask, CoarseSegmenter, FrameSource, HsvRange, HsvSegmenter, HsvSegmenterConfig,
+    ImageSequence, SegError, TrackerConfig, TubeTracker,
 };
 
-/// Tiny deterministic generator (xorshift) for clutter and noise.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn below(&mut self, n: u32) -> u32 {
-        (self.next() % u64::from(n)) as u32
-    }
-}
-
-/// Centre line of the synthetic tube: y = 0.0015 (x - 320)^2 + 120 for x in [150, 600].
-fn centre_y(x: f64) -> f64 {
-    0.0015 * (x - 320.0).powi(2) + 120.0
-}
-
-/// A 640x480 frame: cluttered background (random rectangles, some white,
-/// some reddish, some cyan-green), a white occluding box, and a transparent
-/// tube (a faint blend with the background) carrying a blue line 4 px wide,
-/// broken by specular highlights, plus noise. Returns the frame and the
-/// ground-truth line pixels.
-fn phantom_frame(seed: u64) -> (RgbImage, Vec<(u32, u32)>) {
-    let (w, h) = (640u32, 480u32);
-    let mut rng = Rng(seed);
-    let mut img = RgbImage::from_pixel(w, h, Rgb([90, 80, 70]));
-    for _ in 0..40 {
-        let (x0, y0) = (rng.below(w), rng.below(h));
-        let (bw, bh) = (10 + rng.below(80), 10 + rng.below(80));
-        let colour = match rng.below(4) {
-            0 => [235, 235, 235],
-            1 => [170, 60, 50],
-            2 => [60, 160, 120],
-            _ => [120, 110, 40],
-        };
-        for y in y0..(y0 + bh).min(h) {
-            for x in x0..(x0 + bw).min(w) {
-                img.put_pixel(x, y, Rgb(colour));
-            }
-        }
-    }
-    // The white occluding box, bottom left.
-    for y in 300..470 {
-        for x in 20..260 {
-            img.put_pixel(x, y, Rgb([245, 245, 245]));
-        }
-    }
-    let mut truth = Vec::new();
-    for y in 0..h {
-        for x in 150..600 {
-            let d = (f64::from(y) - centre_y(f64::from(x))).abs();
-            let p = img.get_pixel_mut(x, y);
-            if d <= 8.0 {
-                // Transparent PVC: 85 % background shows through.
-                for (c, t) in p.0.iter_mut().zip([200u8, 220, 210]) {
-                    *c = (f64::from(*c) * 0.85 + f64::from(t) * 0.15) as u8;
-                }
-            }
-            if d <= 2.0 {
-                truth.push((x, y));
-                // Highlights every 60 px break the line for 6 px.
-                if x % 60 < 6 {
-                    p.0 = [250, 252, 255];
-                } else {
-                    p.0 = [30, 70, 200];
-                }
-            }
-        }
-    }
-    for p in img.pixels_mut() {
-        for c in p.0.iter_mut() {
-            let n = rng.below(13) as i32 - 6;
-            *c = (i32::from(*c) + n).clamp(0, 255) as u8;
-        }
-    }
-    (img, truth)
-}
+mod support;
+use support::{
+    centre_y, phantom_frame, random_frame, reference_rgb_to_hsv, reference_segment, Rng,
+};
 
 #[test]
 fn hsv_segmenter_covers_the_coloured_line_through_highlights() {
@@ -209,4 +136,181 @@ fn overlay_rejects_a_mask_of_another_size() {
     let err =
         nti_seg::render_overlay(&frame, Some(&mask), None, None, &Default::default()).unwrap_err();
     assert!(matches!(err, SegError::SizeMismatch { .. }));
+}
+
+/// A config that isolates the colour decision: no morphology, and a
+/// highlight reach at imageproc's distance cap (255), which makes "near the
+/// line" every pixel, so the mask is `line(p) || highlight(p)`.
+fn decision_only(line: HsvRange, highlight: Option<HsvRange>) -> HsvSegmenterConfig {
+    HsvSegmenterConfig {
+        line,
+        highlight,
+        highlight_reach_px: 255,
+        open_radius_px: 0,
+        close_radius_px: 0,
+        grow_px: 0,
+    }
+}
+
+fn decided_like_rgb_to_hsv(cfg: &HsvSegmenterConfig, frame: &RgbImage) -> Option<(u32, u32)> {
+    let mask = HsvSegmenter::new(cfg.clone()).segment(frame).expect("mask");
+    frame.enumerate_pixels().find_map(|(x, y, p)| {
+        let (h, s, v) = reference_rgb_to_hsv(p.0);
+        let expected =
+            cfg.line.contains(h, s, v) || cfg.highlight.is_some_and(|r| r.contains(h, s, v));
+        (mask.get(i64::from(x), i64::from(y)) != expected).then_some((x, y))
+    })
+}
+
+#[test]
+fn rgb_to_hsv_gives_the_bits_of_the_original_conversion_for_every_colour() {
+    let bits = |(h, s, v): (f32, f32, f32)| (h.to_bits(), s.to_bits(), v.to_bits());
+    for r in 0..=255u8 {
+        for g in 0..=255u8 {
+            for b in 0..=255u8 {
+                let rgb = [r, g, b];
+                assert_eq!(
+                    bits(rgb_to_hsv(rgb)),
+                    bits(reference_rgb_to_hsv(rgb)),
+                    "{rgb:?}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn every_one_of_the_2_pow_24_colours_is_decided_as_rgb_to_hsv_decides_it() {
+    let defaults = HsvSegmenterConfig::default();
+    let cfg = decision_only(defaults.line, defaults.highlight);
+    // One 256x256 frame per red value: (x, y) = (green, blue).
+    for r in 0..=255u8 {
+        let frame = RgbImage::from_fn(256, 256, |g, b| Rgb([r, g as u8, b as u8]));
+        assert_eq!(decided_like_rgb_to_hsv(&cfg, &frame), None, "red {r}");
+    }
+}
+
+/// The first pixel where two masks of one size differ.
+fn first_difference(a: &BinaryMask, b: &BinaryMask) -> Option<(u32, u32)> {
+    let w = a.width();
+    a.as_raw()
+        .iter()
+        .zip(b.as_raw())
+        .position(|(x, y)| x != y)
+        .map(|i| (i as u32 % w, i as u32 / w))
+}
+
+fn random_range(rng: &mut Rng) -> HsvRange {
+    fn unit(rng: &mut Rng, scale: u32) -> f32 {
+        rng.below(scale * 100 + 1) as f32 / 100.0
+    }
+    let (mut s0, mut s1) = (unit(rng, 1), unit(rng, 1));
+    let (mut v0, mut v1) = (unit(rng, 1), unit(rng, 1));
+    if s0 > s1 {
+        std::mem::swap(&mut s0, &mut s1);
+    }
+    if v0 > v1 {
+        std::mem::swap(&mut v0, &mut v1);
+    }
+    // Hue bounds at round and odd values, at the ends of the sextants the
+    // segmenter decides whole, wrapping or not, sometimes all hues.
+    let (h0, h1) = match rng.below(5) {
+        0 => (0.0, 360.0),
+        1 => (rng.below(361) as f32, rng.below(361) as f32),
+        2 => ((60 * rng.below(7)) as f32, (60 * rng.below(7)) as f32),
+        _ => (unit(rng, 360), unit(rng, 360)),
+    };
+    HsvRange {
+        hue_min_deg: h0,
+        hue_max_deg: h1,
+        sat_min: s0,
+        sat_max: s1,
+        val_min: v0,
+        val_max: v1,
+    }
+}
+
+#[test]
+fn random_ranges_are_decided_as_rgb_to_hsv_decides_them() {
+    let mut rng = Rng(0xc0_10_55);
+    for case in 0..40 {
+        let line = random_range(&mut rng);
+        let highlight = (case % 3 != 0).then(|| random_range(&mut rng));
+        let cfg = decision_only(line, highlight);
+        let frame = random_frame(256, 256, rng.next());
+        assert_eq!(decided_like_rgb_to_hsv(&cfg, &frame), None, "{cfg:?}");
+    }
+}
+
+/// Configurations that exercise each stage alone and together.
+fn variant_configs() -> Vec<HsvSegmenterConfig> {
+    let d = HsvSegmenterConfig::default();
+    vec![
+        d.clone(),
+        HsvSegmenterConfig {
+            highlight: None,
+            ..d.clone()
+        },
+        HsvSegmenterConfig {
+            open_radius_px: 0,
+            close_radius_px: 0,
+            grow_px: 0,
+            ..d.clone()
+        },
+        HsvSegmenterConfig {
+            open_radius_px: 2,
+            close_radius_px: 7,
+            grow_px: 1,
+            highlight_reach_px: 1,
+            ..d.clone()
+        },
+        HsvSegmenterConfig {
+            open_radius_px: 3,
+            close_radius_px: 0,
+            highlight_reach_px: 0,
+            ..d
+        },
+    ]
+}
+
+#[test]
+fn segmenter_equals_the_reference_on_phantom_frames() {
+    for seed in 1..=4 {
+        let (frame, _) = phantom_frame(seed);
+        for cfg in variant_configs() {
+            let fast = HsvSegmenter::new(cfg.clone())
+                .segment(&frame)
+                .expect("mask");
+            let reference = reference_segment(&cfg, &frame);
+            let at = first_difference(&fast, &reference);
+            assert_eq!(at, None, "seed {seed}, {cfg:?}");
+        }
+    }
+}
+
+#[test]
+fn segmenter_equals_the_reference_on_random_frames_of_every_shape() {
+    let mut rng = Rng(0xf4a3e);
+    // Tiny frames hit imageproc's distance cap (a radius >= width + height).
+    let sizes = [
+        (1, 1),
+        (2, 3),
+        (5, 1),
+        (7, 9),
+        (63, 40),
+        (64, 64),
+        (65, 30),
+        (200, 150),
+    ];
+    for (i, &(w, h)) in sizes.iter().enumerate() {
+        for cfg in variant_configs() {
+            let frame = random_frame(w, h, rng.next());
+            let fast = HsvSegmenter::new(cfg.clone())
+                .segment(&frame)
+                .expect("mask");
+            let reference = reference_segment(&cfg, &frame);
+            let at = first_difference(&fast, &reference);
+            assert_eq!(at, None, "size {i} {w}x{h}, {cfg:?}");
+        }
+    }
 }

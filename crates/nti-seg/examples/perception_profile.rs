@@ -1,0 +1,68 @@
+//! Runs the coarse segmenter and the post-processing on the synthetic
+//! 640×480 phantom frame many times, for a profiler (`perf record`/`perf
+//! stat`): `cargo run --release -p nti-seg --example perception_profile --
+//! [coarse|post|all|compare] [iterations]`. Prints the mean wall time per
+//! call; `compare` interleaves the reference implementation of
+//! `tests/support` with the fast one and prints both medians.
+
+use nti_seg::{CoarseSegmenter, TrackerConfig, TubeTracker};
+use std::time::Instant;
+
+#[path = "../tests/support/mod.rs"]
+mod support;
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let what = args.next().unwrap_or_else(|| "all".into());
+    let iterations: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let (frame, _) = support::phantom_frame(5);
+    let tracker = TubeTracker::new(TrackerConfig::default());
+    let Ok(mask) = tracker.segmenter().segment(&frame) else {
+        eprintln!("the phantom frame cannot be segmented");
+        return;
+    };
+    if what == "compare" {
+        // Interleaved, so that both see the same machine load.
+        let cfg = tracker.segmenter().config().clone();
+        let (mut before, mut after) = (Vec::new(), Vec::new());
+        for _ in 0..iterations {
+            let t = Instant::now();
+            let m = support::reference_segment(&cfg, &frame);
+            std::hint::black_box(tracker.track_mask_staged(&m).1.is_ok());
+            before.push(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            if let Ok(m) = tracker.segmenter().segment(&frame) {
+                std::hint::black_box(tracker.track_mask_staged(&m).1.is_ok());
+            }
+            after.push(t.elapsed().as_secs_f64());
+        }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2] * 1e3
+        };
+        println!(
+            "median ms per frame: reference {:.3}, fast {:.3}",
+            median(&mut before),
+            median(&mut after)
+        );
+        return;
+    }
+    let t0 = Instant::now();
+    let mut found = 0usize;
+    for _ in 0..iterations {
+        match what.as_str() {
+            "coarse" => found += usize::from(tracker.segmenter().segment(&frame).is_ok()),
+            "post" => found += usize::from(tracker.track_mask_staged(&mask).1.is_ok()),
+            _ => {
+                if let Ok(m) = tracker.segmenter().segment(&frame) {
+                    found += usize::from(tracker.track_mask_staged(&m).1.is_ok());
+                }
+            }
+        }
+    }
+    let per_call = t0.elapsed().as_secs_f64() / iterations as f64;
+    println!(
+        "{what}: {:.3} ms per call (wall), {found} of {iterations} ok",
+        per_call * 1e3
+    );
+}
