@@ -8,7 +8,8 @@
 //! ```
 //!
 //! `--json` prints one object instead of text: `small_infer_ms`, `small_train_ms`,
-//! `paper_infer_ms`, `paper_train_ms` (null where not run), `threads`, `loadavg`.
+//! `paper_infer_ms`, `paper_train_ms` (null where not run), the same with `_cpu_ms`
+//! (CPU time of the process per step, both cores together), `threads`, `loadavg`.
 
 use std::time::Instant;
 
@@ -38,8 +39,33 @@ fn episode(cfg: &PolicyConfig, len: usize) -> TrainingEpisode {
     .expect("synthetic episode")
 }
 
-/// Milliseconds per inference step and per training step (None when not run).
-type Timings = (f64, Option<f64>);
+/// Milliseconds per inference step and per training step (None when not run), wall
+/// clock and CPU time of the process (both cores together).
+#[derive(Clone, Copy)]
+struct Timings {
+    infer_ms: f64,
+    infer_cpu_ms: f64,
+    train_ms: Option<f64>,
+    train_cpu_ms: Option<f64>,
+}
+
+/// CPU time of this process so far (user + system, all threads), in ms; 0 where
+/// /proc is absent.
+fn cpu_ms() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the command name (which may hold spaces): utime is the 12th.
+    let rest = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    // Clock ticks of 10 ms (USER_HZ is 100 on Linux).
+    f.iter().sum::<f64>() * 10.0
+}
 
 fn bench(
     name: &str,
@@ -74,17 +100,24 @@ fn bench(
     };
     policy.act(&obs)?; // warm-up
     let n = steps.max(1) * 2;
+    let c = cpu_ms();
     let t = Instant::now();
     for _ in 0..n {
         policy.act(&obs)?;
     }
     let infer_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    let infer_cpu_ms = (cpu_ms() - c) / n as f64;
     say(format!(
         "{name}: inference per control step (batch 1, act + ensemble): {infer_ms:.1} ms"
     ));
 
     if !train_too {
-        return Ok((infer_ms, None));
+        return Ok(Timings {
+            infer_ms,
+            infer_cpu_ms,
+            train_ms: None,
+            train_cpu_ms: None,
+        });
     }
     let mut tcfg = cfg.clone();
     tcfg.recurrent_window = 1;
@@ -97,15 +130,22 @@ fn bench(
     };
     let mut trainer = Trainer::new(&tcfg, &train, vec![episode(&tcfg, batch + 2)])?;
     trainer.step()?; // warm-up
+    let c = cpu_ms();
     let t = Instant::now();
     for _ in 0..steps {
         trainer.step()?;
     }
     let train_ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    let train_cpu_ms = (cpu_ms() - c) / steps as f64;
     say(format!(
         "{name}: training step (batch {batch}, one unrolled step): {train_ms:.1} ms"
     ));
-    Ok((infer_ms, Some(train_ms)))
+    Ok(Timings {
+        infer_ms,
+        infer_cpu_ms,
+        train_ms: Some(train_ms),
+        train_cpu_ms: Some(train_cpu_ms),
+    })
 }
 
 fn json_number(v: Option<f64>) -> String {
@@ -172,12 +212,19 @@ fn main() -> Result<(), nti_policy::PolicyError> {
                 .next()
                 .and_then(|v| v.parse::<f64>().ok())
         });
+        let mut fields = Vec::new();
+        for (name, t) in [("small", small), ("paper", paper)] {
+            fields.push(format!(
+                "\"{name}_infer_ms\": {}, \"{name}_train_ms\": {}, \"{name}_infer_cpu_ms\": {}, \"{name}_train_cpu_ms\": {}",
+                json_number(t.map(|t| t.infer_ms)),
+                json_number(t.and_then(|t| t.train_ms)),
+                json_number(t.map(|t| t.infer_cpu_ms)),
+                json_number(t.and_then(|t| t.train_cpu_ms)),
+            ));
+        }
         println!(
-            "{{\"small_infer_ms\": {}, \"small_train_ms\": {}, \"paper_infer_ms\": {}, \"paper_train_ms\": {}, \"paper_batch\": {paper_batch}, \"threads\": {}, \"loadavg\": {}}}",
-            json_number(small.map(|t| t.0)),
-            json_number(small.and_then(|t| t.1)),
-            json_number(paper.map(|t| t.0)),
-            json_number(paper.and_then(|t| t.1)),
+            "{{{}, \"paper_batch\": {paper_batch}, \"threads\": {}, \"loadavg\": {}}}",
+            fields.join(", "),
             candle_core::utils::get_num_threads(),
             json_number(loadavg),
         );

@@ -1058,6 +1058,184 @@ pub(crate) fn max_pool_3x3_s2(x: &Tensor) -> candle_core::Result<Tensor> {
     x.contiguous()?.apply_op1(MaxPool3s2)
 }
 
+/// The scalars of one AdamW update of one tensor.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct AdamW {
+    /// First-moment decay β₁.
+    pub beta1: f64,
+    /// Second-moment decay β₂.
+    pub beta2: f64,
+    /// Bias corrections `1 − β₁ᵗ`, `1 − β₂ᵗ`.
+    pub bias_correction: (f64, f64),
+    /// Added to `sqrt(v̂)`.
+    pub eps: f64,
+    /// Learning rate of this step.
+    pub lr: f64,
+    /// Decoupled weight decay.
+    pub weight_decay: f64,
+}
+
+/// The update's scalars as Candle's scalar ops convert them (`x * s` is `x · f32(s) +
+/// 0`, `x / s` is `x · f32(1 / s) + 0`, `x + s` is `x · 1 + f32(s)`), so that the fused
+/// update gives the same bits as the composed one.
+#[derive(Clone, Copy)]
+struct AdamWF32 {
+    b1: f32,
+    c1: f32,
+    b2: f32,
+    c2: f32,
+    inv_bc1: f32,
+    inv_bc2: f32,
+    eps: f32,
+    decay: f32,
+    lr: f32,
+}
+
+impl AdamW {
+    fn f32s(&self) -> AdamWF32 {
+        AdamWF32 {
+            b1: self.beta1 as f32,
+            c1: (1.0 - self.beta1) as f32,
+            b2: self.beta2 as f32,
+            c2: (1.0 - self.beta2) as f32,
+            inv_bc1: (1.0 / self.bias_correction.0) as f32,
+            inv_bc2: (1.0 / self.bias_correction.1) as f32,
+            eps: self.eps as f32,
+            decay: (1.0 - self.lr * self.weight_decay) as f32,
+            lr: self.lr as f32,
+        }
+    }
+}
+
+/// In place: `m ← β₁ m + (1 − β₁) g` (moment 1) or `v ← β₂ v + (1 − β₂) g²` (moment 2).
+struct AdamWMoment {
+    s: AdamWF32,
+    second: bool,
+}
+
+fn slice_mut<'a>(s: &'a mut CpuStorage, l: &Layout) -> candle_core::Result<&'a mut [f32]> {
+    let CpuStorage::F32(v) = s else {
+        candle_core::bail!("fast kernels take f32 tensors");
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&mut v[a..b]),
+        None => candle_core::bail!("fast kernels take contiguous tensors"),
+    }
+}
+
+const UPDATE_CHUNK: usize = 1 << 15;
+
+impl candle_core::InplaceOp2 for AdamWMoment {
+    fn name(&self) -> &'static str {
+        "nti-adamw-moment"
+    }
+
+    fn cpu_fwd(
+        &self,
+        ms: &mut CpuStorage,
+        ml: &Layout,
+        gs: &CpuStorage,
+        gl: &Layout,
+    ) -> candle_core::Result<()> {
+        let (m, g) = (slice_mut(ms, ml)?, slice(gs, gl)?);
+        if m.len() != g.len() {
+            candle_core::bail!("moment of {} values, gradient of {}", m.len(), g.len());
+        }
+        let s = self.s;
+        let second = self.second;
+        m.par_chunks_mut(UPDATE_CHUNK)
+            .zip(g.par_chunks(UPDATE_CHUNK))
+            .for_each(|(m, g)| {
+                for (m, &g) in m.iter_mut().zip(g) {
+                    // Candle's order: (m · b + 0) + (g · c + 0), g² as g · g.
+                    *m = if second {
+                        (*m * s.b2 + 0.0) + ((g * g) * s.c2 + 0.0)
+                    } else {
+                        (*m * s.b1 + 0.0) + (g * s.c1 + 0.0)
+                    };
+                }
+            });
+        Ok(())
+    }
+}
+
+/// In place: `w ← w (1 − lr·wd) − lr · m̂ / (sqrt(v̂) + eps)` from the new moments.
+struct AdamWWeights {
+    s: AdamWF32,
+}
+
+impl candle_core::InplaceOp3 for AdamWWeights {
+    fn name(&self) -> &'static str {
+        "nti-adamw-weights"
+    }
+
+    fn cpu_fwd(
+        &self,
+        ws: &mut CpuStorage,
+        wl: &Layout,
+        ms: &CpuStorage,
+        ml: &Layout,
+        vs: &CpuStorage,
+        vl: &Layout,
+    ) -> candle_core::Result<()> {
+        let (w, m, v) = (slice_mut(ws, wl)?, slice(ms, ml)?, slice(vs, vl)?);
+        if w.len() != m.len() || w.len() != v.len() {
+            candle_core::bail!(
+                "AdamW of {} weights with {} / {} moments",
+                w.len(),
+                m.len(),
+                v.len()
+            );
+        }
+        let s = self.s;
+        w.par_chunks_mut(UPDATE_CHUNK)
+            .zip(m.par_chunks(UPDATE_CHUNK).zip(v.par_chunks(UPDATE_CHUNK)))
+            .for_each(|(w, (m, v))| {
+                for ((w, &m), &v) in w.iter_mut().zip(m).zip(v) {
+                    let m_hat = m * s.inv_bc1 + 0.0;
+                    let v_hat = v * s.inv_bc2 + 0.0;
+                    let step = m_hat / (v_hat.sqrt() * 1.0 + s.eps);
+                    *w = (*w * s.decay + 0.0) - (step * s.lr + 0.0);
+                }
+            });
+        Ok(())
+    }
+}
+
+/// One AdamW update of `w` with moments `m`, `v` and gradient `g`: in place, three
+/// passes, on contiguous f32 CPU tensors (moments it owns alone); elsewhere Candle's
+/// composed ops, which give the same bits.
+pub(crate) fn adamw_update(
+    w: &candle_core::Var,
+    m: &mut Tensor,
+    v: &mut Tensor,
+    g: &Tensor,
+    opt: &AdamW,
+) -> candle_core::Result<()> {
+    let fused = applies(m)
+        && [w.as_tensor(), &*m, &*v, g]
+            .iter()
+            .all(|t| t.is_contiguous() && t.dtype() == DType::F32 && t.device().is_cpu())
+        && w.shape() == m.shape()
+        && m.shape() == v.shape()
+        && v.shape() == g.shape();
+    if fused {
+        let s = opt.f32s();
+        m.inplace_op2(g, &AdamWMoment { s, second: false })?;
+        v.inplace_op2(g, &AdamWMoment { s, second: true })?;
+        return w.as_tensor().inplace_op3(m, v, &AdamWWeights { s });
+    }
+    let (bc1, bc2) = opt.bias_correction;
+    *m = ((&*m * opt.beta1)? + (g * (1.0 - opt.beta1))?)?;
+    *v = ((&*v * opt.beta2)? + (g.sqr()? * (1.0 - opt.beta2))?)?;
+    let m_hat = (&*m / bc1)?;
+    let v_hat = (&*v / bc2)?;
+    let step = (m_hat / (v_hat.sqrt()? + opt.eps)?)?;
+    let cur = w.as_tensor().detach();
+    let new = ((cur * (1.0 - opt.lr * opt.weight_decay))? - (step * opt.lr)?)?;
+    w.set(&new)
+}
+
 #[cfg(test)]
 mod tests {
     use candle_core::{Device, Tensor, Var};
@@ -1283,5 +1461,45 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The fused AdamW update gives the same bits as Candle's composed ops.
+    #[test]
+    fn fused_adamw_update_is_bit_identical_to_the_composed_one() {
+        let n = 70_001;
+        let opt = AdamW {
+            beta1: 0.9,
+            beta2: 0.999,
+            bias_correction: (1.0 - 0.9f64.powi(3), 1.0 - 0.999f64.powi(3)),
+            eps: 1e-8,
+            lr: 1e-4,
+            weight_decay: 1e-4,
+        };
+        let bits = |t: &Tensor| -> Vec<u32> {
+            t.flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        let run = || {
+            let w = Var::from_tensor(&seeded(&[n], 1)).unwrap();
+            let mut m = (seeded(&[n], 2) * 0.01).unwrap();
+            let mut v = (seeded(&[n], 3).sqr().unwrap() * 1e-4).unwrap();
+            for step in 0..3 {
+                let g = (seeded(&[n], 10 + step) * 0.1).unwrap();
+                adamw_update(&w, &mut m, &mut v, &g, &opt).unwrap();
+            }
+            (bits(w.as_tensor()), bits(&m), bits(&v))
+        };
+        let fused = run();
+        let composed = with_stock_ops(run);
+        assert!(fused.0 == composed.0, "weights differ");
+        assert!(
+            fused.1 == composed.1 && fused.2 == composed.2,
+            "moments differ"
+        );
     }
 }
