@@ -265,21 +265,25 @@ impl FrameCache {
         self.cache_hits
     }
 
-    fn episode(&self, position: usize) -> Result<&CachedEpisode, DataError> {
+    fn episode(&self, position: usize, step: usize) -> Result<&CachedEpisode, DataError> {
         self.episodes
             .iter()
             .find(|e| e.position == position)
-            .ok_or(DataError::NoSuchEpisode(position))
+            .ok_or(DataError::NoSuchFrame {
+                position,
+                step,
+                len: 0,
+            })
     }
 
     /// Every frame of the episode at dataset `position`, `[T, H, W, 3]` u8.
     pub fn episode_frames(&self, position: usize) -> Result<&[u8], DataError> {
-        Ok(&self.episode(position)?.frames)
+        Ok(&self.episode(position, 0)?.frames)
     }
 
     /// Frame `step` of the episode at dataset `position`, `[H, W, 3]` u8.
     pub fn frame(&self, position: usize, step: usize) -> Result<&[u8], DataError> {
-        let e = self.episode(position)?;
+        let e = self.episode(position, step)?;
         if step >= e.len {
             return Err(DataError::NoSuchFrame {
                 position,

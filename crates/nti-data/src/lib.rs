@@ -185,8 +185,11 @@ pub enum DataError {
     /// There is no episode with this position in the dataset.
     #[error("episode {0} is not in the dataset")]
     NoSuchEpisode(usize),
-    /// A [`FrameCache`] has no such frame.
-    #[error("step {step} is past the {len} cached frames of episode {position}")]
+    /// A [`FrameCache`] has no such frame (`len` is 0 for an episode that
+    /// was not cached).
+    #[error(
+        "frame {step} of episode {position} is not cached (the cache holds {len} frames of it)"
+    )]
     NoSuchFrame {
         /// The episode's position in the dataset.
         position: usize,

@@ -902,10 +902,16 @@ mod frame_cache {
                 len: 5
             })
         ));
+        let err = cache.frame(0, 2).unwrap_err();
         assert!(matches!(
-            cache.frame(0, 0),
-            Err(DataError::NoSuchEpisode(0))
+            err,
+            DataError::NoSuchFrame {
+                position: 0,
+                step: 2,
+                len: 0
+            }
         ));
+        assert!(err.to_string().contains("episode 0"), "{err}");
     }
 
     #[test]
