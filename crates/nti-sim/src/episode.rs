@@ -45,7 +45,7 @@ pub struct EpisodeOutcome {
 /// What the robot side sees at one control step (the policy's inputs and
 /// the recorded action), plus the prosthesis sample for filtering.
 #[derive(Debug, Clone, PartialEq)]
-pub struct StepObservation {
+pub struct EpisodeStep {
     /// Time at the start of the step, seconds.
     pub time_s: f64,
     /// Camera-1 frame at the start of the step (when rendering).
@@ -91,7 +91,7 @@ pub struct EpisodeRecord {
     /// The outcome.
     pub outcome: EpisodeOutcome,
     /// One entry per control step.
-    pub steps: Vec<StepObservation>,
+    pub steps: Vec<EpisodeStep>,
     /// Every prosthesis sample (100 Hz by default).
     pub samples: Vec<Stamped<ProsthesisSample>>,
     /// Tube node positions (phantom frame) per step, if kept.
@@ -164,7 +164,7 @@ pub fn run_episode(
             }
         };
         samples.extend(phantom.drain_samples());
-        steps.push(StepObservation {
+        steps.push(EpisodeStep {
             time_s,
             frame,
             mask,

@@ -76,8 +76,8 @@ pub use devices::{
     share, PhantomArm, PhantomCamera, PhantomForceSensor, ScriptedTeleop, SharedPhantom,
 };
 pub use episode::{
-    run_episode, termination, EpisodeOptions, EpisodeOutcome, EpisodeRecord, FailureMode,
-    StepObservation,
+    run_episode, termination, EpisodeOptions, EpisodeOutcome, EpisodeRecord, EpisodeStep,
+    FailureMode,
 };
 pub use operator::{Controller, OperatorKind, OperatorProfile, ScriptedOperator};
 pub use phantom::{
