@@ -93,34 +93,27 @@ impl<S: CoarseSegmenter> Perception<S> {
     /// cannot handle gives an empty image and the reason.
     pub fn perceive(&self, frame: &RgbImage) -> Perceived {
         let (w, h) = (self.config.image_width, self.config.image_height);
-        let coarse = match self.tracker.segmenter().segment(frame) {
-            Ok(m) => m,
-            Err(e) => {
-                return Perceived {
-                    image: vec![0.0; w * h],
+        // The tracker's own buffers hold the coarse mask and the stage
+        // images, so a stream of frames allocates nothing frame-sized. A
+        // frame the segmenter rejects comes with 1x1 empty stage images,
+        // which downsample to an empty image.
+        self.tracker
+            .track_frame_with(frame, |stages, result| match result {
+                Ok(tube) => Perceived {
+                    image: downsample_mask(
+                        stages.selected.as_ref().unwrap_or(&stages.cleaned),
+                        w,
+                        h,
+                    ),
+                    tube: Some(tube),
+                    failure: None,
+                },
+                Err(e) => Perceived {
+                    image: downsample_mask(&stages.cleaned, w, h),
                     tube: None,
                     failure: Some(e.to_string()),
-                }
-            }
-        };
-        let (stages, result) = self.tracker.track_mask_staged(&coarse);
-        match (result, stages.selected) {
-            (Ok(tube), Some(selected)) => Perceived {
-                image: downsample_mask(&selected, w, h),
-                tube: Some(tube),
-                failure: None,
-            },
-            (Ok(tube), None) => Perceived {
-                image: downsample_mask(&stages.cleaned, w, h),
-                tube: Some(tube),
-                failure: None,
-            },
-            (Err(e), _) => Perceived {
-                image: downsample_mask(&stages.cleaned, w, h),
-                tube: None,
-                failure: Some(e.to_string()),
-            },
-        }
+                },
+            })
     }
 }
 

@@ -119,12 +119,18 @@ fn perception(c: &mut Criterion) {
     g.bench_function("postprocess", |b| {
         b.iter(|| tracker.track_mask(black_box(&coarse)).is_ok())
     });
+    g.bench_function("reference_perception_total", |b| {
+        b.iter(|| {
+            let mask = support::reference_segment(&cfg, black_box(&frame));
+            tracker.track_mask_staged(&mask).1.is_ok()
+        })
+    });
+    // What `nti::perception::Perception::perceive` runs (buffers kept).
     g.bench_function("perception_total", |b| {
         b.iter(|| {
-            let Ok(mask) = tracker.segmenter().segment(black_box(&frame)) else {
-                return false;
-            };
-            tracker.track_mask_staged(&mask).1.is_ok()
+            tracker.track_frame_with(black_box(&frame), |stages, result| {
+                (stages.cleaned.width(), result.is_ok())
+            })
         })
     });
     g.finish();

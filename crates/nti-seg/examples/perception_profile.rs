@@ -31,9 +31,7 @@ fn main() {
             std::hint::black_box(tracker.track_mask_staged(&m).1.is_ok());
             before.push(t.elapsed().as_secs_f64());
             let t = Instant::now();
-            if let Ok(m) = tracker.segmenter().segment(&frame) {
-                std::hint::black_box(tracker.track_mask_staged(&m).1.is_ok());
-            }
+            std::hint::black_box(tracker.track_frame_with(&frame, |_, r| r.is_ok()));
             after.push(t.elapsed().as_secs_f64());
         }
         let median = |v: &mut Vec<f64>| {
@@ -53,11 +51,7 @@ fn main() {
         match what.as_str() {
             "coarse" => found += usize::from(tracker.segmenter().segment(&frame).is_ok()),
             "post" => found += usize::from(tracker.track_mask_staged(&mask).1.is_ok()),
-            _ => {
-                if let Ok(m) = tracker.segmenter().segment(&frame) {
-                    found += usize::from(tracker.track_mask_staged(&m).1.is_ok());
-                }
-            }
+            _ => found += tracker.track_frame_with(&frame, |_, result| usize::from(result.is_ok())),
         }
     }
     let per_call = t0.elapsed().as_secs_f64() / iterations as f64;

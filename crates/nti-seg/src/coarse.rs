@@ -12,6 +12,14 @@ use serde::{Deserialize, Serialize};
 pub trait CoarseSegmenter {
     /// The coarse mask of `frame`, the same size as the frame.
     fn segment(&self, frame: &RgbImage) -> Result<BinaryMask, SegError>;
+
+    /// [`CoarseSegmenter::segment`] into `out` (resized to the frame), so
+    /// that a stream of frames can reuse one buffer. The default calls
+    /// `segment`; implementations may write in place.
+    fn segment_into(&self, frame: &RgbImage, out: &mut BinaryMask) -> Result<(), SegError> {
+        *out = self.segment(frame)?;
+        Ok(())
+    }
 }
 
 /// A box in HSV space. Hue in degrees `[0, 360)`; when `hue_min_deg >
@@ -434,6 +442,12 @@ fn best_kernel() -> Kernel {
 
 impl CoarseSegmenter for HsvSegmenter {
     fn segment(&self, frame: &RgbImage) -> Result<BinaryMask, SegError> {
+        let mut out = BinaryMask::placeholder();
+        self.segment_into(frame, &mut out)?;
+        Ok(out)
+    }
+
+    fn segment_into(&self, frame: &RgbImage, out: &mut BinaryMask) -> Result<(), SegError> {
         let (w, h) = frame.dimensions();
         if w == 0 || h == 0 {
             return Err(SegError::EmptyImage {
@@ -471,9 +485,9 @@ impl CoarseSegmenter for HsvSegmenter {
             mask.dilate_into(cfg.grow_px, &mut a, &mut tmp);
             std::mem::swap(&mut mask, &mut a);
         }
-        let mut data = vec![0u8; w as usize * h as usize];
-        mask.write_bytes(&mut data);
-        Ok(BinaryMask::from_binary_vec(w, h, data))
+        out.resize_to(w, h);
+        mask.write_bytes(out.data_mut());
+        Ok(())
     }
 }
 

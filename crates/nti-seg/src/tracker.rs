@@ -157,11 +157,34 @@ pub struct TrackStages {
 /// [`TubeTracker`] between frames so that a frame allocates (and clears)
 /// nothing in proportion to the image: the run labelling, the padded
 /// thinning image and the per-component spans.
-#[derive(Debug, Default, Clone)]
+#[derive(Debug, Clone)]
 struct Workspace {
     runs: RunLabeling,
     thinner: Thinner,
     rows: ComponentRows,
+    /// The coarse mask of the last frame.
+    coarse: BinaryMask,
+    /// The stage images of the last run that asked for them.
+    stages: TrackStages,
+    /// The buffer of the last selected-component image.
+    spare_selected: Option<BinaryMask>,
+}
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Self {
+            runs: RunLabeling::default(),
+            thinner: Thinner::default(),
+            rows: ComponentRows::default(),
+            coarse: BinaryMask::placeholder(),
+            stages: TrackStages {
+                cleaned: BinaryMask::placeholder(),
+                skeleton: BinaryMask::placeholder(),
+                selected: None,
+            },
+            spare_selected: None,
+        }
+    }
 }
 
 /// Runs coarse segmentation (for frames), the five post-processing steps,
@@ -215,13 +238,54 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
 
     /// Segments `frame` coarsely, then tracks the mask.
     pub fn track_frame(&self, frame: &RgbImage) -> Result<TubeObservation, SegError> {
-        let mask = self.segmenter.segment(frame)?;
-        self.track_mask(&mask)
+        self.with_workspace(|ws| {
+            let mut coarse = std::mem::replace(&mut ws.coarse, BinaryMask::placeholder());
+            let result = match self.segmenter.segment_into(frame, &mut coarse) {
+                Ok(()) => self.run_in(ws, &coarse, false),
+                Err(e) => Err(e),
+            };
+            ws.coarse = coarse;
+            result
+        })
+    }
+
+    /// Segments `frame` coarsely, tracks the mask, and hands the stage
+    /// images and the result to `f`, all in buffers the tracker keeps
+    /// between frames (so that a stream of frames allocates nothing in
+    /// proportion to the image). A frame the segmenter rejects gives `f`
+    /// the error and 1×1 empty stage images.
+    ///
+    /// ```
+    /// use nti_seg::{TrackerConfig, TubeTracker};
+    /// let tracker = TubeTracker::new(TrackerConfig::default());
+    /// let frame = image::RgbImage::from_pixel(64, 48, image::Rgb([20, 20, 20]));
+    /// let (covered, found) = tracker.track_frame_with(&frame, |stages, result| {
+    ///     (stages.cleaned.count(), result.is_ok())
+    /// });
+    /// assert_eq!((covered, found), (0, false));
+    /// ```
+    pub fn track_frame_with<R>(
+        &self,
+        frame: &RgbImage,
+        f: impl FnOnce(&TrackStages, Result<TubeObservation, SegError>) -> R,
+    ) -> R {
+        self.with_workspace(|ws| {
+            let mut coarse = std::mem::replace(&mut ws.coarse, BinaryMask::placeholder());
+            let result = match self.segmenter.segment_into(frame, &mut coarse) {
+                Ok(()) => {
+                    let result = self.run_in(ws, &coarse, true);
+                    f(&ws.stages, result)
+                }
+                Err(e) => f(&Workspace::default().stages, Err(e)),
+            };
+            ws.coarse = coarse;
+            result
+        })
     }
 
     /// Tracks the tube in a coarse mask.
     pub fn track_mask(&self, mask: &BinaryMask) -> Result<TubeObservation, SegError> {
-        self.run(mask, false).1
+        self.with_workspace(|ws| self.run_in(ws, mask, false))
     }
 
     /// Like [`TubeTracker::track_mask`], also returning the stage images
@@ -230,28 +294,30 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
         &self,
         mask: &BinaryMask,
     ) -> (TrackStages, Result<TubeObservation, SegError>) {
-        self.run(mask, true)
+        self.with_workspace(|ws| {
+            let result = self.run_in(ws, mask, true);
+            (ws.stages.clone(), result)
+        })
     }
 
-    fn run(
-        &self,
-        mask: &BinaryMask,
-        want_stages: bool,
-    ) -> (TrackStages, Result<TubeObservation, SegError>) {
+    fn with_workspace<R>(&self, f: impl FnOnce(&mut Workspace) -> R) -> R {
         match self.workspace.try_lock() {
-            Ok(mut ws) => self.run_in(&mut ws, mask, want_stages),
+            Ok(mut ws) => f(&mut ws),
             // Poisoned (a panic elsewhere) or busy: the buffers hold no
             // state that matters between frames, so start from fresh ones.
-            Err(_) => self.run_in(&mut Workspace::default(), mask, want_stages),
+            Err(_) => f(&mut Workspace::default()),
         }
     }
 
+    /// The five steps, the fit and the score on `mask`; with `want_stages`
+    /// the stage images are left in `ws.stages` (otherwise those are
+    /// stale).
     fn run_in(
         &self,
         ws: &mut Workspace,
         mask: &BinaryMask,
         want_stages: bool,
-    ) -> (TrackStages, Result<TubeObservation, SegError>) {
+    ) -> Result<TubeObservation, SegError> {
         let cfg = &self.config;
         let (width, height) = (mask.width(), mask.height());
         let removes = cfg.max_small_area_px > 0;
@@ -267,36 +333,32 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
             }
         }
         ws.thinner.thin();
-        let mut stages = if want_stages {
-            let mut cleaned = vec![0u8; mask.as_raw().len()];
+        if want_stages {
+            let stages = &mut ws.stages;
+            stages.cleaned.resize_to(width, height);
+            let cleaned = stages.cleaned.data_mut();
+            cleaned.fill(0);
             for (run, &label) in ws.runs.runs.iter().zip(&ws.runs.run_label) {
                 if kept(ws.runs.components[label as usize - 1].area_px) {
                     let start = run.y as usize * width as usize;
                     cleaned[start + run.x0 as usize..start + run.x1 as usize].fill(1);
                 }
             }
-            let mut skeleton = vec![0u8; mask.as_raw().len()];
-            ws.thinner.write_to(&mut skeleton);
-            TrackStages {
-                cleaned: BinaryMask::from_binary_vec(width, height, cleaned),
-                skeleton: BinaryMask::from_binary_vec(width, height, skeleton),
-                selected: None,
+            stages.skeleton.resize_to(width, height);
+            ws.thinner.write_to(stages.skeleton.data_mut());
+            // Keep the selected image's buffer for the next frame.
+            if let Some(selected) = stages.selected.take() {
+                ws.spare_selected = Some(selected);
             }
-        } else {
-            TrackStages {
-                cleaned: BinaryMask::placeholder(),
-                skeleton: BinaryMask::placeholder(),
-                selected: None,
-            }
-        };
+        }
         if ws.runs.runs.is_empty() {
-            let err = SegError::EmptyMask { width, height };
-            return (stages, Err(err));
+            return Err(SegError::EmptyMask { width, height });
         }
         if let Some(scale) = cfg.mm_per_px {
             if !(scale.is_finite() && scale > 0.0) {
-                let err = SegError::Config(format!("mm_per_px must be positive, got {scale}"));
-                return (stages, Err(err));
+                return Err(SegError::Config(format!(
+                    "mm_per_px must be positive, got {scale}"
+                )));
             }
         }
         // Step 4.
@@ -335,20 +397,23 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
         }
         // Step 5.
         let Some(best) = select_largest_mean_x(&analyses) else {
-            return (stages, Err(SegError::NoTube { candidates }));
+            return Err(SegError::NoTube { candidates });
         };
         if want_stages {
-            let mut selected = vec![0u8; mask.as_raw().len()];
+            let mut selected = ws
+                .spare_selected
+                .take()
+                .unwrap_or_else(BinaryMask::placeholder);
+            selected.resize_to(width, height);
+            let data = selected.data_mut();
+            data.fill(0);
             for run in ws.runs.component_runs(best.label) {
                 let start = run.y as usize * width as usize;
-                selected[start + run.x0 as usize..start + run.x1 as usize].fill(1);
+                data[start + run.x0 as usize..start + run.x1 as usize].fill(1);
             }
-            stages.selected = Some(BinaryMask::from_binary_vec(width, height, selected));
+            ws.stages.selected = Some(selected);
         }
-        let fit = match QuadraticFit::from_path(&best.path) {
-            Ok(f) => f,
-            Err(e) => return (stages, Err(e)),
-        };
+        let fit = QuadraticFit::from_path(&best.path)?;
         let to_unit = cfg.mm_per_px.map_or(1.0, |s| 1.0 / s);
         let curvature: Vec<f64> = best
             .path
@@ -378,6 +443,6 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
             pruned_spurs: best.pruned_spurs,
             candidates,
         };
-        (stages, Ok(observation))
+        Ok(observation)
     }
 }

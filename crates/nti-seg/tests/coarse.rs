@@ -314,3 +314,69 @@ fn segmenter_equals_the_reference_on_random_frames_of_every_shape() {
         }
     }
 }
+
+#[test]
+fn segment_into_a_reused_buffer_equals_segment() {
+    let segmenter = HsvSegmenter::default();
+    let mut out = BinaryMask::new(3, 3).expect("mask");
+    let mut rng = Rng(77);
+    let frames = [
+        phantom_frame(1).0,
+        random_frame(65, 30, rng.next()),
+        phantom_frame(2).0,
+        random_frame(1, 1, rng.next()),
+        phantom_frame(3).0,
+    ];
+    for (i, frame) in frames.iter().enumerate() {
+        segmenter.segment_into(frame, &mut out).expect("mask");
+        assert_eq!(
+            first_difference(&out, &segmenter.segment(frame).expect("mask")),
+            None,
+            "frame {i}"
+        );
+        assert_eq!((out.width(), out.height()), frame.dimensions());
+    }
+    let empty = RgbImage::new(0, 4);
+    assert!(matches!(
+        segmenter.segment_into(&empty, &mut out),
+        Err(SegError::EmptyImage { .. })
+    ));
+}
+
+#[test]
+fn track_frame_with_equals_segment_then_track_mask_staged_frame_after_frame() {
+    let reused = TubeTracker::new(TrackerConfig::default());
+    let mut rng = Rng(78);
+    let frames = [
+        phantom_frame(5).0,
+        phantom_frame(6).0,
+        random_frame(200, 150, rng.next()),
+        RgbImage::from_pixel(640, 480, Rgb([20, 20, 20])),
+        phantom_frame(7).0,
+        RgbImage::new(0, 0),
+        phantom_frame(5).0,
+    ];
+    for (i, frame) in frames.iter().enumerate() {
+        let fresh = TubeTracker::new(TrackerConfig::default());
+        let (stages, expected) = match fresh.segmenter().segment(frame) {
+            Ok(mask) => {
+                let (stages, result) = fresh.track_mask_staged(&mask);
+                (Some(stages), result)
+            }
+            Err(e) => (None, Err(e)),
+        };
+        reused.track_frame_with(frame, |got_stages, got| {
+            assert_eq!(format!("{got:?}"), format!("{expected:?}"), "frame {i}");
+            match &stages {
+                Some(s) => {
+                    assert_eq!(first_difference(&got_stages.cleaned, &s.cleaned), None);
+                    assert_eq!(first_difference(&got_stages.skeleton, &s.skeleton), None);
+                    assert_eq!(got_stages.selected, s.selected, "frame {i}");
+                }
+                None => assert_eq!(got_stages.cleaned.count(), 0, "frame {i}"),
+            }
+        });
+        let plain = reused.track_frame(frame);
+        assert_eq!(format!("{plain:?}"), format!("{expected:?}"), "frame {i}");
+    }
+}
