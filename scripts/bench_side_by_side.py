@@ -6,7 +6,12 @@ Run from the repository root (builds the release example first):
 
     python scripts/bench_side_by_side.py [--paper-batch 2] [--steps 3] [--rounds 2]
         [--threads 2] [--only small|paper] [--no-train] [--json]
-        [--python /work/venv-torch/bin/python]
+        [--python /work/venv-torch/bin/python] [--passive]
+
+--passive runs both without spinning worker pools (CANDLE_NUM_THREADS=1: Candle's
+element-wise barrier pool off, gemm and nti's kernels still on --threads threads;
+OMP_WAIT_POLICY=PASSIVE for PyTorch's OpenMP pool): the fair setting on a machine
+that other jobs load, where a spinning pool waits for a descheduled worker.
 
 Each figure is the minimum over the rounds (the least disturbed run); the load
 average is read before every run and reported. Timings on a machine that other jobs
@@ -56,6 +61,8 @@ def main():
     p.add_argument("--python", default=os.environ.get("TORCH_PYTHON", sys.executable),
                    help="a Python with torch (default: this one, or $TORCH_PYTHON)")
     p.add_argument("--no-build", action="store_true")
+    p.add_argument("--passive", action="store_true",
+                   help="no spinning pools: CANDLE_NUM_THREADS=1, OMP_WAIT_POLICY=PASSIVE")
     a = p.parse_args()
 
     common = ["--steps", str(a.steps)]
@@ -78,6 +85,9 @@ def main():
     env["RAYON_NUM_THREADS"] = str(a.threads)
     env.setdefault("CANDLE_NUM_THREADS", str(a.threads))
     env["OMP_NUM_THREADS"] = str(a.threads)
+    if a.passive:
+        env["CANDLE_NUM_THREADS"] = "1"
+        env["OMP_WAIT_POLICY"] = "PASSIVE"
 
     runs = {"nti": [], "torch": []}
     for r in range(a.rounds):
@@ -101,6 +111,7 @@ def main():
         "table": table,
         "threads": a.threads,
         "candle_num_threads": env["CANDLE_NUM_THREADS"],
+        "omp_wait_policy": env.get("OMP_WAIT_POLICY"),
         "paper_batch": a.paper_batch,
         "steps": a.steps,
         "rounds": a.rounds,
@@ -121,7 +132,9 @@ def main():
         fmt = lambda v: "-" if v is None else f"{v:.1f} ms"  # noqa: E731
         ratio = "-" if row["ratio"] is None else f"{row['ratio']:.2f}x"
         print(f"| {label.format(b=a.paper_batch)} | {fmt(row['nti'])} | {fmt(row['torch'])} | {ratio} |")
-    print(f"\n{a.threads} threads each, best of {a.rounds} interleaved rounds; load average "
+    print(f"\n{a.threads} threads each (CANDLE_NUM_THREADS={env['CANDLE_NUM_THREADS']}, "
+          f"OMP_WAIT_POLICY={env.get('OMP_WAIT_POLICY', 'default')}), best of {a.rounds} "
+          "interleaved rounds; load average "
           f"{summary['loadavg_min']:.2f} to {summary['loadavg_max']:.2f} (a shared machine "
           "gives upper bounds).")
 

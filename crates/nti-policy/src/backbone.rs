@@ -73,8 +73,7 @@ impl FrozenBatchNorm {
                 .broadcast_add(&shift.reshape((1, c, 1, 1))?)?;
             return if relu { y.relu() } else { Ok(y) };
         }
-        let w = w.broadcast_mul(&scale.reshape((c, 1, 1, 1))?)?;
-        fast::conv2d_bias_act(x, &w, &shift, stride, pad, relu)
+        fast::conv2d_bn_act(x, w, &scale, &shift, stride, pad, relu)
     }
 }
 

@@ -249,11 +249,15 @@ fn col2im(g: &Geom, col: &[f32], img: &mut [f32]) {
         });
 }
 
-/// `relu(conv2d(x, w) + b)` (or without the ReLU): the forward op.
+/// `relu(conv2d(x, w) + b)` (or without the ReLU): the forward op. With `scaled`, the
+/// third argument is `(2, C_out)`, a frozen batch norm's `[scale; shift]`, and the
+/// op is `relu(conv2d(x, w · scale) + shift)` (the scale applied to the kernel's
+/// output channels, neither row differentiated).
 struct ConvBiasAct {
     stride: usize,
     pad: usize,
     relu: bool,
+    scaled: bool,
 }
 
 impl CustomOp3 for ConvBiasAct {
@@ -272,10 +276,27 @@ impl CustomOp3 for ConvBiasAct {
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let g = Geom::new(xl.dims(), wl.dims(), self.stride, self.pad)?;
         let (x, w, bias) = (slice(xs, xl)?, slice(ws, wl)?, slice(bs, bl)?);
-        if bias.len() != g.co {
-            candle_core::bail!("conv2d bias has {} channels, wanted {}", bias.len(), g.co);
+        let rows = if self.scaled { 2 } else { 1 };
+        if bias.len() != rows * g.co {
+            candle_core::bail!(
+                "conv2d bias has {} values, wanted {}",
+                bias.len(),
+                rows * g.co
+            );
         }
         let (n, kd) = (g.n(), g.kdim());
+        let scaled_w: Vec<f32>;
+        let (w, bias) = if self.scaled {
+            let (scale, shift) = bias.split_at(g.co);
+            scaled_w = w
+                .chunks(kd)
+                .zip(scale)
+                .flat_map(|(row, &s)| row.iter().map(move |v| v * s))
+                .collect();
+            (&scaled_w[..], shift)
+        } else {
+            (w, bias)
+        };
         let mut out = vec![0f32; g.b * g.co * n];
         for (img, dst) in x.chunks(g.in_len()).zip(out.chunks_mut(g.co * n)) {
             if g.is_pointwise() {
@@ -312,9 +333,23 @@ impl CustomOp3 for ConvBiasAct {
         } else {
             grad.contiguous()?
         };
+        // With a folded batch norm: the kernel the forward used, and its scale.
+        let scale = if self.scaled {
+            if b.track_op() {
+                candle_core::bail!("a frozen batch norm's scale and shift take no gradient");
+            }
+            let co = w.dim(0)?;
+            Some(b.narrow(0, 0, 1)?.reshape((co, 1, 1, 1))?)
+        } else {
+            None
+        };
+        let w_eff = match &scale {
+            Some(s) => w.detach().broadcast_mul(s)?,
+            None => w.clone(),
+        };
         let gx = if x.track_op() {
             Some(grad.apply_op2_no_bwd(
-                w,
+                &w_eff,
                 &ConvGradInput {
                     stride: self.stride,
                     pad: self.pad,
@@ -326,18 +361,22 @@ impl CustomOp3 for ConvBiasAct {
             None
         };
         let gw = if w.track_op() {
-            Some(x.apply_op2_no_bwd(
+            let gw = x.apply_op2_no_bwd(
                 &grad,
                 &ConvGradWeight {
                     stride: self.stride,
                     pad: self.pad,
                     k: w.dim(2)?,
                 },
-            )?)
+            )?;
+            Some(match &scale {
+                Some(s) => gw.broadcast_mul(s)?,
+                None => gw,
+            })
         } else {
             None
         };
-        let gb = if b.track_op() {
+        let gb = if b.track_op() && !self.scaled {
             Some(grad.sum((0, 2, 3))?)
         } else {
             None
@@ -494,7 +533,38 @@ pub(crate) fn conv2d_bias_act(
     x.contiguous()?.apply_op3(
         &w.contiguous()?,
         &b.contiguous()?,
-        ConvBiasAct { stride, pad, relu },
+        ConvBiasAct {
+            stride,
+            pad,
+            relu,
+            scaled: false,
+        },
+    )
+}
+
+/// `relu(conv2d(x, w · scale) + shift)`, a convolution followed by a frozen batch norm
+/// folded into it (`scale`, `shift` (C_out), detached; the kernel's gradient flows
+/// through the fold); the same values as `conv2d_bias_act` of the folded kernel
+/// without materialising it in the graph. CPU f32 only (callers check [`applies`]).
+pub(crate) fn conv2d_bn_act(
+    x: &Tensor,
+    w: &Tensor,
+    scale: &Tensor,
+    shift: &Tensor,
+    stride: usize,
+    pad: usize,
+    relu: bool,
+) -> candle_core::Result<Tensor> {
+    let packed = Tensor::stack(&[scale.detach(), shift.detach()], 0)?;
+    x.contiguous()?.apply_op3(
+        &w.contiguous()?,
+        &packed,
+        ConvBiasAct {
+            stride,
+            pad,
+            relu,
+            scaled: true,
+        },
     )
 }
 
@@ -1501,5 +1571,46 @@ mod tests {
             fused.1 == composed.1 && fused.2 == composed.2,
             "moments differ"
         );
+    }
+
+    /// The batch-norm-folded convolution gives the bits of the convolution of the
+    /// folded kernel, in the output and in the input and kernel gradients.
+    #[test]
+    fn folded_batch_norm_convolution_equals_the_convolution_of_the_folded_kernel() {
+        let x = Var::from_tensor(&seeded(&[2, 3, 9, 8], 1)).unwrap();
+        let w = Var::from_tensor(&seeded(&[5, 3, 3, 3], 2)).unwrap();
+        let scale = (seeded(&[5], 3).abs().unwrap() + 0.5).unwrap();
+        let shift = seeded(&[5], 4);
+        let up = seeded(&[2, 5, 5, 4], 5);
+        let bits = |t: &Tensor| -> Vec<u32> {
+            t.flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        let folded = conv2d_bn_act(&x, &w, &scale, &shift, 2, 1, true).unwrap();
+        let wf = w
+            .broadcast_mul(&scale.reshape((5, 1, 1, 1)).unwrap())
+            .unwrap();
+        let plain = conv2d_bias_act(&x, &wf, &shift, 2, 1, true).unwrap();
+        assert_eq!(bits(&folded), bits(&plain));
+        let ga = (&folded * &up)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let gb = (&plain * &up)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        for v in [&x, &w] {
+            assert_eq!(bits(ga.get(v).unwrap()), bits(gb.get(v).unwrap()));
+        }
     }
 }
