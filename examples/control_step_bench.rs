@@ -5,7 +5,7 @@
 //! parameters, randomly initialised: the time does not depend on the weights).
 //!
 //! `cargo run --release --example control_step_bench -- [--small-steps 100]
-//! [--paper-steps 5] [--json]`
+//! [--paper-steps 5] [--json] [--compare-reference]`
 //!
 //! The frames are rendered beforehand from an experienced operator's episode
 //! on the phantom, so rendering and physics are not timed. Every step is timed
@@ -23,6 +23,8 @@ use nti::policy::{
     PolicyConfig, Variant,
 };
 use nti::safety_layer::{SafetyLayer, SafetyLayerConfig, StepObservation};
+use nti::seg::reference::ReferenceHsvSegmenter;
+use nti::seg::CoarseSegmenter;
 use nti::sim::{CameraConfig, OperatorKind, PhantomConfig, ScriptedOperator};
 use nti::system::{policy_increment, quantile, record_episode};
 use nti_core::{Force3, IncrementLimits, PlanarPose};
@@ -45,6 +47,11 @@ struct Args {
     /// Print one JSON object per preset instead of text.
     #[arg(long)]
     json: bool,
+    /// Also time the small preset with `nti_seg::reference`'s segmenter (the
+    /// straightforward implementation the fast one is tested against; same
+    /// masks), right before the fast one: perception before and after.
+    #[arg(long)]
+    compare_reference: bool,
 }
 
 /// One recorded input of the loop: the frame and the arm's state.
@@ -92,9 +99,9 @@ fn frames(seed: u64, n: usize) -> Result<Vec<Input>, String> {
 
 /// Time `steps` control steps. `channels` repeats the one-channel mask image
 /// for a model that takes RGB-shaped input (the paper preset's ResNet-18).
-fn time_steps(
+fn time_steps<S: CoarseSegmenter>(
     policy: &mut dyn Policy,
-    perception: &Perception,
+    perception: &Perception<S>,
     channels: usize,
     inputs: &[Input],
 ) -> Result<Times, String> {
@@ -159,7 +166,7 @@ fn report(name: &str, params: Option<usize>, times: &Times, json: bool) {
         );
     } else {
         println!(
-            "{name:<6} ({}{} steps): perception {:.1} ms, policy {:.1} ms, \
+            "{name:<6} ({}{} steps): perception {:.2} ms, policy {:.1} ms, \
              whole step p50 {:.1} ms / p99 {:.1} ms -> {:.1} Hz",
             params.map_or(String::new(), |p| format!("{p} parameters, ")),
             times.total.len(),
@@ -172,19 +179,28 @@ fn report(name: &str, params: Option<usize>, times: &Times, json: bool) {
     }
 }
 
-/// Time `steps` steps of `policy` with a perception sized for its model.
+/// Time `steps` steps of `policy` with a perception sized for its model
+/// (with the reference segmenter when `reference`).
 fn time_policy(
     policy: &mut ChunkingPolicy,
     inputs: &[Input],
     steps: usize,
+    reference: bool,
 ) -> Result<Times, String> {
     let cfg = policy.config().clone();
-    let perception = Perception::new(PerceptionConfig {
+    let config = PerceptionConfig {
         image_width: cfg.image_width,
         image_height: cfg.image_height,
         ..PerceptionConfig::default()
-    });
-    time_steps(policy, &perception, cfg.image_channels, &inputs[..=steps])
+    };
+    let inputs = &inputs[..=steps];
+    if reference {
+        let segmenter = ReferenceHsvSegmenter::new(config.tracker.segmenter.clone());
+        let perception = Perception::with_segmenter(config, segmenter);
+        time_steps(policy, &perception, cfg.image_channels, inputs)
+    } else {
+        time_steps(policy, &Perception::new(config), cfg.image_channels, inputs)
+    }
 }
 
 fn run(args: Args) -> Result<(), String> {
@@ -193,7 +209,11 @@ fn run(args: Args) -> Result<(), String> {
     if args.small_steps > 0 {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/models/racct-small");
         let mut policy = load_policy(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        let times = time_policy(&mut policy, &inputs, args.small_steps)?;
+        if args.compare_reference {
+            let times = time_policy(&mut policy, &inputs, args.small_steps, true)?;
+            report("small-reference-segmenter", None, &times, args.json);
+        }
+        let times = time_policy(&mut policy, &inputs, args.small_steps, false)?;
         report("small", None, &times, args.json);
     }
     if args.paper_steps > 0 {
@@ -204,7 +224,7 @@ fn run(args: Args) -> Result<(), String> {
         let params = parameter_count(&varmap);
         let stats = NormStats::identity(cfg.image_channels, cfg.state_dim, cfg.action_dim);
         let mut policy = ChunkingPolicy::new(model, varmap, stats).map_err(|e| e.to_string())?;
-        let times = time_policy(&mut policy, &inputs, args.paper_steps)?;
+        let times = time_policy(&mut policy, &inputs, args.paper_steps, false)?;
         report("paper", Some(params), &times, args.json);
     }
     Ok(())

@@ -6,8 +6,8 @@
 //!
 //! `taskset -c 1 cargo bench -p nti-seg --bench perception`
 //!
-//! The `reference_*` rows time the straightforward implementation kept in
-//! `tests/support` (floating-point HSV per pixel, imageproc's
+//! The `reference_*` rows time the straightforward implementation,
+//! `nti_seg::reference` (floating-point HSV per pixel, imageproc's
 //! distance-transform morphology), stage by stage, beside the fast
 //! [`HsvSegmenter`], so that one run gives before and after.
 
@@ -15,7 +15,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use image::GrayImage;
 use imageproc::distance_transform::Norm;
 use imageproc::morphology::{close_mut, dilate, open_mut};
-use nti_seg::coarse::rgb_to_hsv;
+use nti_seg::reference::rgb_to_hsv;
 use nti_seg::{CoarseSegmenter, HsvSegmenter, HsvSegmenterConfig, TrackerConfig, TubeTracker};
 use std::hint::black_box;
 use std::time::Duration;

@@ -310,22 +310,19 @@ fn threshold_rows(
     line: &mut [u64],
     bright: &mut [u64],
 ) {
-    let mut line_bytes = [0u8; 64];
-    let mut bright_bytes = [0u8; 64];
+    // Whole rows at a time: long vector loops, then 64 bytes to a word.
+    let mut line_bytes = vec![0u8; width];
+    let mut bright_bytes = vec![0u8; width];
     let rows = rgb.chunks_exact(3 * width);
     let line_rows = line.chunks_exact_mut(stride);
     let bright_rows = bright.chunks_exact_mut(stride);
     for ((row, line_words), bright_words) in rows.zip(line_rows).zip(bright_rows) {
-        for ((pixels, lw), bw) in row
-            .chunks(3 * 64)
-            .zip(line_words.iter_mut())
-            .zip(bright_words.iter_mut())
-        {
-            let n = pixels.len() / 3;
-            let (l, b) = (&mut line_bytes[..n], &mut bright_bytes[..n]);
-            classify_pixels(bounds, pixels, l, b);
-            *lw = pack_bits(l);
-            *bw = pack_bits(b);
+        classify_pixels(bounds, row, &mut line_bytes, &mut bright_bytes);
+        for (word, bytes) in line_words.iter_mut().zip(line_bytes.chunks(64)) {
+            *word = pack_bits(bytes);
+        }
+        for (word, bytes) in bright_words.iter_mut().zip(bright_bytes.chunks(64)) {
+            *word = pack_bits(bytes);
         }
     }
 }

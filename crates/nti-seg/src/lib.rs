@@ -46,6 +46,7 @@ pub mod label;
 pub mod mask;
 pub mod morphology;
 pub mod overlay;
+pub mod reference;
 pub mod skeleton;
 pub mod source;
 pub mod tracker;

@@ -10,9 +10,8 @@ use nti_seg::{
 };
 
 mod support;
-use support::{
-    centre_y, phantom_frame, random_frame, reference_rgb_to_hsv, reference_segment, Rng,
-};
+use nti_seg::reference::rgb_to_hsv as reference_rgb_to_hsv;
+use support::{centre_y, phantom_frame, random_frame, reference_segment, Rng};
 
 #[test]
 fn hsv_segmenter_covers_the_coloured_line_through_highlights() {

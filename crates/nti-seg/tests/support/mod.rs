@@ -1,13 +1,12 @@
 //! Shared by the integration tests and the benches (`#[path]`-included): a
-//! synthetic phantom-like camera frame, random frames, and the
-//! straightforward reference implementation of the HSV segmenter that the
-//! fast one must match pixel for pixel.
+//! synthetic phantom-like camera frame, random frames, and shorthands for
+//! the reference implementation (`nti_seg::reference`) that the fast one
+//! must match pixel for pixel.
 #![allow(dead_code)] // each includer uses part of it
 
-use image::{GrayImage, Rgb, RgbImage};
-use imageproc::distance_transform::Norm;
-use imageproc::morphology::{close_mut, dilate, open_mut};
-use nti_seg::{BinaryMask, HsvSegmenterConfig};
+use image::{Rgb, RgbImage};
+use nti_seg::reference::ReferenceHsvSegmenter;
+use nti_seg::{BinaryMask, CoarseSegmenter, HsvSegmenterConfig};
 
 /// Tiny deterministic generator (xorshift) for clutter and noise.
 pub struct Rng(pub u64);
@@ -135,57 +134,10 @@ pub fn random_frame(w: u32, h: u32, seed: u64) -> RgbImage {
     img
 }
 
-/// The HSV segmenter as first written: a floating-point HSV conversion per
-/// pixel and imageproc's distance-transform morphology (L∞). The fast
+/// The HSV segmenter as first written ([`ReferenceHsvSegmenter`]): the fast
 /// `HsvSegmenter` must give exactly this mask.
 pub fn reference_segment(cfg: &HsvSegmenterConfig, frame: &RgbImage) -> BinaryMask {
-    let (w, h) = frame.dimensions();
-    let mut line = GrayImage::new(w, h);
-    let mut bright = GrayImage::new(w, h);
-    for ((p, l), b) in frame.pixels().zip(line.iter_mut()).zip(bright.iter_mut()) {
-        let (hue, s, v) = reference_rgb_to_hsv(p.0);
-        if cfg.line.contains(hue, s, v) {
-            *l = 255;
-        } else if cfg.highlight.is_some_and(|r| r.contains(hue, s, v)) {
-            *b = 255;
-        }
-    }
-    if cfg.open_radius_px > 0 {
-        open_mut(&mut line, Norm::LInf, cfg.open_radius_px);
-    }
-    let mut mask = line.clone();
-    if cfg.highlight.is_some() && cfg.highlight_reach_px > 0 {
-        let near = dilate(&line, Norm::LInf, cfg.highlight_reach_px);
-        for ((m, n), b) in mask.iter_mut().zip(near.iter()).zip(bright.iter()) {
-            if *n != 0 && *b != 0 {
-                *m = 255;
-            }
-        }
-    }
-    if cfg.close_radius_px > 0 {
-        close_mut(&mut mask, Norm::LInf, cfg.close_radius_px);
-    }
-    if cfg.grow_px > 0 {
-        mask = dilate(&mask, Norm::LInf, cfg.grow_px);
-    }
-    BinaryMask::from_gray(&mask).expect("frame is not empty")
-}
-
-/// `nti_seg::coarse::rgb_to_hsv` as first written (with `rem_euclid`).
-pub fn reference_rgb_to_hsv(rgb: [u8; 3]) -> (f32, f32, f32) {
-    let [r, g, b] = rgb.map(|c| f32::from(c) / 255.0);
-    let max = r.max(g).max(b);
-    let min = r.min(g).min(b);
-    let delta = max - min;
-    let hue = if delta <= 0.0 {
-        0.0
-    } else if max == r {
-        60.0 * ((g - b) / delta).rem_euclid(6.0)
-    } else if max == g {
-        60.0 * ((b - r) / delta + 2.0)
-    } else {
-        60.0 * ((r - g) / delta + 4.0)
-    };
-    let sat = if max <= 0.0 { 0.0 } else { delta / max };
-    (hue, sat, max)
+    ReferenceHsvSegmenter::new(cfg.clone())
+        .segment(frame)
+        .expect("frame is not empty")
 }
