@@ -193,12 +193,19 @@ impl LaneBounds {
         };
         // Without a highlight range, `has_bright` keeps every pixel out.
         let bright = cfg.highlight.unwrap_or(cfg.line);
+        // As in `HsvRange::contains`: wrapping unless min <= max (so also
+        // when a bound is NaN).
+        let wraps = |r: &HsvRange| {
+            !matches!(
+                r.hue_min_deg.partial_cmp(&r.hue_max_deg),
+                Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+            )
+        };
         Self {
             line: bounds(&cfg.line),
-            // As in `HsvRange::contains`: wrapping unless min <= max.
-            line_wraps: !(cfg.line.hue_min_deg <= cfg.line.hue_max_deg),
+            line_wraps: wraps(&cfg.line),
             bright: bounds(&bright),
-            bright_wraps: !(bright.hue_min_deg <= bright.hue_max_deg),
+            bright_wraps: wraps(&bright),
             has_bright: cfg.highlight.is_some(),
         }
     }

@@ -41,6 +41,8 @@
 
 pub mod analysis;
 pub mod coarse;
+pub mod distance;
+pub mod filter;
 pub mod fit;
 pub mod label;
 pub mod mask;
@@ -48,19 +50,20 @@ pub mod morphology;
 pub mod overlay;
 pub mod reference;
 pub mod skeleton;
+pub mod skeleton_graph;
 pub mod source;
 pub mod tracker;
 
-pub use analysis::{
-    analyze_skeleton, distance_to_background, ordered_path, select_largest_mean_x, AnalysisConfig,
-    FilterConfig, Rejection, SkeletonAnalysis,
-};
+pub use analysis::{analyze_skeleton, AnalysisConfig, SkeletonAnalysis};
 pub use coarse::{CoarseSegmenter, HsvRange, HsvSegmenter, HsvSegmenterConfig};
+pub use distance::distance_to_background;
+pub use filter::{select_largest_mean_x, FilterConfig, Rejection};
 pub use fit::{curvature_at, curvature_score, fit_quadratic, FitAxis, QuadraticFit};
 pub use label::{label_components, remove_small_components, ComponentStats, Connectivity, Labels};
 pub use mask::{BinaryMask, PixelBox};
 pub use overlay::{render_overlay, OverlayStyle};
 pub use skeleton::{skeletonize, Skeletonizer};
+pub use skeleton_graph::ordered_path;
 pub use source::{FrameSource, ImageSequence};
 pub use tracker::{CandidateReport, TrackerConfig, TubeObservation, TubeTracker};
 

@@ -1,11 +1,10 @@
 //! The whole pipeline behind one configuration: [`TubeTracker`] and its
 //! result, [`TubeObservation`].
 
-use crate::analysis::{
-    analyze_component, select_largest_mean_x, AnalysisConfig, ComponentRows, FilterConfig,
-    Rejection,
-};
+use crate::analysis::{analyze_component, AnalysisConfig};
 use crate::coarse::{CoarseSegmenter, HsvSegmenter, HsvSegmenterConfig};
+use crate::distance::ComponentRows;
+use crate::filter::{select_largest_mean_x, FilterConfig, Rejection};
 use crate::fit::{curvature_score, QuadraticFit};
 use crate::label::{Connectivity, RunLabeling};
 use crate::mask::{BinaryMask, PixelBox};
