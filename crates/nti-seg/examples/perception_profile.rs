@@ -1,8 +1,9 @@
 //! Runs the coarse segmenter and the post-processing on the synthetic
 //! 640×480 phantom frame many times, for a profiler (`perf record`/`perf
 //! stat`): `cargo run --release -p nti-seg --example perception_profile --
-//! [coarse|post|all|compare] [iterations]`. Prints the mean wall time per
-//! call; `compare` interleaves the reference implementation of
+//! [coarse|post|all|reference|compare] [iterations]`. Prints the mean wall
+//! time per call; `reference` runs the reference segmenter and the
+//! post-processing; `compare` interleaves the reference implementation of
 //! `tests/support` with the fast one and prints both medians.
 
 use nti_seg::{CoarseSegmenter, TrackerConfig, TubeTracker};
@@ -51,6 +52,10 @@ fn main() {
         match what.as_str() {
             "coarse" => found += usize::from(tracker.segmenter().segment(&frame).is_ok()),
             "post" => found += usize::from(tracker.track_mask_staged(&mask).1.is_ok()),
+            "reference" => {
+                let m = support::reference_segment(tracker.segmenter().config(), &frame);
+                found += usize::from(tracker.track_mask_staged(&m).1.is_ok());
+            }
             _ => found += tracker.track_frame_with(&frame, |_, result| usize::from(result.is_ok())),
         }
     }

@@ -293,15 +293,23 @@ fn classify_pixels(bounds: &LaneBounds, pixels: &[u8], line: &mut [u8], bright: 
 /// Packs up to 64 bytes of 0/1 into a word (byte `i` to bit `i`).
 #[inline(always)]
 fn pack_bits(bytes: &[u8]) -> u64 {
+    // The multiplication gathers the low bit of each of eight bytes into
+    // the top byte: byte i's bit (at 8i) times the constant's bit 7(8 - i)
+    // lands at 56 + i, and no other pair of bits meets in the top byte.
+    let gather =
+        |eight: [u8; 8]| u64::from_le_bytes(eight).wrapping_mul(0x0102_0408_1020_4080) >> 56;
     let mut word = 0u64;
-    for (k, chunk) in bytes.chunks(8).enumerate() {
+    let mut chunks = bytes.chunks_exact(8);
+    for (k, chunk) in (&mut chunks).enumerate() {
         let mut eight = [0u8; 8];
-        eight[..chunk.len()].copy_from_slice(chunk);
-        // The multiplication gathers the low bit of each byte into the top
-        // byte: byte i's bit (at 8i) times the constant's bit 7(8 - i) lands
-        // at 56 + i, and no other pair of bits meets in the top byte.
-        let bits = u64::from_le_bytes(eight).wrapping_mul(0x0102_0408_1020_4080) >> 56;
-        word |= bits << (8 * k);
+        eight.iter_mut().zip(chunk).for_each(|(e, &b)| *e = b);
+        word |= gather(eight) << (8 * k);
+    }
+    let rest = chunks.remainder();
+    if !rest.is_empty() {
+        let mut eight = [0u8; 8];
+        eight.iter_mut().zip(rest).for_each(|(e, &b)| *e = b);
+        word |= gather(eight) << (8 * (bytes.len() / 8));
     }
     word
 }

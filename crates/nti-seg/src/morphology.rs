@@ -178,19 +178,21 @@ impl BitMask {
             }
         }
         // Vertical pass: each row from the 2k + 1 rows around it that lie
-        // in the image, word by word (no per-row copies).
+        // in the image, combined a whole row at a time.
         let k = usize::from(k);
         let rows = &tmp.words;
         for (y, dst) in out.words.chunks_exact_mut(stride).enumerate() {
             let lo = y.saturating_sub(k);
             let hi = (y + k).min(self.height - 1);
-            let window = &rows[lo * stride..(hi + 1) * stride];
-            for (i, d) in dst.iter_mut().enumerate() {
-                let column = window.iter().skip(i).step_by(stride);
-                *d = match op {
-                    Op::Dilate => column.fold(0, |acc, &w| acc | w),
-                    Op::Erode => column.fold(!0, |acc, &w| acc & w),
-                };
+            let mut window = rows[lo * stride..(hi + 1) * stride].chunks_exact(stride);
+            if let Some(first) = window.next() {
+                dst.iter_mut().zip(first).for_each(|(d, &w)| *d = w);
+            }
+            for row in window {
+                match op {
+                    Op::Dilate => dst.iter_mut().zip(row).for_each(|(d, &w)| *d |= w),
+                    Op::Erode => dst.iter_mut().zip(row).for_each(|(d, &w)| *d &= w),
+                }
             }
         }
     }
