@@ -13,15 +13,15 @@
 
 use clap::Parser;
 use nti::experiment::{
-    collect_demonstrations, oracle_training_episodes, run_oracle_trials, run_trials, SeedSet,
-    ORACLE_EXTRA_STATE,
+    collect_demonstrations, oracle_training_episodes, run_oracle_trials, run_trials,
+    train_with_takeovers, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, ORACLE_EXTRA_STATE,
 };
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::{training_episodes, trial_metrics, TrialConfig};
-use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, FilterConfig};
+use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, ForceFilterConfig};
 use nti_policy::{
-    EnsembleConfig, IndexOrder, LossForm, LrSchedule, PolicyConfig, TrainConfig, Trainer, Variant,
-    Weighting,
+    ChunkingPolicy, EnsembleConfig, IndexOrder, LossForm, LrSchedule, PolicyConfig, TrainConfig,
+    Trainer, Variant, Weighting,
 };
 use nti_sim::{CameraConfig, OperatorKind, PhantomConfig};
 use serde_json::json;
@@ -84,9 +84,23 @@ struct Args {
     /// (privileged information; never shipped).
     #[arg(long)]
     oracle: bool,
-    /// Score this checkpoint instead of training one (the recipe flags are then ignored).
+    /// Score this checkpoint instead of training one (the recipe flags are then ignored,
+    /// except by the takeover rounds, which train with them).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Expert-takeover (DAgger) rounds after the first training: each runs the latest
+    /// policy on fresh demonstration-set phantoms, lets the experienced operator finish
+    /// from wherever it hands over, adds those recoveries to the training data, retrains
+    /// from scratch and scores the result (tag `<tag>-r<k>`).
+    #[arg(long, default_value_t = 0)]
+    takeover_rounds: usize,
+    /// Rollouts per takeover round.
+    #[arg(long, default_value_t = 40)]
+    takeover_rollouts: usize,
+    /// Takeover rule: end-effector force level, prosthesis level (newtons) and the
+    /// latest random hand-over step (see nti::experiment::TakeoverRule).
+    #[arg(long, value_delimiter = ',', default_value = "5,2.5,150")]
+    takeover_rule: Vec<f64>,
 }
 
 fn ensemble(spec: &str, variant: Variant) -> Result<EnsembleConfig, String> {
@@ -139,7 +153,7 @@ fn run(a: Args) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     }
     let dataset = Dataset::open(&data_dir).map_err(|e| e.to_string())?;
-    let mut filter = FilterConfig::default();
+    let mut filter = ForceFilterConfig::default();
     filter.thresholds.filter_fraction = a.filter_fraction;
     let kept = filter_dataset(&dataset, &filter).kept_positions();
     let mut cfg = PolicyConfig::small(a.variant);
@@ -161,10 +175,14 @@ fn run(a: Args) -> Result<(), String> {
         ..Default::default()
     });
     if let Some(dir) = &a.checkpoint {
-        let policy = nti_policy::ChunkingPolicy::load(dir).map_err(|e| e.to_string())?;
+        let mut policy = nti_policy::ChunkingPolicy::load(dir).map_err(|e| e.to_string())?;
+        if a.takeover_rounds > 0 {
+            return Err("--takeover-rounds trains its own first policy: drop --checkpoint".into());
+        }
         return score(
             &a,
-            policy,
+            &a.tag,
+            &mut policy,
             &perception,
             kept.len(),
             json!(null),
@@ -185,7 +203,120 @@ fn run(a: Args) -> Result<(), String> {
         kept.len(),
         a.demos
     );
-    let train = TrainConfig {
+    let train = train_config(&a);
+    let mut trainer = Trainer::new(&cfg, &train, episodes.clone()).map_err(|e| e.to_string())?;
+    let ckpt = a.out.join("models").join(&a.tag);
+    let report = trainer.run(Some(&ckpt)).map_err(|e| e.to_string())?;
+    let val_loss = report.validation.last().map(|v| v.1);
+    eprintln!(
+        "[{:4.0} s] trained {} steps, validation loss {val_loss:?}",
+        started.elapsed().as_secs_f64(),
+        a.steps
+    );
+    let diagnostics = trainer.chunk_diagnostics().map_err(|e| e.to_string())?;
+    let mut policy = trainer.into_policy().map_err(|e| e.to_string())?;
+    if a.score_checkpoints {
+        let mut steps: Vec<PathBuf> = std::fs::read_dir(ckpt.join("checkpoints"))
+            .map_err(|e| e.to_string())?
+            .flatten()
+            .map(|e| e.path())
+            .collect();
+        steps.sort();
+        let first = a.ensembles.split(',').next().unwrap_or("newest:0.3");
+        for dir in steps {
+            let mut p = nti_policy::ChunkingPolicy::load(&dir).map_err(|e| e.to_string())?;
+            let step = json!({ "checkpoint_step": dir.file_name().map(|n| n.to_string_lossy().to_string()) });
+            score(
+                &a,
+                &a.tag,
+                &mut p,
+                &perception,
+                kept.len(),
+                step,
+                cfg.recurrent_window,
+                first,
+                started,
+            )?;
+        }
+    }
+    let fit = json!({ "val_loss": val_loss, "chunk": diagnostics });
+    score(
+        &a,
+        &a.tag,
+        &mut policy,
+        &perception,
+        kept.len(),
+        fit,
+        cfg.recurrent_window,
+        &a.ensembles,
+        started,
+    )?;
+    if a.takeover_rounds > 0 {
+        rounds(&a, episodes, &cfg, &perception, &filter, started)?;
+    }
+    Ok(())
+}
+
+/// The expert-takeover rounds after the first training (kept in `models/<tag>`): each
+/// collects the latest policy's recoveries, retrains on the demonstrations plus every
+/// round's recoveries so far, and is scored as `<tag>-r<k>`.
+fn rounds(
+    a: &Args,
+    episodes: Vec<nti_policy::TrainingEpisode>,
+    cfg: &PolicyConfig,
+    perception: &Perception,
+    filter: &ForceFilterConfig,
+    started: Instant,
+) -> Result<(), String> {
+    let [ee_force_n, prosthesis_n, latest] = a.takeover_rule[..] else {
+        return Err("--takeover-rule: expected EE_N,PROSTHESIS_N,LATEST_STEP".into());
+    };
+    let plan = TakeoverPlan {
+        rounds: a.takeover_rounds,
+        rollouts: a.takeover_rollouts,
+        rule: TakeoverRule {
+            ee_force_n,
+            prosthesis_n,
+            latest_step: latest as usize,
+        },
+    };
+    let base = a.out.join("models").join(&a.tag);
+    let mut on_round = |k: usize, report: &TakeoverReport, policy: &mut ChunkingPolicy| {
+        eprintln!(
+            "[{:4.0} s] round {k}: {report:?}",
+            started.elapsed().as_secs_f64()
+        );
+        let fit = json!({ "takeover": report });
+        let tag = format!("{}-r{k}", a.tag);
+        score(
+            a,
+            &tag,
+            policy,
+            perception,
+            0,
+            fit,
+            cfg.recurrent_window,
+            &a.ensembles,
+            started,
+        )
+        .map_err(nti::Error::Config)
+    };
+    train_with_takeovers(
+        cfg,
+        &train_config(a),
+        episodes,
+        Some(&plan),
+        perception,
+        filter,
+        &base,
+        &mut on_round,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+fn train_config(a: &Args) -> TrainConfig {
+    TrainConfig {
         steps: a.steps,
         batch_size: a.batch,
         lr: a.lr,
@@ -199,59 +330,15 @@ fn run(a: Args) -> Result<(), String> {
             LrSchedule::Constant
         },
         ..TrainConfig::small()
-    };
-    let mut trainer = Trainer::new(&cfg, &train, episodes).map_err(|e| e.to_string())?;
-    let ckpt = a.out.join("models").join(&a.tag);
-    let report = trainer.run(Some(&ckpt)).map_err(|e| e.to_string())?;
-    let val_loss = report.validation.last().map(|v| v.1);
-    eprintln!(
-        "[{:4.0} s] trained {} steps, validation loss {val_loss:?}",
-        started.elapsed().as_secs_f64(),
-        a.steps
-    );
-    let diagnostics = trainer.chunk_diagnostics().map_err(|e| e.to_string())?;
-    let policy = trainer.into_policy().map_err(|e| e.to_string())?;
-    if a.score_checkpoints {
-        let mut steps: Vec<PathBuf> = std::fs::read_dir(ckpt.join("checkpoints"))
-            .map_err(|e| e.to_string())?
-            .flatten()
-            .map(|e| e.path())
-            .collect();
-        steps.sort();
-        let first = a.ensembles.split(',').next().unwrap_or("newest:0.3");
-        for dir in steps {
-            let p = nti_policy::ChunkingPolicy::load(&dir).map_err(|e| e.to_string())?;
-            let step = json!({ "checkpoint_step": dir.file_name().map(|n| n.to_string_lossy().to_string()) });
-            score(
-                &a,
-                p,
-                &perception,
-                kept.len(),
-                step,
-                cfg.recurrent_window,
-                first,
-                started,
-            )?;
-        }
     }
-    let fit = json!({ "val_loss": val_loss, "chunk": diagnostics });
-    score(
-        &a,
-        policy,
-        &perception,
-        kept.len(),
-        fit,
-        cfg.recurrent_window,
-        &a.ensembles,
-        started,
-    )
 }
 
 /// Closed-loop trials for each ensemble of `ensembles`, one line each in study.jsonl.
 #[allow(clippy::too_many_arguments)]
 fn score(
     a: &Args,
-    mut policy: nti_policy::ChunkingPolicy,
+    tag: &str,
+    policy: &mut nti_policy::ChunkingPolicy,
     perception: &Perception,
     kept: usize,
     fit: serde_json::Value,
@@ -280,7 +367,7 @@ fn score(
             run_trials
         };
         let logs = run(
-            &mut policy,
+            policy,
             perception,
             &phantom,
             &camera,
@@ -300,7 +387,7 @@ fn score(
             .map(|(s, l)| format!("{s}: {}", l.end))
             .collect();
         let line = json!({
-            "tag": a.tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
+            "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
             "demos": a.demos, "kept": kept, "dart": a.dart, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": a.loss,
             "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "window": window, "checkpoint": a.checkpoint, "seed": a.seed,
             "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": started.elapsed().as_secs_f64(),
@@ -308,7 +395,7 @@ fn score(
         writeln!(out, "{line}").map_err(|e| e.to_string())?;
         println!(
             "{} {spec}: {ok}/{} on {} seeds [{:.0} s]",
-            a.tag,
+            tag,
             logs.len(),
             set.name(),
             started.elapsed().as_secs_f64()

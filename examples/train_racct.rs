@@ -9,7 +9,7 @@
 //! and `loss.png`, the loss curve, into the checkpoint directory.
 
 use clap::Parser;
-use nti::experiment::Recipe;
+use nti::experiment::{train_with_takeovers, Recipe, TakeoverPlan};
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::training_episodes;
 use nti_data::{filter_dataset, Dataset, ForceFilterConfig};
@@ -49,10 +49,22 @@ struct Args {
     /// (the paper's formulation); see nti::experiment::Recipe.
     #[arg(long, default_value = "nti", value_parser = ["nti", "paper"])]
     recipe: String,
+    /// Expert-takeover rounds (default: the recipe's); their rollouts, recoveries and
+    /// round models are kept under OUT/takeover-work and the last policy is saved in OUT.
+    #[arg(long)]
+    takeover_rounds: Option<usize>,
 }
 
 fn run(args: Args) -> Result<(), String> {
-    let recipe = Recipe::by_name(&args.recipe).map_err(|e| e.to_string())?;
+    let mut recipe = Recipe::by_name(&args.recipe).map_err(|e| e.to_string())?;
+    if let Some(rounds) = args.takeover_rounds {
+        let plan = recipe.takeover.get_or_insert(TakeoverPlan {
+            rounds,
+            rollouts: 40,
+            rule: Default::default(),
+        });
+        plan.rounds = rounds;
+    }
     let (mut cfg, mut train) = match args.preset.as_str() {
         "small" => (PolicyConfig::small(args.variant), recipe.train.clone()),
         "paper" => (PolicyConfig::paper(args.variant), TrainConfig::paper()),
@@ -64,11 +76,11 @@ fn run(args: Args) -> Result<(), String> {
     }
     train.seed = args.seed;
     let dataset = Dataset::open(&args.data).map_err(|e| e.to_string())?;
+    let mut filter = ForceFilterConfig::default();
+    filter.thresholds.filter_fraction = args.filter_fraction;
     let positions: Vec<usize> = if args.no_filter {
         (0..dataset.len()).collect()
     } else {
-        let mut filter = ForceFilterConfig::default();
-        filter.thresholds.filter_fraction = args.filter_fraction;
         let report = filter_dataset(&dataset, &filter);
         eprintln!(
             "force filter: kept {} of {} episodes",
@@ -93,6 +105,30 @@ fn run(args: Args) -> Result<(), String> {
         training_episodes(&dataset, &positions, &perception).map_err(|e| e.to_string())?;
     train.progress = true;
     train.validation_episodes = train.validation_episodes.min(episodes.len() - 1).max(1);
+    if let Some(plan) = recipe.takeover.filter(|p| p.rounds > 0) {
+        let work = args.out.join("takeover-work");
+        let policy = train_with_takeovers(
+            &cfg,
+            &train,
+            episodes,
+            Some(&plan),
+            &perception,
+            &filter,
+            &work,
+            &mut |k, report, _| {
+                eprintln!("takeover round {k}: {report:?}");
+                Ok(())
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        policy.save(&args.out).map_err(|e| e.to_string())?;
+        println!(
+            "trained with {} takeover rounds; checkpoint in {}",
+            plan.rounds,
+            args.out.display()
+        );
+        return Ok(());
+    }
     let mut trainer = Trainer::new(&cfg, &train, episodes).map_err(|e| e.to_string())?;
     let report = trainer.run(Some(&args.out)).map_err(|e| e.to_string())?;
     trainer.save(&args.out).map_err(|e| e.to_string())?;

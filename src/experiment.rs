@@ -20,7 +20,9 @@ use crate::system::{
 };
 use crate::Error;
 use nti_core::PoseIncrement;
-use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, EpisodeMeta, FilterConfig};
+use nti_data::{
+    filter_dataset, Dataset, DatasetInfo, DatasetWriter, EpisodeMeta, ForceFilterConfig,
+};
 use nti_forces::{ChannelMetrics, TraceMetrics, Trial};
 use nti_policy::{
     ChunkingPolicy, IndexOrder, LossForm, Policy, PolicyConfig, TrainConfig, Trainer,
@@ -35,9 +37,11 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 use serde_json::json;
+use std::cell::Cell;
 use std::io::Write;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 
 /// One of the protocol's three disjoint seed ranges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -101,6 +105,9 @@ pub struct Recipe {
     pub confidence_ensemble: (IndexOrder, f64),
     /// Ensemble order and decay of ACT and RACT.
     pub plain_ensemble: (IndexOrder, f64),
+    /// Expert-takeover rounds after the first training (none: behaviour cloning of
+    /// the demonstrations only).
+    pub takeover: Option<TakeoverPlan>,
 }
 
 impl Recipe {
@@ -117,6 +124,7 @@ impl Recipe {
             train: TrainConfig::small(),
             confidence_ensemble: (IndexOrder::OldestFirst, 0.95),
             plain_ensemble: (IndexOrder::OldestFirst, 0.01),
+            takeover: None,
         }
     }
 
@@ -407,6 +415,368 @@ pub fn run_oracle_trials(
     Ok(out)
 }
 
+/// When the expert takes the tube over from the policy in an [`ExpertTakeover`]
+/// rollout: at the first step where the end-effector force or any prosthesis channel
+/// passes its level (what a supervising clinician watching the monitors would react
+/// to), or at a step drawn per rollout uniformly below `latest_step`, whichever comes
+/// first.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TakeoverRule {
+    /// End-effector force magnitude that hands over, newtons.
+    pub ee_force_n: f64,
+    /// Prosthesis level (largest channel) that hands over, newtons.
+    pub prosthesis_n: f64,
+    /// The random hand-over step is drawn from `0..latest_step`.
+    pub latest_step: usize,
+}
+
+impl Default for TakeoverRule {
+    /// 5 N at the end effector (the safety layer halts at 8 N), the experienced
+    /// operator's own comfort level of 2.5 N on the prosthesis, and a random step
+    /// within the first 15 s (150 steps at 10 Hz).
+    fn default() -> Self {
+        TakeoverRule {
+            ee_force_n: 5.0,
+            prosthesis_n: 2.5,
+            latest_step: 150,
+        }
+    }
+}
+
+/// Expert takeover (a human-gated DAgger, Kelly et al. 2019, with the scripted
+/// operator as the expert): the policy drives the phantom until the [`TakeoverRule`]
+/// fires, then a fresh scripted operator finishes the intubation from wherever the
+/// policy left the tube. The steps after the hand-over are a demonstration that starts
+/// in a state the policy itself reached: how to come back from the policy's own drifts
+/// and jams, which the operators' demonstrations never show.
+///
+/// Used as the policy of a trial: before the hand-over it returns the policy's
+/// actions, after it the operator's increments (clamped to `limits`) with confidence 1.
+pub struct ExpertTakeover<'a> {
+    inner: &'a mut dyn Policy,
+    phantom: nti_sim::SharedPhantom,
+    expert: OperatorKind,
+    seed: u64,
+    rule: TakeoverRule,
+    limits: nti_core::IncrementLimits,
+    takeover_step: usize,
+    step: usize,
+    operator: Option<ScriptedOperator>,
+    taken: Rc<Cell<bool>>,
+    by_force: bool,
+}
+
+impl<'a> ExpertTakeover<'a> {
+    /// Wraps `inner` on `phantom` (the trial's own), for the rollout of phantom `seed`.
+    pub fn new(
+        inner: &'a mut dyn Policy,
+        phantom: nti_sim::SharedPhantom,
+        expert: OperatorKind,
+        seed: u64,
+        rule: TakeoverRule,
+        limits: nti_core::IncrementLimits,
+    ) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7A4E_0000_0000_0001);
+        let takeover_step = rand::Rng::random_range(&mut rng, 0..rule.latest_step.max(1));
+        ExpertTakeover {
+            inner,
+            phantom,
+            expert,
+            seed,
+            rule,
+            limits,
+            takeover_step,
+            step: 0,
+            operator: None,
+            taken: Rc::new(Cell::new(false)),
+            by_force: false,
+        }
+    }
+
+    /// Whether the expert has the tube.
+    pub fn taken_over(&self) -> bool {
+        self.operator.is_some()
+    }
+
+    /// Whether a force level (not the random step) handed over.
+    pub fn by_force(&self) -> bool {
+        self.by_force
+    }
+
+    /// A flag that turns true at the hand-over, readable while the trial holds the
+    /// wrapper (by a step hook, which runs after the step's action was chosen).
+    pub fn flag(&self) -> Rc<Cell<bool>> {
+        self.taken.clone()
+    }
+}
+
+impl Policy for ExpertTakeover<'_> {
+    fn reset(&mut self) {
+        self.inner.reset();
+        self.step = 0;
+        self.operator = None;
+        self.taken.set(false);
+        self.by_force = false;
+    }
+
+    fn act(
+        &mut self,
+        observation: &nti_policy::Observation,
+    ) -> Result<nti_policy::PolicyAction, nti_policy::PolicyError> {
+        self.step += 1;
+        if self.operator.is_none() {
+            let f = observation.state.get(3..6).unwrap_or(&[]);
+            let ee = f.iter().map(|v| f64::from(*v).powi(2)).sum::<f64>().sqrt();
+            let prosthesis = self.phantom.borrow().last_prosthesis().value.max_abs_n();
+            let by_force = ee > self.rule.ee_force_n || prosthesis > self.rule.prosthesis_n;
+            if by_force || self.step > self.takeover_step {
+                self.by_force = by_force;
+                self.operator = Some(ScriptedOperator::new(
+                    self.expert,
+                    self.seed ^ 0x7A4E_0000_0000_0002,
+                ));
+                self.taken.set(true);
+            }
+        }
+        match self.operator.as_mut() {
+            None => self.inner.act(observation),
+            Some(op) => {
+                let inc = op.act(&self.phantom.borrow()).clamped(&self.limits);
+                Ok(nti_policy::PolicyAction {
+                    action: inc.to_array().iter().map(|&v| v as f32).collect(),
+                    confidence: 1.0,
+                })
+            }
+        }
+    }
+}
+
+/// What [`collect_takeovers`] did.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TakeoverReport {
+    /// Rollouts run.
+    pub rollouts: usize,
+    /// Rollouts where the policy finished alone (nothing recorded).
+    pub policy_finished: usize,
+    /// Rollouts where the expert took over and then succeeded: recorded.
+    pub recorded: usize,
+    /// Rollouts where the expert took over and failed or was halted: discarded.
+    pub expert_failed: usize,
+    /// Recorded ones that a force level handed over (the rest: the random step).
+    #[serde(default)]
+    pub by_force: usize,
+    /// Mean hand-over time of the recorded ones, seconds.
+    pub mean_takeover_s: f64,
+}
+
+/// Runs one [`ExpertTakeover`] rollout of `policy` per seed and appends the steps after
+/// each hand-over that ended in success to `writer`, as a demonstration of `expert`
+/// (operator name `<expert>+takeover`). Camera-1 frames, poses, end-effector forces,
+/// the executed increments and the prosthesis channels are recorded as for any
+/// demonstration, so the same force filter and the same perception path apply.
+#[allow(clippy::too_many_arguments)]
+pub fn collect_takeovers(
+    writer: &mut DatasetWriter,
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seeds: Range<u64>,
+    config: &TrialConfig,
+    expert: OperatorKind,
+    rule: TakeoverRule,
+) -> Result<TakeoverReport, Error> {
+    let mut report = TakeoverReport::default();
+    let mut takeover_sum_s = 0.0;
+    let operator = format!("{}+takeover", expert.name());
+    for seed in seeds {
+        report.rollouts += 1;
+        let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
+        let mut wrapper = ExpertTakeover::new(
+            &mut *policy,
+            shared.clone(),
+            expert,
+            seed,
+            rule,
+            config.limits,
+        );
+        let taken = wrapper.flag();
+        let mut episode = writer.begin_episode(nti_data::EpisodeSource {
+            operator: operator.clone(),
+            seed: Some(seed),
+        })?;
+        let mut first_time_s: Option<f64> = None;
+        let mut failed: Option<Error> = None;
+        let log = {
+            let taken_hook = taken.clone();
+            let hook_phantom = shared.clone();
+            let mut hook = |log: &crate::system::StepLog, frame: &image::RgbImage, _: &_| {
+                if !taken_hook.get() || failed.is_some() {
+                    return;
+                }
+                let t0 = *first_time_s.get_or_insert(log.time_s);
+                let values = nti_data::StepValues {
+                    time_s: log.time_s - t0,
+                    pose: log.pose,
+                    pose6: None,
+                    ee_force: log.ee_force,
+                    action: log.action,
+                    prosthesis: hook_phantom.borrow().last_prosthesis().value,
+                };
+                if let Err(e) = episode.push(values, frame) {
+                    failed = Some(e.into());
+                }
+            };
+            crate::system::run_shared_phantom_trial(
+                shared,
+                &mut wrapper,
+                perception,
+                camera,
+                config,
+                &mut hook,
+            )?
+        };
+        if let Some(e) = failed {
+            episode.abandon()?;
+            return Err(e);
+        }
+        if !taken.get() {
+            report.policy_finished += 1;
+            episode.abandon()?;
+        } else if log.end.is_success() && episode.len() >= 2 {
+            report.recorded += 1;
+            report.by_force += usize::from(wrapper.by_force());
+            takeover_sum_s += first_time_s.unwrap_or(0.0);
+            episode.finish(nti_data::Outcome::Success)?;
+        } else {
+            report.expert_failed += 1;
+            episode.abandon()?;
+        }
+    }
+    if report.recorded > 0 {
+        report.mean_takeover_s = takeover_sum_s / report.recorded as f64;
+    }
+    Ok(report)
+}
+
+/// The phantoms of takeover round `round` (1, 2, …): `n` seeds of the demonstration
+/// set, 10 000 + 1 000 × (round − 1) past its start, so they never meet the recorded
+/// demonstrations (fewer than 10 000), the validation or the test seeds.
+///
+/// ```
+/// use nti::experiment::{takeover_seeds, SeedSet};
+/// assert_eq!(takeover_seeds(2, 40), 11_001..11_041);
+/// assert!(takeover_seeds(9, 1000).end <= SeedSet::Validation.first());
+/// ```
+pub fn takeover_seeds(round: usize, n: usize) -> Range<u64> {
+    let n = n.min(1000) as u64;
+    let first = SeedSet::Demonstration.first() + 10_000 + 1000 * round.saturating_sub(1) as u64;
+    first..first + n
+}
+
+/// One expert-takeover round kept in `dir`: the recoveries of `policy` on `seeds`
+/// (collected there by [`collect_takeovers`] with the experienced operator and `rule`,
+/// unless `dir` already holds a finished round), force-filtered by
+/// `filter` as any demonstration, as training episodes through the same perception.
+pub fn takeover_round(
+    dir: &Path,
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    seeds: Range<u64>,
+    rule: TakeoverRule,
+    filter: &ForceFilterConfig,
+) -> Result<(Vec<TrainingEpisode>, TakeoverReport), Error> {
+    let report_path = dir.join("takeover.json");
+    let data = dir.join("episodes");
+    let report: TakeoverReport = if report_path.exists() {
+        let text = std::fs::read_to_string(&report_path).map_err(io(&report_path))?;
+        serde_json::from_str(&text)
+            .map_err(|e| Error::Config(format!("{}: {e}", report_path.display())))?
+    } else {
+        if data.exists() {
+            std::fs::remove_dir_all(&data).map_err(io(&data))?;
+        }
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
+        let info = DatasetInfo::new(
+            phantom.control.control_rate_hz,
+            camera.width,
+            camera.height,
+            "nti expert takeover",
+        );
+        let mut writer = DatasetWriter::create(&data, info)?;
+        let report = collect_takeovers(
+            &mut writer,
+            policy,
+            perception,
+            &phantom,
+            &camera,
+            seeds,
+            &TrialConfig::default(),
+            OperatorKind::Experienced,
+            rule,
+        )?;
+        let text =
+            serde_json::to_string_pretty(&report).map_err(|e| Error::Config(e.to_string()))?;
+        std::fs::write(&report_path, text).map_err(io(&report_path))?;
+        report
+    };
+    let dataset = Dataset::open(&data)?;
+    let kept = filter_dataset(&dataset, filter).kept_positions();
+    Ok((training_episodes(&dataset, &kept, perception)?, report))
+}
+
+/// The expert-takeover part of a recipe: how many rounds, how many rollouts each, and
+/// when the expert takes over.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TakeoverPlan {
+    /// Rounds after the first training (each collects, retrains from scratch).
+    pub rounds: usize,
+    /// Rollouts per round (on [`takeover_seeds`]).
+    pub rollouts: usize,
+    /// When the expert takes over.
+    pub rule: TakeoverRule,
+}
+
+/// Trains with `config` and `train` on `episodes` in `dir`, then runs the takeover
+/// rounds of `plan` (none when `None`): round k collects the latest policy's recoveries
+/// in `dir/takeovers/r<k>` ([`takeover_round`]), adds them to the training data and
+/// retrains from scratch in `dir/r<k>`. Everything finished is kept and resumed.
+/// `on_round` sees each round's report and policy (to score it, for instance). Returns
+/// the last policy.
+#[allow(clippy::too_many_arguments)]
+pub fn train_with_takeovers(
+    config: &PolicyConfig,
+    train: &TrainConfig,
+    mut episodes: Vec<TrainingEpisode>,
+    plan: Option<&TakeoverPlan>,
+    perception: &Perception,
+    filter: &ForceFilterConfig,
+    dir: &Path,
+    on_round: &mut dyn FnMut(usize, &TakeoverReport, &mut ChunkingPolicy) -> Result<(), Error>,
+) -> Result<ChunkingPolicy, Error> {
+    let mut policy = train_or_resume(config, train, episodes.clone(), dir)?;
+    let Some(plan) = plan else {
+        return Ok(policy);
+    };
+    for k in 1..=plan.rounds {
+        let seeds = takeover_seeds(k, plan.rollouts);
+        let round_dir = dir.join("takeovers").join(format!("r{k}"));
+        let (recoveries, report) = takeover_round(
+            &round_dir,
+            &mut policy,
+            perception,
+            seeds,
+            plan.rule,
+            filter,
+        )?;
+        episodes.extend(recoveries);
+        policy = train_or_resume(config, train, episodes.clone(), &dir.join(format!("r{k}")))?;
+        on_round(k, &report, &mut policy)?;
+    }
+    Ok(policy)
+}
+
 /// A group of trials in a [`Study`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Group {
@@ -451,6 +821,8 @@ struct StudyKey {
     dart_sigma_fraction: f64,
     steps: usize,
     filter_fraction: f64,
+    #[serde(default)]
+    takeover: Option<TakeoverPlan>,
 }
 
 /// One trial's record in a study: its line of `trials.jsonl` and, when the trial left a
@@ -474,6 +846,7 @@ pub struct Study {
     perception: Perception,
     dataset: Dataset,
     kept: Vec<usize>,
+    filter_fraction: f64,
     episodes: Option<Vec<TrainingEpisode>>,
 }
 
@@ -496,6 +869,7 @@ impl Study {
             dart_sigma_fraction: recipe.dart_sigma_fraction,
             steps: recipe.train.steps,
             filter_fraction,
+            takeover: recipe.takeover,
         };
         let key_path = dir.join("study.json");
         if key_path.exists() {
@@ -538,7 +912,7 @@ impl Study {
             )?;
         }
         let dataset = Dataset::open(&demos)?;
-        let mut filter = FilterConfig::default();
+        let mut filter = ForceFilterConfig::default();
         filter.thresholds.filter_fraction = filter_fraction;
         let kept = filter_dataset(&dataset, &filter).kept_positions();
         if kept.len() < 2 {
@@ -561,6 +935,7 @@ impl Study {
             perception,
             dataset,
             kept,
+            filter_fraction,
             episodes: None,
         })
     }
@@ -580,9 +955,13 @@ impl Study {
         }
         .label();
         let ckpt = self.dir.join("models").join(label);
-        let steps = self.recipe.train.steps;
-        if finished_steps(&ckpt) == Some(steps) {
-            return Ok(ChunkingPolicy::load(&ckpt)?);
+        let rounds = self.recipe.takeover.map_or(0, |p| p.rounds);
+        let last = match rounds {
+            0 => ckpt.clone(),
+            k => ckpt.join(format!("r{k}")),
+        };
+        if finished_steps(&last) == Some(self.recipe.train.steps) {
+            return Ok(ChunkingPolicy::load(&last)?);
         }
         if self.episodes.is_none() {
             self.episodes = Some(training_episodes(
@@ -592,26 +971,23 @@ impl Study {
             )?);
         }
         let episodes = self.episodes.clone().unwrap_or_default();
-        let latest = std::fs::read_dir(ckpt.join("checkpoints"))
-            .into_iter()
-            .flatten()
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| finished_steps(p).is_some_and(|s| s < steps))
-            .max_by_key(|p| finished_steps(p));
-        let mut trainer = match latest {
-            Some(dir) => Trainer::resume(&dir, episodes)?,
-            None => {
-                let train = TrainConfig {
-                    seed: train_seed,
-                    progress: false,
-                    ..self.recipe.train.clone()
-                };
-                Trainer::new(&self.recipe.policy_config(variant), &train, episodes)?
-            }
+        let train = TrainConfig {
+            seed: train_seed,
+            progress: false,
+            ..self.recipe.train.clone()
         };
-        trainer.run(Some(&ckpt))?;
-        Ok(trainer.into_policy()?)
+        let mut filter = ForceFilterConfig::default();
+        filter.thresholds.filter_fraction = self.filter_fraction;
+        train_with_takeovers(
+            &self.recipe.policy_config(variant),
+            &train,
+            episodes,
+            self.recipe.takeover.as_ref(),
+            &self.perception,
+            &filter,
+            &ckpt,
+            &mut |_, _, _| Ok(()),
+        )
     }
 
     /// The trials of `group` on `seeds`: read back when the group finished before, run
@@ -706,6 +1082,34 @@ impl Study {
         }
         Ok(records)
     }
+}
+
+/// The policy trained with `config` and `train` on `episodes`, kept in `dir`: loaded
+/// when a training there finished before (its step count equals `train.steps`),
+/// resumed from the last periodic checkpoint of a stopped one, trained otherwise.
+pub fn train_or_resume(
+    config: &PolicyConfig,
+    train: &TrainConfig,
+    episodes: Vec<TrainingEpisode>,
+    dir: &Path,
+) -> Result<ChunkingPolicy, Error> {
+    let steps = train.steps;
+    if finished_steps(dir) == Some(steps) {
+        return Ok(ChunkingPolicy::load(dir)?);
+    }
+    let latest = std::fs::read_dir(dir.join("checkpoints"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| finished_steps(p).is_some_and(|s| s < steps))
+        .max_by_key(|p| finished_steps(p));
+    let mut trainer = match latest {
+        Some(ckpt) => Trainer::resume(&ckpt, episodes)?,
+        None => Trainer::new(config, train, episodes)?,
+    };
+    trainer.run(Some(dir))?;
+    Ok(trainer.into_policy()?)
 }
 
 /// The step count of a finished training checkpoint directory, if it is one.

@@ -142,3 +142,93 @@ fn the_oracle_appends_the_phantoms_prosthesis_forces_to_the_state() {
     assert_eq!(inner.0[0][..6], obs.state[..]);
     assert_eq!(inner.0[0][6..], want[..]);
 }
+
+fn takeover_writer(dir: &std::path::Path) -> nti_data::DatasetWriter {
+    let info = nti_data::DatasetInfo::new(10.0, 640, 480, "takeover test");
+    nti_data::DatasetWriter::create(dir, info).unwrap()
+}
+
+#[test]
+fn the_expert_takes_over_and_only_its_steps_are_recorded() {
+    use nti::experiment::{collect_takeovers, TakeoverRule};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("takeovers");
+    let mut writer = takeover_writer(&data);
+    let perception = nti::perception::Perception::new(Default::default());
+    let (phantom, camera) = (
+        nti_sim::PhantomConfig::default(),
+        nti_sim::CameraConfig::default(),
+    );
+    // A policy that holds still: the expert must hand over within the first 3 steps and
+    // intubate from there.
+    let mut still = Recorder(Vec::new());
+    let rule = TakeoverRule {
+        ee_force_n: f64::INFINITY,
+        prosthesis_n: f64::INFINITY,
+        latest_step: 3,
+    };
+    let config = nti::system::TrialConfig::default();
+    let report = collect_takeovers(
+        &mut writer,
+        &mut still,
+        &perception,
+        &phantom,
+        &camera,
+        1..2,
+        &config,
+        OperatorKind::Experienced,
+        rule,
+    )
+    .unwrap();
+    assert_eq!((report.rollouts, report.recorded), (1, 1), "{report:?}");
+    assert!(
+        still.0.len() <= 3,
+        "the policy acted {} times",
+        still.0.len()
+    );
+    let dataset = nti_data::Dataset::open(&data).unwrap();
+    assert_eq!(dataset.len(), 1);
+    let entry = dataset.episode(0).unwrap();
+    assert_eq!(entry.meta.source.operator, "experienced+takeover");
+    assert_eq!(entry.meta.outcome, nti_data::Outcome::Success);
+    assert_eq!(entry.values[0].time_s, 0.0);
+    assert!(entry.values.len() > 20, "{} steps", entry.values.len());
+    // The recorded actions are the operator's (the policy only ever held still), within
+    // the loop's limits; the episode ended in the trachea.
+    let moving = entry
+        .values
+        .iter()
+        .filter(|v| v.action.to_array().iter().any(|c| c.abs() > 1e-6))
+        .count();
+    assert!(moving > entry.values.len() / 2, "{moving} moving steps");
+    assert!(entry.values.iter().all(|v| v.action.within(&config.limits)));
+
+    // A rule that never fires leaves the rollout to the policy: nothing is recorded.
+    let never = TakeoverRule {
+        ee_force_n: f64::INFINITY,
+        prosthesis_n: f64::INFINITY,
+        latest_step: usize::MAX,
+    };
+    let short = nti::system::TrialConfig {
+        max_steps: 5,
+        ..Default::default()
+    };
+    let report = collect_takeovers(
+        &mut writer,
+        &mut still,
+        &perception,
+        &phantom,
+        &camera,
+        2..3,
+        &short,
+        OperatorKind::Experienced,
+        never,
+    )
+    .unwrap();
+    assert_eq!(
+        (report.policy_finished, report.recorded),
+        (1, 0),
+        "{report:?}"
+    );
+    assert_eq!(nti_data::Dataset::open(&data).unwrap().len(), 1);
+}
