@@ -102,13 +102,17 @@ def main():
         vals = [x[key] for x in runs[name] if x.get(key) is not None]
         return min(vals) if vals else None
 
-    table = {}
+    table, cpu = {}, {}
     for key, _ in KEYS:
         n, t = best("nti", key), best("torch", key)
         table[key] = {"nti": n, "torch": t, "ratio": (n / t) if n and t else None}
+        ck = key.replace("_ms", "_cpu_ms")
+        n, t = best("nti", ck), best("torch", ck)
+        cpu[ck] = {"nti": n, "torch": t, "ratio": (n / t) if n and t else None}
     loads = [x["loadavg_before"] for v in runs.values() for x in v]
     summary = {
         "table": table,
+        "cpu_table": cpu,
         "threads": a.threads,
         "candle_num_threads": env["CANDLE_NUM_THREADS"],
         "omp_wait_policy": env.get("OMP_WAIT_POLICY"),
@@ -127,6 +131,16 @@ def main():
     print("|---|---:|---:|---:|")
     for key, label in KEYS:
         row = table[key]
+        if row["nti"] is None and row["torch"] is None:
+            continue
+        fmt = lambda v: "-" if v is None else f"{v:.1f} ms"  # noqa: E731
+        ratio = "-" if row["ratio"] is None else f"{row['ratio']:.2f}x"
+        print(f"| {label.format(b=a.paper_batch)} | {fmt(row['nti'])} | {fmt(row['torch'])} | {ratio} |")
+    print("\nCPU time per step (all threads; less sensitive to the machine's load):\n")
+    print("| | Candle (nti) | PyTorch | nti / PyTorch |")
+    print("|---|---:|---:|---:|")
+    for key, label in KEYS:
+        row = cpu[key.replace("_ms", "_cpu_ms")]
         if row["nti"] is None and row["torch"] is None:
             continue
         fmt = lambda v: "-" if v is None else f"{v:.1f} ms"  # noqa: E731

@@ -4,7 +4,8 @@ AdamW), for the small and paper RACCT presets.
 
 Run: python scripts/policy_bench.py [paper_batch] [steps] [--threads N] [--only small|paper]
 [--no-train] [--json]; --json prints one object with small_infer_ms, small_train_ms,
-paper_infer_ms, paper_train_ms (null where not run), as policy_bench --json does."""
+paper_infer_ms, paper_train_ms (null where not run) and the same with _cpu_ms (CPU time
+of the process per step, all threads), as policy_bench --json does."""
 
 import json
 import os
@@ -53,14 +54,16 @@ def bench(name, batch, steps, train_too=True, quiet=False):
     with torch.no_grad():
         _, _, prev, _, _ = model(image, state)
         reps = max(steps, 1) * 2
+        c0 = time.process_time()
         t = time.perf_counter()
         for _ in range(reps):
             _, _, prev, _, _ = model(image, state, prev=prev)
         infer = (time.perf_counter() - t) / reps
+        infer_cpu = (time.process_time() - c0) / reps
     if not quiet:
         print(f"{name}: {n} parameters; torch inference per control step (batch 1): {infer * 1e3:.1f} ms")
     if not train_too:
-        return infer * 1e3, None
+        return infer * 1e3, None, infer_cpu * 1e3, None
     model.train()
     backbone = [p for k, p in model.named_parameters() if k.startswith("backbone.")]
     rest = [p for k, p in model.named_parameters() if not k.startswith("backbone.")]
@@ -78,13 +81,15 @@ def bench(name, batch, steps, train_too=True, quiet=False):
         opt.step()
 
     step()
+    c0 = time.process_time()
     t = time.perf_counter()
     for _ in range(steps):
         step()
     train = (time.perf_counter() - t) / steps
+    train_cpu = (time.process_time() - c0) / steps
     if not quiet:
         print(f"{name}: torch training step (batch {batch}, one unrolled step): {train * 1e3:.1f} ms")
-    return infer * 1e3, train * 1e3
+    return infer * 1e3, train * 1e3, infer_cpu * 1e3, train_cpu * 1e3
 
 
 def main(argv):
@@ -112,7 +117,9 @@ def main(argv):
            "torch": torch.__version__}
     for name, batch, n in (("small", 8, steps * 4), ("paper", paper_batch, steps)):
         if only in (None, name):
-            out[f"{name}_infer_ms"], out[f"{name}_train_ms"] = bench(name, batch, n, train_too, quiet)
+            r = bench(name, batch, n, train_too, quiet)
+            out[f"{name}_infer_ms"], out[f"{name}_train_ms"] = r[0], r[1]
+            out[f"{name}_infer_cpu_ms"], out[f"{name}_train_cpu_ms"] = r[2], r[3]
     out["loadavg"] = os.getloadavg()[0]
     if quiet:
         print(json.dumps(out))

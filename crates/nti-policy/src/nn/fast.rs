@@ -752,7 +752,9 @@ pub(crate) fn linear(
     relu: bool,
 ) -> candle_core::Result<Tensor> {
     let dims = x.dims().to_vec();
-    let last = *dims.last().unwrap_or(&1);
+    let Some(&last) = dims.last() else {
+        candle_core::bail!("linear of a scalar");
+    };
     let rows = x.elem_count() / last.max(1);
     let mut out = dims;
     let n = out.len();
@@ -1032,6 +1034,9 @@ impl CustomOp1 for MaxPool3s2 {
         let &[b, c, h, w] = l.dims() else {
             candle_core::bail!("max-pool wants a 4-D input, got {:?}", l.dims());
         };
+        if h == 0 || w == 0 {
+            candle_core::bail!("max-pool of an empty {h}x{w} map");
+        }
         let x = slice(s, l)?;
         let (ho, wo) = (Self::out_size(h), Self::out_size(w));
         let mut out = vec![0f32; b * c * ho * wo];
@@ -1085,6 +1090,9 @@ impl CustomOp2 for MaxPoolGrad {
         let &[b, c, h, w] = xl.dims() else {
             candle_core::bail!("max-pool gradient wants a 4-D input");
         };
+        if h == 0 || w == 0 {
+            candle_core::bail!("max-pool gradient of an empty {h}x{w} map");
+        }
         let (ho, wo) = (MaxPool3s2::out_size(h), MaxPool3s2::out_size(w));
         if gl.dims() != [b, c, ho, wo] {
             candle_core::bail!("max-pool output gradient {:?} does not fit", gl.dims());
