@@ -50,11 +50,6 @@ pub mod writer;
 pub use cache::{FrameCache, FrameCacheConfig};
 pub use episode::{Episode, EpisodeSource, Outcome, Pose6, Step, StepValues};
 pub use filter::{filter_dataset, EpisodeVerdict, FilterReport, ForceFilterConfig};
-
-/// The former name of [`ForceFilterConfig`] (nti-seg's `FilterConfig` is
-/// the tube-component filter, a different thing).
-#[deprecated(note = "renamed `ForceFilterConfig`")]
-pub type FilterConfig = ForceFilterConfig;
 pub use format::{
     features, DatasetInfo, EpisodeMeta, FeatureSpec, Manifest, FORMAT_NAME, SCHEMA_VERSION,
 };
