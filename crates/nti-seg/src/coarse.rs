@@ -392,6 +392,7 @@ impl Kernel {
                 && std::arch::is_x86_feature_detected!("avx512bw")
                 && std::arch::is_x86_feature_detected!("avx512vl")
                 && std::arch::is_x86_feature_detected!("avx512dq")
+                && std::arch::is_x86_feature_detected!("avx2")
             {
                 return Self::Avx512;
             }
@@ -404,6 +405,7 @@ impl Kernel {
 
     /// Every kernel this CPU runs.
     #[cfg(test)]
+    #[allow(unused_mut)] // only x86-64 has more than one
     fn available() -> Vec<Self> {
         let mut out = vec![Self::Portable];
         #[cfg(target_arch = "x86_64")]
