@@ -3,12 +3,23 @@
 on the same 640x480 mask the Rust benchmark uses
 (testdata/seg/masks/bench_tube_640x480.png), on one core, median of many runs.
 
-    taskset -c 1 /work/venvs/seg/bin/python scripts/seg_bench.py [--criterion DIR]
+    taskset -c 1 python scripts/seg_bench.py [--criterion DIR]
+
+(a Python with numpy, scipy, scikit-image and pillow, e.g. a venv outside the
+repository).
 
 With --criterion DIR (criterion's output folder, $CARGO_TARGET_DIR/criterion,
 after `taskset -c 1 cargo bench -p nti-seg --bench postprocess`), the Rust
 medians of the same stages are printed beside the Python ones, with the load
 average (the machine may be shared).
+
+Also the coarse segmenter's equivalent (skimage.color.rgb2hsv, the default
+thresholds, scipy.ndimage binary opening r=1, the highlights within 6 px of the
+line, closing r=4, dilation r=2, square structuring elements) on a 640x480
+random-colour frame (their cost does not depend on the content), printed beside
+the Rust `perception_640x480/coarse` (after `cargo bench -p nti-seg --bench
+perception`). That is a timing equivalent, not a pixel-exact one: scipy's
+erosion treats the border as background.
 
 Stages: scipy.ndimage.label (4-connectivity), removal of components of area
 <= 50 (skimage.morphology.remove_small_objects, max_size=50), skimage
@@ -77,6 +88,20 @@ def whole(mask):
     return fit(skel & (labels == best[0]))
 
 
+def coarse(frame):
+    from skimage.color import rgb2hsv
+
+    hsv = rgb2hsv(frame)
+    h, s, v = hsv[..., 0] * 360.0, hsv[..., 1], hsv[..., 2]
+    line = (h >= 190) & (h <= 260) & (s >= 0.35) & (v >= 0.15)
+    bright = ~line & (s <= 0.2) & (v >= 0.85)
+    square = lambda r: np.ones((2 * r + 1, 2 * r + 1), bool)
+    line = ndi.binary_opening(line, structure=square(1))
+    mask = line | (bright & ndi.binary_dilation(line, structure=square(6)))
+    mask = ndi.binary_closing(mask, structure=square(4))
+    return ndi.binary_dilation(mask, structure=square(2))
+
+
 def median_ms(f, *args, repeat=60):
     f(*args)
     times = []
@@ -102,9 +127,12 @@ def main():
         ("5_fit_and_curvature", median_ms(fit, sel)),
         ("whole_postprocessing", median_ms(whole, mask)),
     ]
+    frame = np.random.default_rng(5).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    coarse_ms = median_ms(coarse, frame, repeat=30)
     crit = None
     if "--criterion" in sys.argv:
-        crit = os.path.join(sys.argv[sys.argv.index("--criterion") + 1], "postprocess_640x480")
+        crit_root = sys.argv[sys.argv.index("--criterion") + 1]
+        crit = os.path.join(crit_root, "postprocess_640x480")
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
     print(f"{mask.shape[1]}x{mask.shape[0]} mask, medians (python: of 60 runs; nti-seg: criterion)")
     print(f"  {'stage':32s} {'python':>10s} {'nti-seg':>10s} {'ratio':>7s}")
@@ -121,6 +149,15 @@ def main():
         r = f"{rust:8.3f}ms" if rust is not None else " " * 10
         ratio = f"{py[name] / rust:6.1f}x" if name in py and rust else ""
         print(f"  {name:32s} {p} {r} {ratio}")
+    rust = None
+    if crit:
+        est = os.path.join(crit_root, "perception_640x480", "coarse", "new", "estimates.json")
+        if os.path.exists(est):
+            with open(est) as f:
+                rust = json.load(f)["median"]["point_estimate"] / 1e6
+    r = f"{rust:8.3f}ms" if rust is not None else " " * 10
+    ratio = f"{coarse_ms / rust:6.1f}x" if rust else ""
+    print(f"  {'coarse (HSV, open/close)':32s} {coarse_ms:8.3f}ms {r} {ratio}")
 
 
 if __name__ == "__main__":
