@@ -222,13 +222,12 @@ fn in_range(bounds: &[f32; 6], wraps: bool, h: f32, s: f32, v: f32) -> bool {
     hue_ok & (s >= bounds[2]) & (s <= bounds[3]) & (v >= bounds[4]) & (v <= bounds[5])
 }
 
-/// `c / 255` in `f32` for a byte `c`, as [`rgb_to_hsv`] computes it, with a
-/// multiplication in `f64` instead of a division: the product is within
-/// 1e-16 of `c / 255` and rounds to the same `f32` for all 256 bytes (a
-/// unit test checks each).
+/// `c / 255` in `f32` for a byte `c`, as [`rgb_to_hsv`] computes it. (A
+/// multiplication in `f64`, which rounds to the same `f32` for every byte,
+/// was no faster with AVX-512 and slower with AVX2 and SSE2.)
 #[inline(always)]
 fn unit(c: u8) -> f32 {
-    (f64::from(c) * (1.0 / 255.0)) as f32
+    f32::from(c) / 255.0
 }
 
 /// For each pixel of `pixels` (RGB bytes), 1 in `line` when
@@ -508,13 +507,6 @@ impl CoarseSegmenter for HsvSegmenter {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn unit_equals_the_division_for_every_byte() {
-        for c in 0..=255u8 {
-            assert_eq!(unit(c).to_bits(), (f32::from(c) / 255.0).to_bits(), "{c}");
-        }
-    }
 
     #[test]
     fn pack_bits_puts_byte_i_at_bit_i() {
