@@ -17,7 +17,7 @@
 //! The three seed sets are disjoint (`nti::experiment::SeedSet`); every choice of the
 //! recipe was made on the validation set. A run resumes where it stopped: finished
 //! trainings (`models/`) and finished groups of trials (`trials/`) are kept and reused.
-//! `--quick` uses fewer demonstrations, training steps and trials.
+//! `--quick` uses fewer demonstrations, training steps, takeover rollouts and trials.
 
 use clap::Parser;
 use nti::experiment::{Group, Recipe, SeedSet, Study};
@@ -56,7 +56,11 @@ struct Args {
     /// Training seeds, comma-separated: each variant is trained once per seed.
     #[arg(long, default_value = "0", value_delimiter = ',')]
     train_seeds: Vec<u64>,
-    /// Minutes instead of an hour: 12 demonstrations, 400 steps, 5 trials.
+    /// Expert-takeover rounds per training (default: the recipe's; `--quick`: 1).
+    #[arg(long)]
+    takeover_rounds: Option<usize>,
+    /// Minutes instead of hours: 12 demonstrations, 400 steps, one takeover round of 10
+    /// rollouts, 5 trials.
     #[arg(long)]
     quick: bool,
 }
@@ -80,6 +84,13 @@ fn run(args: Args) -> Result<(), String> {
             .unwrap_or(if args.quick { 400 } else { recipe.train.steps }),
         ..recipe.train
     };
+    if let Some(plan) = recipe.takeover.as_mut() {
+        if args.quick {
+            plan.rounds = 1;
+            plan.rollouts = 10;
+        }
+        plan.rounds = args.takeover_rounds.unwrap_or(plan.rounds);
+    }
     let set = if args.set == "validation" {
         SeedSet::Validation
     } else {
@@ -126,9 +137,9 @@ fn run(args: Args) -> Result<(), String> {
         eprintln!("[{:5.0} s] {variant} done", started.elapsed().as_secs_f64());
     }
     let md = evaluation_report(&args.out, &all, &format!(
-        "{trials} trials per group on the {} seeds {}..{}; recipe `{}`; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant; training seeds {:?}.\n\n{}",
+        "{trials} trials per group on the {} seeds {}..{}; recipe `{}`; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant, {} expert-takeover rounds; training seeds {:?}.\n\n{}",
         set.name(), seeds.start, seeds.end, recipe.name, recipe.demonstrations, SeedSet::Demonstration.first(),
-        study.kept(), args.filter_fraction, recipe.train.steps, args.train_seeds, seed_summary(&per_seed)
+        study.kept(), args.filter_fraction, recipe.train.steps, recipe.takeover.map_or(0, |p| p.rounds), args.train_seeds, seed_summary(&per_seed)
     ))
     .map_err(|e| e.to_string())?;
     println!("{md}");

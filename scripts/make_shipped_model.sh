@@ -4,8 +4,11 @@
 # (nti::experiment::Recipe::nti, chosen on the validation seeds; docs/policy.md):
 #   collect_demos (experienced operator, the demonstration seeds 1..N) -> the paper's
 #   force filter (70 % of the safety thresholds) -> train_racct (small RACCT, recipe nti,
-#   seed 0). The same demonstrations, filter, recipe and seed as the RACCT row of
-#   `evaluate` (training seed 0).
+#   seed 0) -> the recipe's three expert-takeover rounds (each: 40 rollouts of the
+#   latest policy on demonstration-set phantoms 10 001.., the experienced operator
+#   finishing from the hand-over, the recoveries force-filtered and added, retrained from
+#   scratch; nti::experiment::train_with_takeovers). The same demonstrations, filter,
+#   recipe and seed as the RACCT row of `evaluate` (training seed 0).
 # Usage: scripts/make_shipped_model.sh [EPISODES] [STEPS] [OUT]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,5 +23,5 @@ rm -rf "$out"
 cargo run --release --example train_racct -- --data "$work/demos" --out "$out" \
   --variant racct --preset small --recipe nti --steps "$steps" --seed 0 --filter-fraction 0.7
 # Keep what loading needs (weights, config, statistics) and the loss curve.
-rm -rf "$out/checkpoints" "$out/optimizer.safetensors" "$out/train_state.json"
+rm -rf "$out/checkpoints" "$out/optimizer.safetensors" "$out/train_state.json" "$out/takeover-work"
 ls -la "$out"

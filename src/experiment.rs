@@ -130,15 +130,22 @@ impl Recipe {
 
     /// The recipe chosen on the validation seeds (docs/policy.md gives the numbers):
     /// the ensemble newest first at m = 0.3 (0/20 → 15/20 on the same weights), ACT's
-    /// L1 on the actions with Eq. 2 training only the confidence, and 80 demonstrations
+    /// L1 on the actions with Eq. 2 training only the confidence, 80 demonstrations
     /// (as many successes as the paper's loss on 40, 15/20, with 19–34 % lower nostril
-    /// peaks). The shipped RACCT is this recipe's (scripts/make_shipped_model.sh).
+    /// peaks), and three expert-takeover rounds of 40 rollouts with the default
+    /// [`TakeoverRule`] (15/20 → 15, 17, 20/20 after rounds 1, 2, 3). The shipped RACCT
+    /// is this recipe's (scripts/make_shipped_model.sh).
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
             demonstrations: 80,
             loss_form: LossForm::DetachedConfidence,
             confidence_ensemble: (IndexOrder::NewestFirst, 0.3),
+            takeover: Some(TakeoverPlan {
+                rounds: 3,
+                rollouts: 40,
+                rule: TakeoverRule::default(),
+            }),
             ..Recipe::paper()
         }
     }
@@ -821,8 +828,10 @@ struct StudyKey {
     dart_sigma_fraction: f64,
     steps: usize,
     filter_fraction: f64,
+    /// The takeover plan as written by `Debug` (its levels may be infinite, which JSON
+    /// numbers cannot hold).
     #[serde(default)]
-    takeover: Option<TakeoverPlan>,
+    takeover: Option<String>,
 }
 
 /// One trial's record in a study: its line of `trials.jsonl` and, when the trial left a
@@ -869,7 +878,7 @@ impl Study {
             dart_sigma_fraction: recipe.dart_sigma_fraction,
             steps: recipe.train.steps,
             filter_fraction,
-            takeover: recipe.takeover,
+            takeover: recipe.takeover.map(|p| format!("{p:?}")),
         };
         let key_path = dir.join("study.json");
         if key_path.exists() {

@@ -2,7 +2,9 @@
 //! demonstration seeds, keeps finished trainings and trials, and refuses a directory made
 //! with other settings.
 
-use nti::experiment::{Group, ProsthesisOracle, Recipe, SeedSet, Study};
+use nti::experiment::{
+    Group, ProsthesisOracle, Recipe, SeedSet, Study, TakeoverPlan, TakeoverRule,
+};
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_policy::{TrainConfig, Variant};
 use nti_sim::OperatorKind;
@@ -17,6 +19,16 @@ fn tiny() -> Recipe {
             checkpoint_every: 0,
             ..TrainConfig::small()
         },
+        // One round of one rollout, handed over at once: the takeover path end to end.
+        takeover: Some(TakeoverPlan {
+            rounds: 1,
+            rollouts: 1,
+            rule: TakeoverRule {
+                ee_force_n: f64::INFINITY,
+                prosthesis_n: f64::INFINITY,
+                latest_step: 1,
+            },
+        }),
         ..Recipe::nti()
     }
 }
@@ -70,8 +82,17 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
         .unwrap();
     assert_eq!(operators.len(), 1);
     assert_eq!(operators[0].group, "experienced");
-    let weights = dir.path().join("models/racct-seed7/model.safetensors");
+    // The policy of the group is the takeover round's, trained after the first one on
+    // the demonstrations plus the round's recovery.
+    let weights = dir.path().join("models/racct-seed7/r1/model.safetensors");
     let written = std::fs::metadata(&weights).unwrap().modified().unwrap();
+    let round = std::fs::read_to_string(
+        dir.path()
+            .join("models/racct-seed7/takeovers/r1/takeover.json"),
+    )
+    .unwrap();
+    let round: serde_json::Value = serde_json::from_str(&round).unwrap();
+    assert_eq!(round["rollouts"], 1, "{round}");
 
     // Reopened, the study reuses the demonstrations, the model and the trials.
     let mut again = Study::open(dir.path(), &recipe, 1.0).unwrap();
