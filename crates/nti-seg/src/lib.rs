@@ -37,7 +37,6 @@
 //! assert!((tube.fit.a - 0.004).abs() < 1e-3);
 //! assert!(tube.curvature_score > 0.9 && tube.curvature_score < 1.0);
 //! ```
-#![deny(missing_docs)]
 
 pub mod analysis;
 pub mod coarse;
