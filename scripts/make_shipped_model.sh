@@ -22,6 +22,6 @@ cargo run --release --example filter_demos -- "$work/demos" --fraction 0.7
 rm -rf "$out"
 cargo run --release --example train_racct -- --data "$work/demos" --out "$out" \
   --variant racct --preset small --recipe nti --steps "$steps" --seed 0 --filter-fraction 0.7
-# Keep what loading needs (weights, config, statistics) and the loss curve.
+# Keep what loading needs (weights, config, statistics).
 rm -rf "$out/checkpoints" "$out/optimizer.safetensors" "$out/train_state.json" "$out/takeover-work"
 ls -la "$out"
