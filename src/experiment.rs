@@ -700,18 +700,8 @@ pub fn takeover_round(
         serde_json::from_str(&text)
             .map_err(|e| Error::Config(format!("{}: {e}", report_path.display())))?
     } else {
-        if data.exists() {
-            std::fs::remove_dir_all(&data).map_err(io(&data))?;
-        }
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
         let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
-        let info = DatasetInfo::new(
-            phantom.control.control_rate_hz,
-            camera.width,
-            camera.height,
-            "nti expert takeover",
-        );
-        let mut writer = DatasetWriter::create(&data, info)?;
+        let mut writer = fresh_dataset(&data, &phantom, &camera, "nti expert takeover")?;
         let report = collect_takeovers(
             &mut writer,
             policy,
@@ -901,16 +891,7 @@ impl Study {
         let demos = dir.join("demos");
         let complete = Dataset::open(&demos).is_ok_and(|d| d.len() == recipe.demonstrations);
         if !complete {
-            if demos.exists() {
-                std::fs::remove_dir_all(&demos).map_err(io(&demos))?;
-            }
-            let info = DatasetInfo::new(
-                phantom.control.control_rate_hz,
-                camera.width,
-                camera.height,
-                "nti study: experienced",
-            );
-            let mut writer = DatasetWriter::create(&demos, info)?;
+            let mut writer = fresh_dataset(&demos, &phantom, &camera, "nti study: experienced")?;
             collect_demonstrations(
                 &mut writer,
                 &phantom,
@@ -1119,6 +1100,29 @@ pub fn train_or_resume(
     };
     trainer.run(Some(dir))?;
     Ok(trainer.into_policy()?)
+}
+
+/// A new, empty dataset of phantom recordings in `dir`, replacing whatever an
+/// unfinished earlier run left there.
+fn fresh_dataset(
+    dir: &Path,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    description: &str,
+) -> Result<DatasetWriter, Error> {
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).map_err(io(dir))?;
+    }
+    if let Some(parent) = dir.parent() {
+        std::fs::create_dir_all(parent).map_err(io(parent))?;
+    }
+    let info = DatasetInfo::new(
+        phantom.control.control_rate_hz,
+        camera.width,
+        camera.height,
+        description,
+    );
+    Ok(DatasetWriter::create(dir, info)?)
 }
 
 /// The step count of a finished training checkpoint directory, if it is one.
