@@ -195,8 +195,12 @@ fn replies_follow_the_receive_multiplier_with_reflected_counters() {
         .unwrap();
     sleep(Duration::from_millis(200));
     let t = arm.telemetry();
-    let ratio = t.monitoring_received as f64 / t.replies_sent as f64;
-    assert!((ratio - 2.0).abs() < 0.05, "{t:?}");
+    // One reply per two messages; the telemetry may be read between a message and
+    // its reply, so the counts may be one cycle apart (a ratio test at ±0.05 failed
+    // under load on about 40 messages for that reason alone).
+    let (received, replies) = (t.monitoring_received as i64, t.replies_sent as i64);
+    assert!(received >= 20, "{t:?}");
+    assert!((received - 2 * replies).abs() <= 2, "{t:?}");
     let s = emulator.stats();
     // The robot accepts them: commanding needs matching reflected counters,
     // and (almost) none is late.
