@@ -6,7 +6,11 @@
 //! `cargo run --release --example policy_study -- --tag NAME [--variant racct]
 //! [--demos 40] [--dart 0.3] [--steps 2000] [--loss paper|detached] [--cosine]
 //! [--warmup 100] [--no-vae] [--window 3] [--ensembles newest:0.3,oldest:0.95]
-//! [--trials 10] [--test]`
+//! [--trials 10] [--test] [--takeover-rounds 3 --takeover-rollouts 40
+//! --takeover-rule 5,2.5,150]`
+//!
+//! With `--takeover-rounds K` the first training is followed by K expert-takeover rounds
+//! (`nti::experiment::train_with_takeovers`), each scored as `<tag>-r<k>`.
 //!
 //! Choices are made on the validation seeds; `--test` runs the test seeds instead (once,
 //! for the final table).
