@@ -17,12 +17,12 @@
 
 use clap::Parser;
 use nti::experiment::{
-    collect_demonstrations, oracle_training_episodes, run_oracle_trials, run_trials,
+    collect_demonstrations, fresh_dataset, oracle_training_episodes, run_oracle_trials, run_trials,
     train_with_takeovers, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, ORACLE_EXTRA_STATE,
 };
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::{training_episodes, trial_metrics, TrialConfig};
-use nti_data::{filter_dataset, Dataset, DatasetInfo, DatasetWriter, ForceFilterConfig};
+use nti_data::{filter_dataset, Dataset, ForceFilterConfig};
 use nti_policy::{
     ChunkingPolicy, EnsembleConfig, IndexOrder, LossForm, LrSchedule, PolicyConfig, TrainConfig,
     Trainer, Variant, Weighting,
@@ -138,14 +138,8 @@ fn run(a: Args) -> Result<(), String> {
     if !data_dir.join("info.json").exists()
         || Dataset::open(&data_dir).map_err(|e| e.to_string())?.len() != a.demos
     {
-        let _ = std::fs::remove_dir_all(&data_dir);
-        let info = DatasetInfo::new(
-            phantom.control.control_rate_hz,
-            camera.width,
-            camera.height,
-            "policy_study",
-        );
-        let mut w = DatasetWriter::create(&data_dir, info).map_err(|e| e.to_string())?;
+        let mut w = fresh_dataset(&data_dir, &phantom, &camera, "policy_study")
+            .map_err(|e| e.to_string())?;
         collect_demonstrations(
             &mut w,
             &phantom,
@@ -256,7 +250,15 @@ fn run(a: Args) -> Result<(), String> {
         started,
     )?;
     if a.takeover_rounds > 0 {
-        rounds(&a, episodes, &cfg, &perception, &filter, started)?;
+        rounds(
+            &a,
+            episodes,
+            kept.len(),
+            &cfg,
+            &perception,
+            &filter,
+            started,
+        )?;
     }
     Ok(())
 }
@@ -267,6 +269,7 @@ fn run(a: Args) -> Result<(), String> {
 fn rounds(
     a: &Args,
     episodes: Vec<nti_policy::TrainingEpisode>,
+    kept: usize,
     cfg: &PolicyConfig,
     perception: &Perception,
     filter: &ForceFilterConfig,
@@ -292,18 +295,22 @@ fn rounds(
         );
         let fit = json!({ "takeover": report });
         let tag = format!("{}-r{k}", a.tag);
+        // Scoring switches the ensemble; the next round's rollouts run with the
+        // configured one.
+        let configured = policy.config().ensemble;
         score(
             a,
             &tag,
             policy,
             perception,
-            0,
+            kept,
             fit,
             cfg.recurrent_window,
             &a.ensembles,
             started,
         )
-        .map_err(nti::Error::Config)
+        .map_err(nti::Error::Config)?;
+        policy.set_ensemble(configured).map_err(nti::Error::from)
     };
     train_with_takeovers(
         cfg,

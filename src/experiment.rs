@@ -768,7 +768,7 @@ pub fn train_with_takeovers(
             filter,
         )?;
         episodes.extend(recoveries);
-        policy = train_or_resume(config, train, episodes.clone(), &dir.join(format!("r{k}")))?;
+        policy = train_or_resume(config, train, episodes.clone(), &round_model_dir(dir, k))?;
         on_round(k, &report, &mut policy)?;
     }
     Ok(policy)
@@ -845,7 +845,7 @@ pub struct Study {
     perception: Perception,
     dataset: Dataset,
     kept: Vec<usize>,
-    filter_fraction: f64,
+    filter: ForceFilterConfig,
     episodes: Option<Vec<TrainingEpisode>>,
 }
 
@@ -925,7 +925,7 @@ impl Study {
             perception,
             dataset,
             kept,
-            filter_fraction,
+            filter,
             episodes: None,
         })
     }
@@ -945,11 +945,7 @@ impl Study {
         }
         .label();
         let ckpt = self.dir.join("models").join(label);
-        let rounds = self.recipe.takeover.map_or(0, |p| p.rounds);
-        let last = match rounds {
-            0 => ckpt.clone(),
-            k => ckpt.join(format!("r{k}")),
-        };
+        let last = round_model_dir(&ckpt, self.recipe.takeover.map_or(0, |p| p.rounds));
         if finished_steps(&last) == Some(self.recipe.train.steps) {
             return Ok(ChunkingPolicy::load(&last)?);
         }
@@ -966,15 +962,13 @@ impl Study {
             progress: false,
             ..self.recipe.train.clone()
         };
-        let mut filter = ForceFilterConfig::default();
-        filter.thresholds.filter_fraction = self.filter_fraction;
         train_with_takeovers(
             &self.recipe.policy_config(variant),
             &train,
             episodes,
             self.recipe.takeover.as_ref(),
             &self.perception,
-            &filter,
+            &self.filter,
             &ckpt,
             &mut |_, _, _| Ok(()),
         )
@@ -1102,9 +1096,18 @@ pub fn train_or_resume(
     Ok(trainer.into_policy()?)
 }
 
+/// Where [`train_with_takeovers`] in `dir` keeps the model of round `k` (0: the first
+/// training, `dir` itself).
+fn round_model_dir(dir: &Path, k: usize) -> PathBuf {
+    match k {
+        0 => dir.to_path_buf(),
+        k => dir.join(format!("r{k}")),
+    }
+}
+
 /// A new, empty dataset of phantom recordings in `dir`, replacing whatever an
 /// unfinished earlier run left there.
-fn fresh_dataset(
+pub fn fresh_dataset(
     dir: &Path,
     phantom: &PhantomConfig,
     camera: &CameraConfig,

@@ -108,6 +108,21 @@ fn threads() -> Parallelism {
     }
 }
 
+/// `f` of two equally long slices, element by element, on rayon's threads in blocks of
+/// 16 k values.
+fn zip_map(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32> {
+    const BLOCK: usize = 1 << 14;
+    let mut out = vec![0f32; a.len()];
+    out.par_chunks_mut(BLOCK)
+        .zip(a.par_chunks(BLOCK).zip(b.par_chunks(BLOCK)))
+        .for_each(|(o, (a, b))| {
+            for ((o, a), b) in o.iter_mut().zip(a).zip(b) {
+                *o = f(*a, *b);
+            }
+        });
+    out
+}
+
 /// A contiguous f32 slice of a storage, or an error.
 fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
     let CpuStorage::F32(v) = s else {
@@ -404,14 +419,7 @@ impl CustomOp2 for ReluGrad {
         if g.len() != r.len() {
             candle_core::bail!("relu gradient of {} values for {}", g.len(), r.len());
         }
-        let mut out = vec![0f32; g.len()];
-        out.par_chunks_mut(1 << 14)
-            .zip(g.par_chunks(1 << 14).zip(r.par_chunks(1 << 14)))
-            .for_each(|(o, (g, r))| {
-                for ((o, g), r) in o.iter_mut().zip(g).zip(r) {
-                    *o = if *r > 0.0 { *g } else { 0.0 };
-                }
-            });
+        let out = zip_map(g, r, |g, r| if r > 0.0 { g } else { 0.0 });
         Ok((CpuStorage::F32(out), gl.shape().clone()))
     }
 }
@@ -587,14 +595,7 @@ impl CustomOp2 for AddRelu {
         if al.dims() != bl.dims() {
             candle_core::bail!("add-relu of {:?} and {:?}", al.dims(), bl.dims());
         }
-        let mut out = vec![0f32; a.len()];
-        out.par_chunks_mut(1 << 14)
-            .zip(a.par_chunks(1 << 14).zip(b.par_chunks(1 << 14)))
-            .for_each(|(o, (a, b))| {
-                for ((o, a), b) in o.iter_mut().zip(a).zip(b) {
-                    *o = (a + b).max(0.0);
-                }
-            });
+        let out = zip_map(a, b, |a, b| (a + b).max(0.0));
         Ok((CpuStorage::F32(out), al.shape().clone()))
     }
 
