@@ -1,7 +1,8 @@
 //! The paper's experiment on the phantom: operator groups and the four policy variants.
 //!
 //! `cargo run --release --example evaluate -- [--quick] [--out DIR] [--trials 20]
-//! [--set test|validation] [--recipe nti|paper] [--train-seeds 0,1,2]`
+//! [--set test|validation] [--recipe nti|paper] [--train-seeds 0,1,2]
+//! [--seeded-variants act,racct]`
 //!
 //! 1. Scripted operator groups (doctor, experienced, novice) intubate the phantoms of the
 //!    chosen seed set (the test seeds by default: run once, for the table).
@@ -20,7 +21,7 @@
 //! `--quick` uses fewer demonstrations, training steps, takeover rollouts and trials.
 
 use clap::Parser;
-use nti::experiment::{Group, Recipe, SeedSet, Study};
+use nti::experiment::{Group, Recipe, SeedSet, Selection, Study};
 use nti::report::{evaluation_report, seed_summary};
 use nti_forces::Trial;
 use nti_policy::{TrainConfig, Variant};
@@ -53,14 +54,20 @@ struct Args {
     /// nti (chosen on the validation seeds) or paper (the paper's formulation).
     #[arg(long, default_value = "nti", value_parser = ["nti", "paper"])]
     recipe: String,
-    /// Training seeds, comma-separated: each variant is trained once per seed.
+    /// Training seeds, comma-separated: each variant of `--seeded-variants` is trained
+    /// once per seed.
     #[arg(long, default_value = "0", value_delimiter = ',')]
     train_seeds: Vec<u64>,
+    /// The variants trained once per training seed; the others are trained once, with
+    /// the first seed (e.g. `act,racct` for the three-seed study).
+    #[arg(long, default_value = "act,acct,ract,racct", value_delimiter = ',')]
+    seeded_variants: Vec<Variant>,
     /// Expert-takeover rounds per training (default: the recipe's; `--quick`: 1).
     #[arg(long)]
     takeover_rounds: Option<usize>,
     /// Minutes instead of hours: 12 demonstrations, 400 steps, one takeover round of 10
-    /// rollouts, 5 trials.
+    /// rollouts, 5 trials (and 5 validation trials per round where the recipe chooses
+    /// the round on them).
     #[arg(long)]
     quick: bool,
 }
@@ -91,6 +98,9 @@ fn run(args: Args) -> Result<(), String> {
         }
         plan.rounds = args.takeover_rounds.unwrap_or(plan.rounds);
     }
+    if let (true, Selection::BestOnValidation { trials }) = (args.quick, &mut recipe.selection) {
+        *trials = 5;
+    }
     let set = if args.set == "validation" {
         SeedSet::Validation
     } else {
@@ -120,8 +130,15 @@ fn run(args: Args) -> Result<(), String> {
         );
     }
     let mut per_seed = Vec::new();
+    let mut chosen = Vec::new();
+    let first_seed = args.train_seeds.first().copied().unwrap_or(0);
     for variant in Variant::ALL {
-        for &train_seed in &args.train_seeds {
+        let train_seeds = if args.seeded_variants.contains(&variant) {
+            args.train_seeds.clone()
+        } else {
+            vec![first_seed]
+        };
+        for train_seed in train_seeds {
             let group = Group::Policy {
                 variant,
                 train_seed,
@@ -132,14 +149,26 @@ fn run(args: Args) -> Result<(), String> {
             // Trials without a force trace count as failures of the seed's rate.
             let ok = done.iter().filter(|t| t.success).count();
             per_seed.push((variant, train_seed, ok, trials));
+            let (round, val) = study
+                .chosen_round(variant, train_seed)
+                .map_err(|e| e.to_string())?;
+            if !val.is_empty() {
+                chosen.push(format!(
+                    "{variant} seed {train_seed}: round {round} (validation successes per round {val:?})"
+                ));
+            }
             all.extend(done);
         }
         eprintln!("[{:5.0} s] {variant} done", started.elapsed().as_secs_f64());
     }
+    let seeded: Vec<String> = args.seeded_variants.iter().map(|v| v.to_string()).collect();
+    let seeded = seeded.join(", ");
     let md = evaluation_report(&args.out, &all, &format!(
-        "{trials} trials per group on the {} seeds {}..{}; recipe `{}`; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant, {} expert-takeover rounds; training seeds {:?}.\n\n{}",
+        "{trials} trials per group on the {} seeds {}..{}; recipe `{}`; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant, {} expert-takeover rounds; training seeds {:?} for {} (the others: the first).{}\n\n{}",
         set.name(), seeds.start, seeds.end, recipe.name, recipe.demonstrations, SeedSet::Demonstration.first(),
-        study.kept(), args.filter_fraction, recipe.train.steps, recipe.takeover.map_or(0, |p| p.rounds), args.train_seeds, seed_summary(&per_seed)
+        study.kept(), args.filter_fraction, recipe.train.steps, recipe.takeover.map_or(0, |p| p.rounds), args.train_seeds, seeded,
+        if chosen.is_empty() { String::new() } else { format!(" Models chosen on the validation seeds: {}.", chosen.join("; ")) },
+        seed_summary(&per_seed)
     ))
     .map_err(|e| e.to_string())?;
     println!("{md}");

@@ -9,12 +9,12 @@
 //! and `loss.png`, the loss curve, into the checkpoint directory.
 
 use clap::Parser;
-use nti::experiment::{train_with_takeovers, Recipe, TakeoverPlan};
+use nti::experiment::{selected_model, train_with_takeovers, Recipe, TakeoverPlan};
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::training_episodes;
 use nti_data::{filter_dataset, Dataset, ForceFilterConfig};
 use nti_forces::{plot_lines, NamedSeries};
-use nti_policy::{PolicyConfig, TrainConfig, Trainer, Variant};
+use nti_policy::{ChunkingPolicy, PolicyConfig, TrainConfig, Trainer, Variant};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -50,7 +50,8 @@ struct Args {
     #[arg(long, default_value = "nti", value_parser = ["nti", "paper"])]
     recipe: String,
     /// Expert-takeover rounds (default: the recipe's); their rollouts, recoveries and
-    /// round models are kept under OUT/takeover-work and the last policy is saved in OUT.
+    /// round models are kept under OUT/takeover-work, and the model the recipe's selection
+    /// chooses (`nti::experiment::Selection`) is saved in OUT.
     #[arg(long)]
     takeover_rounds: Option<usize>,
 }
@@ -107,7 +108,7 @@ fn run(args: Args) -> Result<(), String> {
     train.validation_episodes = train.validation_episodes.min(episodes.len() - 1).max(1);
     if let Some(plan) = recipe.takeover.filter(|p| p.rounds > 0) {
         let work = args.out.join("takeover-work");
-        let policy = train_with_takeovers(
+        train_with_takeovers(
             &cfg,
             &train,
             episodes,
@@ -121,10 +122,17 @@ fn run(args: Args) -> Result<(), String> {
             },
         )
         .map_err(|e| e.to_string())?;
-        policy.save(&args.out).map_err(|e| e.to_string())?;
+        // The recipe's selection: the last round, or the best on the validation seeds.
+        let (k, chosen, successes) =
+            selected_model(&work, plan.rounds, recipe.selection, &perception)
+                .map_err(|e| e.to_string())?;
+        ChunkingPolicy::load(&chosen)
+            .and_then(|p| p.save(&args.out))
+            .map_err(|e| e.to_string())?;
         println!(
-            "trained with {} takeover rounds; checkpoint in {}",
+            "trained with {} takeover rounds; round {k} chosen ({:?}; validation successes per round {successes:?}); checkpoint in {}",
             plan.rounds,
+            recipe.selection,
             args.out.display()
         );
         return Ok(());

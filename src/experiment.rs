@@ -108,6 +108,24 @@ pub struct Recipe {
     /// Expert-takeover rounds after the first training (none: behaviour cloning of
     /// the demonstrations only).
     pub takeover: Option<TakeoverPlan>,
+    /// Which of a training's models (the first training and each takeover round) is
+    /// the result.
+    pub selection: Selection,
+}
+
+/// How the result of a training with takeover rounds is chosen among its models (the
+/// first training, round 0, and each round's retraining).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Selection {
+    /// The last round's model.
+    Last,
+    /// The model with the most successes in closed-loop trials on the first `trials`
+    /// validation seeds ([`SeedSet::Validation`]); a tie goes to the later round, which
+    /// was trained on more data. Never the test seeds.
+    BestOnValidation {
+        /// Validation trials per model.
+        trials: usize,
+    },
 }
 
 impl Recipe {
@@ -125,6 +143,7 @@ impl Recipe {
             confidence_ensemble: (IndexOrder::OldestFirst, 0.95),
             plain_ensemble: (IndexOrder::OldestFirst, 0.01),
             takeover: None,
+            selection: Selection::Last,
         }
     }
 
@@ -774,6 +793,96 @@ pub fn train_with_takeovers(
     Ok(policy)
 }
 
+/// Closed-loop successes of the model kept in `dir` on the first `trials` validation
+/// seeds, with its own configured ensemble. The count is kept in
+/// `dir/validation.json` beside the model and read back when it was taken with the
+/// same number of trials and the model has not been retrained since.
+pub fn validation_successes(
+    dir: &Path,
+    perception: &Perception,
+    trials: usize,
+) -> Result<usize, Error> {
+    #[derive(Serialize, Deserialize)]
+    struct Kept {
+        trials: usize,
+        successes: usize,
+        step: usize,
+        ends: Vec<String>,
+    }
+    let step = finished_steps(dir).ok_or_else(|| {
+        Error::Config(format!("{}: no finished training to validate", dir.display()))
+    })?;
+    let path = dir.join("validation.json");
+    if let Ok(text) = std::fs::read_to_string(&path) {
+        if let Ok(kept) = serde_json::from_str::<Kept>(&text) {
+            if kept.trials == trials && kept.step == step {
+                return Ok(kept.successes);
+            }
+        }
+    }
+    let mut policy = ChunkingPolicy::load(dir)?;
+    let logs = run_trials(
+        &mut policy,
+        perception,
+        &PhantomConfig::default(),
+        &CameraConfig::default(),
+        SeedSet::Validation.seeds(trials),
+        &TrialConfig::default(),
+    )?;
+    let kept = Kept {
+        trials,
+        successes: logs.iter().filter(|(_, log)| log.end.is_success()).count(),
+        step,
+        ends: logs
+            .iter()
+            .map(|(seed, log)| format!("{seed}: {}", log.end))
+            .collect(),
+    };
+    let text = serde_json::to_string_pretty(&kept).map_err(|e| Error::Config(e.to_string()))?;
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, text).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, &path).map_err(io(&path))?;
+    Ok(kept.successes)
+}
+
+/// The round [`Selection::BestOnValidation`] picks from each round's validation
+/// successes (index k: round k): the most successes, a tie to the later round.
+///
+/// ```
+/// use nti::experiment::select_round;
+/// assert_eq!(select_round(&[12, 17, 15, 17]), Some(3)); // the tie goes to round 3
+/// assert_eq!(select_round(&[20, 13]), Some(0));
+/// assert_eq!(select_round(&[]), None);
+/// ```
+pub fn select_round(successes: &[usize]) -> Option<usize> {
+    successes
+        .iter()
+        .enumerate()
+        .max_by_key(|&(k, &n)| (n, k))
+        .map(|(k, _)| k)
+}
+
+/// The model of `dir` (a [`train_with_takeovers`] directory of `rounds` rounds) that
+/// `selection` chooses: its round and directory, and the validation successes of every
+/// round it compared (empty for [`Selection::Last`]).
+pub fn selected_model(
+    dir: &Path,
+    rounds: usize,
+    selection: Selection,
+    perception: &Perception,
+) -> Result<(usize, PathBuf, Vec<usize>), Error> {
+    match selection {
+        Selection::Last => Ok((rounds, round_model_dir(dir, rounds), Vec::new())),
+        Selection::BestOnValidation { trials } => {
+            let successes = (0..=rounds)
+                .map(|k| validation_successes(&round_model_dir(dir, k), perception, trials))
+                .collect::<Result<Vec<_>, _>>()?;
+            let k = select_round(&successes).unwrap_or(rounds);
+            Ok((k, round_model_dir(dir, k), successes))
+        }
+    }
+}
+
 /// A group of trials in a [`Study`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Group {
@@ -822,6 +931,9 @@ struct StudyKey {
     /// numbers cannot hold).
     #[serde(default)]
     takeover: Option<String>,
+    /// The recipe's [`Selection`] as written by `Debug`.
+    #[serde(default)]
+    selection: Option<String>,
 }
 
 /// One trial's record in a study: its line of `trials.jsonl` and, when the trial left a
@@ -869,6 +981,7 @@ impl Study {
             steps: recipe.train.steps,
             filter_fraction,
             takeover: recipe.takeover.map(|p| format!("{p:?}")),
+            selection: Some(format!("{:?}", recipe.selection)),
         };
         let key_path = dir.join("study.json");
         if key_path.exists() {
@@ -937,7 +1050,8 @@ impl Study {
 
     /// The policy of `variant` trained with the recipe and `train_seed`: loaded when
     /// its training finished before, resumed from its last periodic checkpoint when it
-    /// was stopped, trained otherwise.
+    /// was stopped, trained otherwise; of the first training and its takeover rounds, the
+    /// model the recipe's [`Selection`] chooses (validation trials kept beside each).
     pub fn policy(&mut self, variant: Variant, train_seed: u64) -> Result<ChunkingPolicy, Error> {
         let label = Group::Policy {
             variant,
@@ -945,33 +1059,55 @@ impl Study {
         }
         .label();
         let ckpt = self.dir.join("models").join(label);
-        let last = round_model_dir(&ckpt, self.recipe.takeover.map_or(0, |p| p.rounds));
-        if finished_steps(&last) == Some(self.recipe.train.steps) {
-            return Ok(ChunkingPolicy::load(&last)?);
-        }
-        if self.episodes.is_none() {
-            self.episodes = Some(training_episodes(
-                &self.dataset,
-                &self.kept,
+        let rounds = self.recipe.takeover.map_or(0, |p| p.rounds);
+        if finished_steps(&round_model_dir(&ckpt, rounds)) != Some(self.recipe.train.steps) {
+            if self.episodes.is_none() {
+                self.episodes = Some(training_episodes(
+                    &self.dataset,
+                    &self.kept,
+                    &self.perception,
+                )?);
+            }
+            let episodes = self.episodes.clone().unwrap_or_default();
+            let train = TrainConfig {
+                seed: train_seed,
+                progress: false,
+                ..self.recipe.train.clone()
+            };
+            train_with_takeovers(
+                &self.recipe.policy_config(variant),
+                &train,
+                episodes,
+                self.recipe.takeover.as_ref(),
                 &self.perception,
-            )?);
+                &self.filter,
+                &ckpt,
+                &mut |_, _, _| Ok(()),
+            )?;
         }
-        let episodes = self.episodes.clone().unwrap_or_default();
-        let train = TrainConfig {
-            seed: train_seed,
-            progress: false,
-            ..self.recipe.train.clone()
-        };
-        train_with_takeovers(
-            &self.recipe.policy_config(variant),
-            &train,
-            episodes,
-            self.recipe.takeover.as_ref(),
-            &self.perception,
-            &self.filter,
-            &ckpt,
-            &mut |_, _, _| Ok(()),
-        )
+        let (_, dir, _) = selected_model(&ckpt, rounds, self.recipe.selection, &self.perception)?;
+        Ok(ChunkingPolicy::load(&dir)?)
+    }
+
+    /// The round the recipe's [`Selection`] chose for `variant` and `train_seed`, with
+    /// the validation successes of every round (empty for [`Selection::Last`]); trains
+    /// first if needed.
+    pub fn chosen_round(
+        &mut self,
+        variant: Variant,
+        train_seed: u64,
+    ) -> Result<(usize, Vec<usize>), Error> {
+        self.policy(variant, train_seed)?;
+        let label = Group::Policy {
+            variant,
+            train_seed,
+        }
+        .label();
+        let rounds = self.recipe.takeover.map_or(0, |p| p.rounds);
+        let ckpt = self.dir.join("models").join(label);
+        let (k, _, successes) =
+            selected_model(&ckpt, rounds, self.recipe.selection, &self.perception)?;
+        Ok((k, successes))
     }
 
     /// The trials of `group` on `seeds`: read back when the group finished before, run

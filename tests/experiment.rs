@@ -3,7 +3,8 @@
 //! with other settings.
 
 use nti::experiment::{
-    Group, ProsthesisOracle, Recipe, SeedSet, Study, TakeoverPlan, TakeoverRule,
+    select_round, Group, ProsthesisOracle, Recipe, SeedSet, Selection, Study, TakeoverPlan,
+    TakeoverRule,
 };
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_policy::{TrainConfig, Variant};
@@ -29,6 +30,8 @@ fn tiny() -> Recipe {
                 latest_step: 1,
             },
         }),
+        // Each round's model is scored on one validation trial and the best one chosen.
+        selection: Selection::BestOnValidation { trials: 1 },
         ..Recipe::nti()
     }
 }
@@ -82,8 +85,8 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
         .unwrap();
     assert_eq!(operators.len(), 1);
     assert_eq!(operators[0].group, "experienced");
-    // The policy of the group is the takeover round's, trained after the first one on
-    // the demonstrations plus the round's recovery.
+    // The takeover round's model was trained after the first one on the demonstrations
+    // plus the round's recovery.
     let weights = dir.path().join("models/racct-seed7/r1/model.safetensors");
     let written = std::fs::metadata(&weights).unwrap().modified().unwrap();
     let round = std::fs::read_to_string(
@@ -93,6 +96,31 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
     .unwrap();
     let round: serde_json::Value = serde_json::from_str(&round).unwrap();
     assert_eq!(round["rollouts"], 1, "{round}");
+    // Both models were scored on the first validation seed, and the study's policy is
+    // the one the rule picks from those scores.
+    let (chosen, successes) = study.chosen_round(Variant::Racct, 7).unwrap();
+    assert_eq!(successes.len(), 2);
+    assert_eq!(Some(chosen), select_round(&successes));
+    let scored = |p: &str| -> serde_json::Value {
+        let text = std::fs::read_to_string(dir.path().join(p)).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    for (k, p) in [
+        "models/racct-seed7/validation.json",
+        "models/racct-seed7/r1/validation.json",
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let v = scored(p);
+        assert_eq!(v["trials"], 1, "{v}");
+        assert_eq!(v["successes"], successes[k], "{v}");
+        assert!(v["ends"][0].as_str().unwrap().starts_with("30000: "), "{v}");
+    }
+    let validated = std::fs::metadata(dir.path().join("models/racct-seed7/validation.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
 
     // Reopened, the study reuses the demonstrations, the model and the trials.
     let mut again = Study::open(dir.path(), &recipe, 1.0).unwrap();
@@ -105,6 +133,15 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
     assert_eq!(
         std::fs::metadata(&weights).unwrap().modified().unwrap(),
         written
+    );
+    // The validation scores are kept too, not rerun.
+    assert_eq!(again.chosen_round(Variant::Racct, 7).unwrap(), (chosen, successes));
+    assert_eq!(
+        std::fs::metadata(dir.path().join("models/racct-seed7/validation.json"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        validated
     );
     let lines = std::fs::read_to_string(dir.path().join("trials.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 3);
