@@ -1060,7 +1060,19 @@ impl Study {
         .label();
         let ckpt = self.dir.join("models").join(label);
         let rounds = self.recipe.takeover.map_or(0, |p| p.rounds);
-        if finished_steps(&round_model_dir(&ckpt, rounds)) != Some(self.recipe.train.steps) {
+        let config = self.recipe.policy_config(variant);
+        let train = TrainConfig {
+            seed: train_seed,
+            progress: false,
+            ..self.recipe.train.clone()
+        };
+        if finished_steps(&round_model_dir(&ckpt, rounds)) == Some(train.steps) {
+            // Kept models are reused only for the settings they were trained with.
+            for k in 0..=rounds {
+                let dir = round_model_dir(&ckpt, k);
+                same_training(&dir, &config, &train, ChunkingPolicy::load(&dir)?.config())?;
+            }
+        } else {
             if self.episodes.is_none() {
                 self.episodes = Some(training_episodes(
                     &self.dataset,
@@ -1069,13 +1081,8 @@ impl Study {
                 )?);
             }
             let episodes = self.episodes.clone().unwrap_or_default();
-            let train = TrainConfig {
-                seed: train_seed,
-                progress: false,
-                ..self.recipe.train.clone()
-            };
             train_with_takeovers(
-                &self.recipe.policy_config(variant),
+                &config,
                 &train,
                 episodes,
                 self.recipe.takeover.as_ref(),
@@ -1215,7 +1222,9 @@ pub fn train_or_resume(
 ) -> Result<ChunkingPolicy, Error> {
     let steps = train.steps;
     if finished_steps(dir) == Some(steps) {
-        return Ok(ChunkingPolicy::load(dir)?);
+        let policy = ChunkingPolicy::load(dir)?;
+        same_training(dir, config, train, policy.config())?;
+        return Ok(policy);
     }
     let latest = std::fs::read_dir(dir.join("checkpoints"))
         .into_iter()
@@ -1230,6 +1239,35 @@ pub fn train_or_resume(
     };
     trainer.run(Some(dir))?;
     Ok(trainer.into_policy()?)
+}
+
+/// An error unless the finished model in `dir` (whose configuration is `found`) was
+/// trained with `config` and `train` (the progress switch aside): a kept model is
+/// reused only for the settings it was made with.
+fn same_training(
+    dir: &Path,
+    config: &PolicyConfig,
+    train: &TrainConfig,
+    found: &PolicyConfig,
+) -> Result<(), Error> {
+    let path = dir.join(nti_policy::train::TRAIN_STATE_FILE);
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    let state: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+    let trained: Option<TrainConfig> = state
+        .get("train")
+        .and_then(|t| serde_json::from_value(t.clone()).ok());
+    let same_train = trained.is_some_and(|t| TrainConfig {
+        progress: train.progress,
+        ..t
+    } == *train);
+    if found != config || !same_train {
+        return Err(Error::Config(format!(
+            "{} holds a model trained with other settings; remove it or use another directory",
+            dir.display()
+        )));
+    }
+    Ok(())
 }
 
 /// Where [`train_with_takeovers`] in `dir` keeps the model of round `k` (0: the first

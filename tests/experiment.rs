@@ -147,6 +147,17 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
     assert_eq!(lines.lines().count(), 3);
     assert!(lines.lines().next().unwrap().contains("\"train_seed\":7"));
 
+    // A kept model that was trained with other settings is not reused.
+    let config = dir.path().join("models/racct-seed7/r1/config.json");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, text.replace("\"decay\": 0.3", "\"decay\": 0.5")).unwrap();
+    let err = again
+        .trials(group, SeedSet::Validation.seeds(2))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("r1 holds a model trained with other settings"), "{err}");
+
     // Other settings in the same directory are refused, naming the directory.
     let other = Recipe {
         demonstrations: 4,
