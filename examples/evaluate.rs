@@ -2,7 +2,7 @@
 //!
 //! `cargo run --release --example evaluate -- [--quick] [--out DIR] [--trials 20]
 //! [--set test|validation] [--recipe nti|paper] [--train-seeds 0,1,2]
-//! [--seeded-variants act,racct]`
+//! [--variants act,acct,ract,racct] [--seeded-variants act,racct]`
 //!
 //! 1. Scripted operator groups (doctor, experienced, novice) intubate the phantoms of the
 //!    chosen seed set (the test seeds by default: run once, for the table).
@@ -58,6 +58,9 @@ struct Args {
     /// once per seed.
     #[arg(long, default_value = "0", value_delimiter = ',')]
     train_seeds: Vec<u64>,
+    /// The policy variants to train and run (the table holds these and the operators).
+    #[arg(long, default_value = "act,acct,ract,racct", value_delimiter = ',')]
+    variants: Vec<Variant>,
     /// The variants trained once per training seed; the others are trained once, with
     /// the first seed (e.g. `act,racct` for the three-seed study).
     #[arg(long, default_value = "act,acct,ract,racct", value_delimiter = ',')]
@@ -132,7 +135,7 @@ fn run(args: Args) -> Result<(), String> {
     let mut per_seed = Vec::new();
     let mut chosen = Vec::new();
     let first_seed = args.train_seeds.first().copied().unwrap_or(0);
-    for variant in Variant::ALL {
+    for variant in Variant::ALL.into_iter().filter(|v| args.variants.contains(v)) {
         let train_seeds = if args.seeded_variants.contains(&variant) {
             args.train_seeds.clone()
         } else {
