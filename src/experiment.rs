@@ -152,8 +152,10 @@ impl Recipe {
     /// L1 on the actions with Eq. 2 training only the confidence, 80 demonstrations
     /// (as many successes as the paper's loss on 40, 15/20, with 19–34 % lower nostril
     /// peaks), and three expert-takeover rounds of 40 rollouts with the default
-    /// [`TakeoverRule`] (15/20 → 15, 17, 20/20 after rounds 1, 2, 3). The shipped RACCT
-    /// is this recipe's (scripts/make_shipped_model.sh).
+    /// [`TakeoverRule`] (15/20 → 15, 17, 20/20 after rounds 1, 2, 3), the result chosen
+    /// among the four models by 20 validation trials (training seeds differ by up to 7
+    /// of 20 in the last round). The shipped RACCT is this recipe's
+    /// (scripts/make_shipped_model.sh).
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
@@ -165,6 +167,7 @@ impl Recipe {
                 rollouts: 40,
                 rule: TakeoverRule::default(),
             }),
+            selection: Selection::BestOnValidation { trials: 20 },
             ..Recipe::paper()
         }
     }
