@@ -17,7 +17,7 @@
 
 use clap::Parser;
 use nti::experiment::{
-    collect_demonstrations, fresh_dataset, oracle_training_episodes, run_oracle_trials, run_trials,
+    collect_demonstrations, finished_steps, fresh_dataset, oracle_training_episodes, run_oracle_trials, run_trials,
     train_with_takeovers, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, ORACLE_EXTRA_STATE,
 };
 use nti::perception::{Perception, PerceptionConfig};
@@ -202,8 +202,13 @@ fn run(a: Args) -> Result<(), String> {
         a.demos
     );
     let train = train_config(&a);
-    let mut trainer = Trainer::new(&cfg, &train, episodes.clone()).map_err(|e| e.to_string())?;
     let ckpt = a.out.join("models").join(&a.tag);
+    if a.takeover_rounds > 0 && finished_steps(&ckpt) == Some(a.steps) {
+        // A stopped run resumes at its rounds: the first training was scored already.
+        eprintln!("{}: first training finished before; resuming the rounds", ckpt.display());
+        return rounds(&a, episodes, kept.len(), &cfg, &perception, &filter, started);
+    }
+    let mut trainer = Trainer::new(&cfg, &train, episodes.clone()).map_err(|e| e.to_string())?;
     let report = trainer.run(Some(&ckpt)).map_err(|e| e.to_string())?;
     let val_loss = report.validation.last().map(|v| v.1);
     eprintln!(

@@ -1306,7 +1306,11 @@ pub fn fresh_dataset(
 }
 
 /// The step count of a finished training checkpoint directory, if it is one.
-fn finished_steps(dir: &Path) -> Option<usize> {
+///
+/// ```
+/// assert_eq!(nti::experiment::finished_steps(std::path::Path::new("no/such/dir")), None);
+/// ```
+pub fn finished_steps(dir: &Path) -> Option<usize> {
     let text = std::fs::read_to_string(dir.join(nti_policy::train::TRAIN_STATE_FILE)).ok()?;
     let state: serde_json::Value = serde_json::from_str(&text).ok()?;
     let step = state.get("step")?.as_u64()? as usize;
