@@ -43,6 +43,7 @@ pub mod cache;
 pub mod episode;
 pub mod filter;
 pub mod format;
+pub mod lerobot;
 pub mod reader;
 pub mod stats;
 pub mod writer;
@@ -50,6 +51,10 @@ pub mod writer;
 pub use cache::{FrameCache, FrameCacheConfig};
 pub use episode::{Episode, EpisodeSource, Outcome, Pose6, Step, StepValues};
 pub use filter::{filter_dataset, EpisodeVerdict, FilterReport, ForceFilterConfig};
+pub use lerobot::{
+    export_lerobot, import_lerobot, LeRobotExport, LeRobotExportConfig, LeRobotFloat,
+    LeRobotImport, LeRobotImportConfig,
+};
 pub use format::{
     features, DatasetInfo, EpisodeMeta, FeatureSpec, Manifest, FORMAT_NAME, SCHEMA_VERSION,
 };
@@ -196,6 +201,33 @@ pub enum DataError {
     /// A configuration value is unusable.
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// A parquet file cannot be read or written (truncated, not parquet, or
+    /// a column of another type).
+    #[error("{path}: parquet: {message}")]
+    Parquet {
+        /// The parquet file.
+        path: PathBuf,
+        /// The parquet or arrow library's message, or what is wrong.
+        message: String,
+    },
+    /// A directory is not a LeRobotDataset v3.0 that nti can import, or a
+    /// dataset cannot be exported as one; the message says what to change.
+    #[error("{path}: LeRobot dataset: {message}")]
+    LeRobot {
+        /// The dataset directory or the file concerned.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A LeRobot dataset stores its cameras as video, which nti does not
+    /// decode.
+    #[error("{path}: LeRobot dataset stores {features:?} as video; nti imports image features only (record or convert the dataset with LeRobot's `use_videos=False`)")]
+    LeRobotVideo {
+        /// The dataset directory.
+        path: PathBuf,
+        /// The features of dtype `video`.
+        features: Vec<String>,
+    },
     /// Another writer holds the dataset's lock file.
     #[error("{path}: the dataset is locked by another writer ({holder}); remove the file only if that writer is gone")]
     Locked {

@@ -1,0 +1,137 @@
+//! An nti dataset as a LeRobotDataset v3.0 (videos off), for training in LeRobot.
+//!
+//! `cargo run --release --example export_lerobot -- --dataset DIR --out OUT [--repo-id NAME]`
+//!
+//! Writes `OUT/meta/{info.json, stats.json, tasks.parquet, episodes/…}` and
+//! `OUT/data/chunk-000/file-000.parquet` with the Camera-1 frames as PNG bytes, the
+//! pose and end-effector force as `observation.state`, the increments as `action` and
+//! the prosthesis channels as `prosthesis.forces`; load it in Python with
+//! `LeRobotDataset(NAME, root=OUT)`. Atomic: a failed or killed export leaves nothing
+//! at OUT. `--float64` keeps every number exactly (LeRobot's policies expect the default
+//! float32). `--reference-json FILE` also writes what nti's reader reads (every value,
+//! and pixel checksums of every frame) for `scripts/check_lerobot_export.py`.
+
+use clap::Parser;
+use nti_data::{export_lerobot, Dataset, LeRobotExportConfig, LeRobotFloat};
+use serde_json::json;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(about = "Export an nti dataset as a LeRobotDataset v3.0")]
+struct Args {
+    /// The nti dataset directory.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// The LeRobot dataset to create (a new path or an empty directory).
+    #[arg(long)]
+    out: PathBuf,
+    /// The repo id to load it by in LeRobot (only printed: LeRobot keeps it outside
+    /// the files).
+    #[arg(long, default_value = "nti/phantom-demos")]
+    repo_id: String,
+    /// The task string of every frame.
+    #[arg(long, default_value = nti_data::lerobot::DEFAULT_TASK)]
+    task: String,
+    /// Store numbers as float64 (lossless) instead of LeRobot's float32.
+    #[arg(long)]
+    float64: bool,
+    /// Also write nti's reading of the dataset as JSON, for
+    /// scripts/check_lerobot_export.py.
+    #[arg(long)]
+    reference_json: Option<PathBuf>,
+}
+
+/// Per-channel sums and a position-weighted sum of a frame's RGB bytes (row-major,
+/// channel last): what the check script recomputes from LeRobot's image.
+fn pixel_checksums(frame: &image::RgbImage) -> serde_json::Value {
+    let mut sums = [0u64; 3];
+    let mut weighted = 0u64;
+    for (i, &p) in frame.as_raw().iter().enumerate() {
+        sums[i % 3] += u64::from(p);
+        weighted = weighted.wrapping_add((i as u64 % 251 + 1) * u64::from(p));
+    }
+    json!({"channel_sums": sums, "weighted_sum": weighted})
+}
+
+fn reference(dataset: &Dataset, float: LeRobotFloat) -> Result<serde_json::Value, String> {
+    let stored = |x: f64| match float {
+        LeRobotFloat::Float32 => f64::from(x as f32),
+        LeRobotFloat::Float64 => x,
+    };
+    let mut episodes = Vec::new();
+    for (i, e) in dataset.episodes().iter().enumerate() {
+        let mut steps = Vec::new();
+        for (k, v) in e.values.iter().enumerate() {
+            let frame = dataset.read_frame(i, k).map_err(|e| e.to_string())?;
+            let mut state = v.pose.to_array().to_vec();
+            state.extend(v.ee_force.to_array());
+            steps.push(json!({
+                "timestamp": stored(v.time_s),
+                "state": state.into_iter().map(stored).collect::<Vec<_>>(),
+                "action": v.action.to_array().map(stored),
+                "prosthesis": v.prosthesis.forces_n.map(stored),
+                "frame_path": e.frame_path(k),
+                "frame": pixel_checksums(&frame),
+            }));
+        }
+        episodes.push(json!({
+            "operator": e.meta.source.operator,
+            "seed": e.meta.source.seed,
+            "outcome": e.meta.outcome,
+            "steps": steps,
+        }));
+    }
+    let (w, h) = dataset.info().frame_size().map_err(|e| e.to_string())?;
+    Ok(json!({
+        "fps": dataset.info().fps,
+        "width_px": w,
+        "height_px": h,
+        "episodes": episodes,
+    }))
+}
+
+fn run(args: Args) -> Result<(), String> {
+    let dataset = Dataset::open(&args.dataset).map_err(|e| e.to_string())?;
+    let config = LeRobotExportConfig {
+        task: args.task,
+        float: if args.float64 {
+            LeRobotFloat::Float64
+        } else {
+            LeRobotFloat::Float32
+        },
+        ..Default::default()
+    };
+    let started = std::time::Instant::now();
+    let export = export_lerobot(&dataset, &args.out, &config).map_err(|e| e.to_string())?;
+    println!(
+        "exported {} episodes, {} frames to {} in {:.1} s ({})",
+        export.episodes,
+        export.frames,
+        export.root.display(),
+        started.elapsed().as_secs_f64(),
+        export.data_files.join(", ")
+    );
+    println!(
+        "load it: LeRobotDataset({:?}, root={:?})",
+        args.repo_id,
+        export.root.display().to_string()
+    );
+    if let Some(path) = args.reference_json {
+        let value = reference(&dataset, config.float)?;
+        let text = serde_json::to_string(&value).map_err(|e| e.to_string())?;
+        std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
+        println!("nti's reading written to {}", path.display());
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("export_lerobot: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
