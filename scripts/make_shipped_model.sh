@@ -4,24 +4,30 @@
 # (nti::experiment::Recipe::nti, chosen on the validation seeds; docs/policy.md):
 #   collect_demos (experienced operator, the demonstration seeds 1..N) -> the paper's
 #   force filter (70 % of the safety thresholds) -> train_racct (small RACCT, recipe nti,
-#   seed 0) -> the recipe's three expert-takeover rounds (each: 40 rollouts of the
+#   training seed 2) -> the recipe's three expert-takeover rounds (each: 40 rollouts of the
 #   latest policy on demonstration-set phantoms 10 001.., the experienced operator
 #   finishing from the hand-over, the recoveries force-filtered and added, retrained from
-#   scratch; nti::experiment::train_with_takeovers). The same demonstrations, filter,
-#   recipe and seed as the RACCT row of `evaluate` (training seed 0).
-# Usage: scripts/make_shipped_model.sh [EPISODES] [STEPS] [OUT]
+#   scratch; nti::experiment::train_with_takeovers) -> of the four models (the first
+#   training and the three rounds) the one with the most successes in 20 closed-loop
+#   trials on the validation seeds (nti::experiment::Selection). The same
+#   demonstrations, filter, recipe and seed as the RACCT row of
+#   `evaluate --train-seeds 0,1,2` for training seed 2. Seed 2 was chosen on the
+#   validation seeds among the recipe's training seeds 0, 1, 2 (docs/policy.md); the
+#   path is bit-identical to policy_study's (checked at seed 0: the same round-3 weights, md5).
+# Usage: scripts/make_shipped_model.sh [EPISODES] [STEPS] [OUT] [SEED]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 episodes=${1:-80}
 steps=${2:-2000}
 out=${3:-testdata/models/racct-small}
+seed=${4:-2}
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 cargo run --release --example collect_demos -- --out "$work/demos" --operator experienced --episodes "$episodes" --seed 1
 cargo run --release --example filter_demos -- "$work/demos" --fraction 0.7
 rm -rf "$out"
 cargo run --release --example train_racct -- --data "$work/demos" --out "$out" \
-  --variant racct --preset small --recipe nti --steps "$steps" --seed 0 --filter-fraction 0.7
+  --variant racct --preset small --recipe nti --steps "$steps" --seed "$seed" --filter-fraction 0.7
 # Keep what loading needs (weights, config, statistics).
 rm -rf "$out/checkpoints" "$out/optimizer.safetensors" "$out/train_state.json" "$out/takeover-work"
 ls -la "$out"
