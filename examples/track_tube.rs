@@ -2,7 +2,12 @@
 //!
 //! ```text
 //! cargo run --release --example track_tube -- INPUT.png [--mask] [--min-area N] [--max-side-px N] [--dump DIR] [--json]
+//!     [--segmenter hsv|repvit-sam:W.safetensors] [--box X0,Y0,X1,Y1]
 //! ```
+//!
+//! `--segmenter` picks the coarse segmenter: `hsv` (the default) or RepViT-SAM with the
+//! converted checkpoint W (docs/segmentation-repvit-sam.md), prompted with `--box` or,
+//! without one, the box of the HSV mask grown by 24 px.
 //!
 //! INPUT is an RGB frame, or with `--mask` a binary mask (non-zero = tube)
 //! that skips coarse segmentation. `--min-area N` removes components of
@@ -11,12 +16,15 @@
 //! `--dump DIR` writes coarse.png, cleaned.png, skeleton.png, selected.png
 //! and overlay.png. Errors are one line on stderr with a non-zero exit.
 
+use nti_seg::repvit_sam::{InitialBox, RepVitSam, RepVitSamSegmenter, TrackingPrompt};
 use nti_seg::source::{read_gray_limited, read_rgb_limited, FrameLimits};
 use nti_seg::{
-    render_overlay, BinaryMask, CoarseSegmenter, OverlayStyle, TrackerConfig, TubeTracker,
+    render_overlay, BinaryMask, CoarseSegmenter, HsvSegmenter, OverlayStyle, PixelBox,
+    TrackerConfig, TubeTracker,
 };
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 
 struct Args {
     input: PathBuf,
@@ -25,10 +33,30 @@ struct Args {
     limits: FrameLimits,
     dump: Option<PathBuf>,
     json: bool,
+    /// `None`: HSV; `Some(path)`: RepViT-SAM with that checkpoint.
+    sam_checkpoint: Option<PathBuf>,
+    prompt_box: Option<PixelBox>,
 }
 
-const USAGE: &str =
-    "usage: track_tube INPUT.png [--mask] [--min-area N] [--max-side-px N] [--dump DIR] [--json]";
+fn parse_box(s: &str) -> Result<PixelBox, String> {
+    let v: Vec<u32> = s
+        .split(',')
+        .map(|p| p.trim().parse::<u32>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("--box: not four pixel indices X0,Y0,X1,Y1: {s}"))?;
+    match v.as_slice() {
+        &[x_min, y_min, x_max, y_max] if x_min <= x_max && y_min <= y_max => Ok(PixelBox {
+            x_min,
+            y_min,
+            x_max,
+            y_max,
+        }),
+        _ => Err(format!("--box: want X0,Y0,X1,Y1 with X0<=X1 and Y0<=Y1: {s}")),
+    }
+}
+
+const USAGE: &str = "usage: track_tube INPUT.png [--mask] [--min-area N] [--max-side-px N] \
+    [--dump DIR] [--json] [--segmenter hsv|repvit-sam:W.safetensors] [--box X0,Y0,X1,Y1]";
 
 fn parse_args() -> Result<Args, String> {
     let mut input = None;
@@ -37,6 +65,8 @@ fn parse_args() -> Result<Args, String> {
     let mut limits = FrameLimits::DEFAULT;
     let mut dump = None;
     let mut json = false;
+    let mut sam_checkpoint = None;
+    let mut prompt_box = None;
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
         match arg.as_str() {
@@ -60,6 +90,15 @@ fn parse_args() -> Result<Args, String> {
                 limits.max_height_px = n;
             }
             "--dump" => dump = Some(PathBuf::from(it.next().ok_or("--dump needs a folder")?)),
+            "--segmenter" => {
+                let v = it.next().ok_or("--segmenter needs hsv or repvit-sam:PATH")?;
+                sam_checkpoint = match v.split_once(':') {
+                    _ if v == "hsv" => None,
+                    Some(("repvit-sam", path)) if !path.is_empty() => Some(PathBuf::from(path)),
+                    _ => return Err(format!("--segmenter: hsv or repvit-sam:PATH, not {v}")),
+                };
+            }
+            "--box" => prompt_box = Some(parse_box(&it.next().ok_or("--box needs X0,Y0,X1,Y1")?)?),
             "-h" | "--help" => return Err(USAGE.to_owned()),
             s if s.starts_with("--") => return Err(format!("unknown option {s}; {USAGE}")),
             s => {
@@ -76,6 +115,8 @@ fn parse_args() -> Result<Args, String> {
         limits,
         dump,
         json,
+        sam_checkpoint,
+        prompt_box,
     })
 }
 
@@ -91,16 +132,28 @@ fn run() -> Result<(), String> {
     if let Some(n) = args.min_area {
         config.max_small_area_px = n;
     }
+    let segmenter: Box<dyn CoarseSegmenter> = match &args.sam_checkpoint {
+        None => Box::new(HsvSegmenter::new(config.segmenter.clone())),
+        Some(path) => {
+            let model = RepVitSam::load(path).map_err(|e| e.to_string())?;
+            let initial = match args.prompt_box {
+                Some(b) => InitialBox::Fixed(b),
+                None => InitialBox::Hsv(config.segmenter.clone()),
+            };
+            let prompt = TrackingPrompt {
+                initial,
+                ..TrackingPrompt::default()
+            };
+            Box::new(RepVitSamSegmenter::new(Arc::new(model), prompt))
+        }
+    };
     let tracker = TubeTracker::new(config);
     let frame = read_rgb_limited(&args.input, &args.limits).map_err(|e| e.to_string())?;
     let coarse = if args.is_mask {
         let gray = read_gray_limited(&args.input, &args.limits).map_err(|e| e.to_string())?;
         BinaryMask::from_gray(&gray).map_err(|e| e.to_string())?
     } else {
-        let mask = tracker
-            .segmenter()
-            .segment(&frame)
-            .map_err(|e| e.to_string())?;
+        let mask = segmenter.segment(&frame).map_err(|e| e.to_string())?;
         if mask.count() == 0 {
             return Err(format!(
                 "coarse segmentation found no tube-coloured pixel in {} (pass --mask for a mask)",

@@ -48,6 +48,8 @@ pub mod mask;
 pub mod morphology;
 pub mod overlay;
 pub mod reference;
+#[cfg(feature = "repvit-sam")]
+pub mod repvit_sam;
 pub mod skeleton;
 pub mod skeleton_graph;
 pub mod source;
@@ -61,6 +63,8 @@ pub use fit::{curvature_at, curvature_score, fit_quadratic, FitAxis, QuadraticFi
 pub use label::{label_components, remove_small_components, ComponentStats, Connectivity, Labels};
 pub use mask::{BinaryMask, PixelBox};
 pub use overlay::{render_overlay, OverlayStyle};
+#[cfg(feature = "repvit-sam")]
+pub use repvit_sam::{RepVitSam, RepVitSamConfig, RepVitSamSegmenter, TrackingPrompt};
 pub use skeleton::{skeletonize, Skeletonizer};
 pub use skeleton_graph::ordered_path;
 pub use source::{FrameSource, ImageSequence};
@@ -135,6 +139,28 @@ pub enum SegError {
         /// What went wrong.
         reason: String,
     },
+    /// A model checkpoint that cannot be read at all (missing file, bad header).
+    #[error("checkpoint {path}: {reason}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// One tensor of a checkpoint is missing, mis-shaped, of an unusable type, cut
+    /// short, or not expected by the model.
+    #[error("checkpoint {path}: tensor {tensor}: {reason}")]
+    CheckpointTensor {
+        /// The file.
+        path: String,
+        /// The tensor's name, as in the official state dict.
+        tensor: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A model computation failed (a Candle error).
+    #[error("model: {0}")]
+    Model(String),
 }
 
 fn format_candidates(candidates: &[CandidateReport]) -> String {
