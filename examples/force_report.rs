@@ -7,29 +7,27 @@
 //! `duration_s`; `passes_safety`; `passes_filter`; and the reasons for any
 //! failure. Bad files give a one-line error and a non-zero exit.
 
+use clap::Parser;
 use nti_forces::{assess, plot_force_trace, ForceTrace, MetricsConfig, SafetyThresholds};
 use serde_json::{json, Map, Value};
 use std::process::ExitCode;
 
-const USAGE: &str = "usage: force_report TRACE.csv [--plot OUT.png|OUT.svg]";
+#[derive(Parser)]
+#[command(
+    name = "force_report",
+    about = "Metrics and safety verdict of one force trace"
+)]
+struct Args {
+    /// The trace: CSV with the header `t,Fx,Fy,Fz,F1,F2` (seconds, newtons).
+    #[arg(value_name = "TRACE.csv")]
+    input: String,
+    /// Also plot the trace to this file (.png or .svg).
+    #[arg(long, value_name = "OUT.png|OUT.svg")]
+    plot: Option<String>,
+}
 
-fn run() -> Result<(), String> {
-    let mut args = std::env::args().skip(1);
-    let mut input = None;
-    let mut plot = None;
-    while let Some(a) = args.next() {
-        match a.as_str() {
-            "--plot" => plot = Some(args.next().ok_or("--plot needs a file name")?),
-            "-h" | "--help" => {
-                println!("{USAGE}");
-                return Ok(());
-            }
-            s if s.starts_with("--") => return Err(format!("unknown option {s}; {USAGE}")),
-            s if input.is_none() => input = Some(s.to_string()),
-            s => return Err(format!("unexpected argument {s}; {USAGE}")),
-        }
-    }
-    let input = input.ok_or(USAGE)?;
+fn run(args: Args) -> Result<(), String> {
+    let Args { input, plot } = args;
     let trace = ForceTrace::from_csv_path(&input).map_err(|e| match e {
         nti_forces::ForceError::Io { .. } => e.to_string(),
         other => format!("{input}: {other}"),
@@ -66,7 +64,7 @@ fn run() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
-    match run() {
+    match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("force_report: {e}");

@@ -14,40 +14,27 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use candle_core::Device;
+use clap::Parser;
 use nti_policy::{load_lerobot, load_policy, PolicyError};
 
+#[derive(Parser)]
+#[command(
+    name = "policy_infer",
+    about = "Run a policy checkpoint on observations stored as tensors"
+)]
 struct Args {
+    /// The checkpoint directory (ours, or LeRobot's with --lerobot).
+    #[arg(long)]
     checkpoint: PathBuf,
+    /// The checkpoint is LeRobot's ACT.
+    #[arg(long)]
     lerobot: bool,
+    /// The input tensors (safetensors).
+    #[arg(long)]
     inputs: PathBuf,
+    /// Where to write the predicted chunk (safetensors).
+    #[arg(long)]
     out: PathBuf,
-}
-
-const USAGE: &str = "usage: policy_infer --checkpoint DIR [--lerobot] --inputs IN.safetensors --out OUT.safetensors";
-
-fn parse() -> Result<Args, String> {
-    let mut checkpoint = None;
-    let mut inputs = None;
-    let mut out = None;
-    let mut lerobot = false;
-    let mut it = std::env::args().skip(1);
-    while let Some(a) = it.next() {
-        let mut value = |name: &str| it.next().ok_or(format!("{name} needs a value"));
-        match a.as_str() {
-            "--checkpoint" => checkpoint = Some(PathBuf::from(value("--checkpoint")?)),
-            "--inputs" => inputs = Some(PathBuf::from(value("--inputs")?)),
-            "--out" => out = Some(PathBuf::from(value("--out")?)),
-            "--lerobot" => lerobot = true,
-            "-h" | "--help" => return Err(USAGE.into()),
-            other => return Err(format!("unknown argument `{other}`\n{USAGE}")),
-        }
-    }
-    Ok(Args {
-        checkpoint: checkpoint.ok_or(format!("--checkpoint is required\n{USAGE}"))?,
-        inputs: inputs.ok_or(format!("--inputs is required\n{USAGE}"))?,
-        out: out.ok_or(format!("--out is required\n{USAGE}"))?,
-        lerobot,
-    })
 }
 
 fn run(args: &Args) -> Result<(), PolicyError> {
@@ -81,14 +68,7 @@ fn run(args: &Args) -> Result<(), PolicyError> {
 }
 
 fn main() -> ExitCode {
-    let args = match parse() {
-        Ok(a) => a,
-        Err(msg) => {
-            eprintln!("{msg}");
-            return ExitCode::from(2);
-        }
-    };
-    match run(&args) {
+    match run(&Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("policy_infer: {e}");

@@ -1,10 +1,11 @@
 //! Device specifications on the command line: `fri:HOST:PORT` for the arm,
 //! `v4l:/dev/videoN` for Camera 1, `serial:/dev/ttyX[:BAUD]` for the
-//! prosthesis force monitor. Each opens the hardware back-end behind the
+//! prosthesis force monitor, and a person's teleoperation handle by name. Each opens the hardware back-end behind the
 //! device trait; back-ends that need system libraries are cargo features of
 //! this crate (`v4l`, `serial`), and asking for one that was not compiled in
 //! says how to rebuild.
 
+use crate::system::Devices;
 use crate::Error;
 use nti_forces::ForceSource;
 use nti_iiwa::Arm;
@@ -59,6 +60,47 @@ impl DeviceSpec {
             other => Err(Error::Config(format!(
                 "device '{spec}': unknown kind '{other}' (fri, v4l, serial)"
             ))),
+        }
+    }
+}
+
+/// What a device is for in an autonomous trial, each with its kind of
+/// specification.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DeviceRole {
+    /// The arm: `fri:HOST:PORT`.
+    Arm,
+    /// Camera 1: `v4l:/dev/videoN`.
+    Camera,
+    /// The prosthesis force monitor: `serial:/dev/ttyX[:BAUD]`.
+    Forces,
+}
+
+impl DeviceRole {
+    /// The form of this role's specification, as the flags' help writes it.
+    pub fn expected(self) -> &'static str {
+        match self {
+            DeviceRole::Arm => "fri:HOST:PORT",
+            DeviceRole::Camera => "v4l:/dev/videoN",
+            DeviceRole::Forces => "serial:/dev/ttyX[:BAUD]",
+        }
+    }
+
+    /// `spec` back when it parses as a device of this role's kind, otherwise
+    /// why not (a command-line flag's value parser).
+    ///
+    /// ```
+    /// use nti::hardware::DeviceRole;
+    /// assert!(DeviceRole::Arm.check("fri:10.0.0.2:30200").is_ok());
+    /// assert_eq!(DeviceRole::Arm.check("v4l:/dev/video0").unwrap_err(), "expected fri:HOST:PORT");
+    /// ```
+    pub fn check(self, spec: &str) -> Result<String, String> {
+        match (self, DeviceSpec::parse(spec)) {
+            (DeviceRole::Arm, Ok(DeviceSpec::Fri(_)))
+            | (DeviceRole::Camera, Ok(DeviceSpec::V4l(_)))
+            | (DeviceRole::Forces, Ok(DeviceSpec::Serial(..))) => Ok(spec.to_string()),
+            (_, Ok(_)) => Err(format!("expected {}", self.expected())),
+            (_, Err(e)) => Err(e.to_string()),
         }
     }
 }
@@ -135,6 +177,92 @@ fn open_serial(path: &str, _baud: u32) -> Result<Box<dyn ForceSource>, Error> {
     Err(Error::Config(format!(
         "forces '{path}': this build has no serial support; rebuild with `--features serial`"
     )))
+}
+
+/// The hardware of an autonomous trial, opened from its specifications:
+/// an FRI arm, a V4L2 Camera 1, and a serial force monitor or
+/// [`NoProsthesis`].
+pub struct HardwareDevices {
+    arm: Box<dyn Arm>,
+    camera: Box<dyn FrameSource>,
+    forces: Box<dyn ForceSource>,
+    has_prosthesis: bool,
+}
+
+impl HardwareDevices {
+    /// Open the arm (`fri:HOST:PORT`, waiting until it is commanding), the
+    /// camera (`v4l:/dev/videoN`) and, when given, the force monitor
+    /// (`serial:/dev/ttyX[:BAUD]`; without one, [`NoProsthesis`]).
+    pub fn open(arm: &str, camera: &str, forces: Option<&str>) -> Result<Self, Error> {
+        let arm = open_arm(arm)?;
+        let camera = open_camera(camera)?;
+        let (forces, has_prosthesis): (Box<dyn ForceSource>, bool) = match forces {
+            Some(spec) => (open_forces(spec)?, true),
+            None => (Box::new(NoProsthesis), false),
+        };
+        Ok(Self {
+            arm,
+            camera,
+            forces,
+            has_prosthesis,
+        })
+    }
+
+    /// Whether a force monitor was opened (otherwise no force sample is
+    /// expected, and the loop must not wait for one).
+    pub fn has_prosthesis(&self) -> bool {
+        self.has_prosthesis
+    }
+
+    /// The devices, for [`crate::system::run_autonomous_trial`].
+    pub fn devices(&mut self) -> Devices<'_> {
+        Devices {
+            arm: self.arm.as_mut(),
+            camera: self.camera.as_mut(),
+            forces: self.forces.as_mut(),
+        }
+    }
+}
+
+/// Open a person's teleoperation handle by name, its readings stamped in
+/// seconds since `epoch`: `keyboard` (this terminal), `gamepad` (feature
+/// `gamepad`), `spacemouse` (Linux, feature `spacemouse`).
+pub fn open_teleop(
+    name: &str,
+    epoch: std::time::Instant,
+) -> Result<Box<dyn nti_teleop::TeleopDevice>, Error> {
+    let failed = |e: nti_teleop::TeleopError| Error::Config(e.to_string());
+    match name {
+        "keyboard" => Ok(Box::new(
+            nti_teleop::keyboard::TerminalKeyboard::open(
+                epoch,
+                nti_teleop::KeyboardConfig::default(),
+            )
+            .map_err(failed)?,
+        )),
+        #[cfg(feature = "gamepad")]
+        "gamepad" => Ok(Box::new(
+            nti_teleop::gamepad::Gamepad::open_first(epoch).map_err(failed)?,
+        )),
+        #[cfg(not(feature = "gamepad"))]
+        "gamepad" => Err(Error::Config(
+            "--device gamepad needs a build with `--features gamepad` (libudev)".into(),
+        )),
+        #[cfg(all(feature = "spacemouse", target_os = "linux"))]
+        "spacemouse" => {
+            let path = nti_teleop::spacemouse::SpaceMouse::find().map_err(failed)?;
+            Ok(Box::new(
+                nti_teleop::spacemouse::SpaceMouse::open(&path, epoch).map_err(failed)?,
+            ))
+        }
+        #[cfg(not(all(feature = "spacemouse", target_os = "linux")))]
+        "spacemouse" => Err(Error::Config(
+            "--device spacemouse needs Linux and a build with `--features spacemouse`".into(),
+        )),
+        other => Err(Error::Config(format!(
+            "--device {other}: expected keyboard, gamepad or spacemouse"
+        ))),
+    }
 }
 
 /// A force source for setups without a prosthesis (a patient, or a dry

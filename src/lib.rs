@@ -27,9 +27,13 @@ pub use nti_seg as seg;
 pub use nti_sim as sim;
 pub use nti_teleop as teleop;
 
+pub mod benchmark;
 pub mod console;
+pub mod demos;
+pub mod dry_run;
 pub mod experiment;
 pub mod hardware;
+pub mod main_job;
 pub mod perception;
 pub mod report;
 pub mod safety_layer;

@@ -8,6 +8,7 @@
 
 use image::RgbImage;
 use nti_core::{Force3, PlanarPose};
+use nti_policy::{Observation, PolicyConfig};
 use nti_seg::{BinaryMask, CoarseSegmenter, TrackerConfig, TubeObservation, TubeTracker};
 use serde::{Deserialize, Serialize};
 
@@ -21,6 +22,10 @@ pub struct PerceptionConfig {
     pub image_width: usize,
     /// Height of the model image, pixels.
     pub image_height: usize,
+    /// Channels of the model image: the one-channel mask image repeated, for a
+    /// model that takes RGB-shaped input (the paper preset's ResNet-18); 1 by
+    /// default.
+    pub image_channels: usize,
 }
 
 impl Default for PerceptionConfig {
@@ -29,6 +34,20 @@ impl Default for PerceptionConfig {
             tracker: TrackerConfig::default(),
             image_width: 64,
             image_height: 48,
+            image_channels: 1,
+        }
+    }
+}
+
+impl PerceptionConfig {
+    /// The default tracker with the image a policy's model takes (width,
+    /// height and channels of its configuration).
+    pub fn for_model(config: &PolicyConfig) -> Self {
+        Self {
+            image_width: config.image_width,
+            image_height: config.image_height,
+            image_channels: config.image_channels,
+            ..Self::default()
         }
     }
 }
@@ -86,7 +105,34 @@ impl<S: CoarseSegmenter> Perception<S> {
 
     /// The model image's shape `[C, H, W]`.
     pub fn image_shape(&self) -> [usize; 3] {
-        [1, self.config.image_height, self.config.image_width]
+        [
+            self.config.image_channels.max(1),
+            self.config.image_height,
+            self.config.image_width,
+        ]
+    }
+
+    /// The policy's observation of a perceived frame and the arm's pose and
+    /// force: the mask image (repeated to the model's channels) and
+    /// [`state_vector`]. Training examples and the control loop both build
+    /// their observations here.
+    pub fn observation(
+        &self,
+        perceived: &Perceived,
+        pose: &PlanarPose,
+        ee_force: &Force3,
+    ) -> Observation {
+        let [channels, _, _] = self.image_shape();
+        let image = if channels == 1 {
+            perceived.image.clone()
+        } else {
+            perceived.image.repeat(channels)
+        };
+        Observation {
+            image_shape: self.image_shape(),
+            image,
+            state: state_vector(pose, ee_force),
+        }
     }
 
     /// Segment and track one frame. Never fails: a frame the segmenter
@@ -182,6 +228,27 @@ mod tests {
             &Force3::new(1.0, 2.0, 3.0),
         );
         assert_eq!(v, vec![0.5, 0.25, 0.125, 1.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn a_three_channel_model_sees_the_mask_image_three_times() {
+        let config = PerceptionConfig {
+            image_width: 4,
+            image_height: 3,
+            image_channels: 3,
+            ..PerceptionConfig::default()
+        };
+        let p = Perception::new(config);
+        let perceived = Perceived {
+            image: (0..12).map(|v| v as f32).collect(),
+            tube: None,
+            failure: None,
+        };
+        let pose = PlanarPose::new(0.1, 0.2, 0.3);
+        let obs = p.observation(&perceived, &pose, &Force3::new(1.0, 2.0, 3.0));
+        assert_eq!(obs.image_shape, [3, 3, 4]);
+        assert_eq!(obs.image, perceived.image.repeat(3));
+        assert_eq!(obs.state, state_vector(&pose, &Force3::new(1.0, 2.0, 3.0)));
     }
 
     #[test]

@@ -1,11 +1,17 @@
-//! Reports of an evaluation: the table beside the paper's Table I (Markdown and CSV),
-//! the radar chart, and success per training seed.
+//! Reports of trials and evaluations: the table beside the paper's Table I
+//! (Markdown and CSV), the radar chart, success per training seed, a trial's
+//! force trace and overlay frames.
 
+use crate::perception::Perceived;
+use crate::system::TrialLog;
 use crate::Error;
+use image::RgbImage;
 use nti_forces::{
-    plot_radar, read_reference_csv, EvaluationTable, RadarSeries, SafetyThresholds, Trial,
+    plot_force_trace, plot_radar, read_reference_csv, EvaluationTable, ForceTrace, RadarSeries,
+    SafetyThresholds, Trial,
 };
 use nti_policy::Variant;
+use nti_seg::{render_overlay, OverlayStyle};
 use std::path::Path;
 
 /// The paper's Table I (testdata/table1.csv).
@@ -20,15 +26,8 @@ pub fn evaluation_report(dir: &Path, trials: &[Trial], header: &str) -> Result<S
         "# Evaluation on the nti phantom\n\n{header}\n\n{}",
         table.to_markdown(&paper)
     );
-    let write = |name: &str, text: &str| {
-        let path = dir.join(name);
-        std::fs::write(&path, text).map_err(|source| Error::Io {
-            path: path.display().to_string(),
-            source,
-        })
-    };
-    write("table.md", &md)?;
-    write("table.csv", &table.to_csv())?;
+    write_text(dir, "table.md", &md)?;
+    write_text(dir, "table.csv", &table.to_csv())?;
     let series: Vec<RadarSeries> = table.rows.iter().map(RadarSeries::from_summary).collect();
     plot_radar(
         &series,
@@ -37,6 +36,75 @@ pub fn evaluation_report(dir: &Path, trials: &[Trial], header: &str) -> Result<S
         dir.join("radar.png"),
     )?;
     Ok(md)
+}
+
+/// Writes `summary.md` (the table of `trials` beside the paper's rows of
+/// `paper_groups`), `table.csv` and, when there is any row, `radar.png`
+/// titled `radar_title` (the paper's rows named `GROUP (paper)`) into `dir`.
+/// Returns the table and its Markdown.
+pub fn table_beside_paper(
+    dir: &Path,
+    trials: &[Trial],
+    paper_groups: &[&str],
+    radar_title: &str,
+) -> Result<(EvaluationTable, String), Error> {
+    let table = EvaluationTable::from_trials(trials);
+    let paper = read_reference_csv(PAPER_TABLE.as_bytes())?;
+    let paper_rows: Vec<_> = paper
+        .into_iter()
+        .filter(|r| paper_groups.contains(&r.group.as_str()))
+        .collect();
+    let markdown = table.to_markdown(&paper_rows);
+    write_text(dir, "summary.md", &markdown)?;
+    write_text(dir, "table.csv", &table.to_csv())?;
+    let mut series: Vec<RadarSeries> = table.rows.iter().map(RadarSeries::from_summary).collect();
+    series.extend(paper_rows.iter().map(|r| {
+        let mut s = RadarSeries::from_reference(r);
+        s.name = format!("{} (paper)", r.group);
+        s
+    }));
+    if !series.is_empty() {
+        plot_radar(
+            &series,
+            &SafetyThresholds::default(),
+            radar_title,
+            dir.join("radar.png"),
+        )?;
+    }
+    Ok((table, markdown))
+}
+
+/// Plots the prosthesis trace of a trial (impulse threshold 1.5 N, the
+/// paper's safety thresholds) to `path`, when the trial has one.
+pub fn save_trial_trace(log: &TrialLog, title: &str, path: &Path) -> Result<(), Error> {
+    if let Ok(trace) = ForceTrace::from_samples(&log.samples) {
+        plot_force_trace(&trace, 1.5, &SafetyThresholds::default(), title, path)?;
+    }
+    Ok(())
+}
+
+/// Saves the frame with the tracked tube drawn on it to `path`. Overlays are
+/// for people: a failure to draw or save one is ignored, so that it never
+/// stops a trial.
+pub fn save_overlay(path: &Path, frame: &RgbImage, perceived: &Perceived) {
+    if let Ok(img) = render_overlay(
+        frame,
+        None,
+        None,
+        perceived.tube.as_ref(),
+        &OverlayStyle::default(),
+    ) {
+        let _ = img.save(path);
+    }
+}
+
+/// Writes `text` to `dir/name`.
+fn write_text(dir: &Path, name: &str, text: &str) -> Result<(), Error> {
+    let path = dir.join(name);
+    std::fs::write(&path, text).map_err(|source| Error::Io {
+        path: path.display().to_string(),
+        source,
+    })
 }
 
 /// Success per training seed, then mean ± sample standard deviation of the success

@@ -3,7 +3,7 @@
 //! training episodes, and run one autonomous intubation over the device
 //! traits (so the same loop drives the phantom or the hardware).
 
-use crate::perception::{state_vector, Perceived, Perception};
+use crate::perception::{Perceived, Perception};
 use crate::safety_layer::{
     Decision, Fault, HaltReason, LinkObservation, Response, Retractor, SafetyLayer,
     SafetyLayerConfig, SettingRange, StepObservation,
@@ -14,8 +14,8 @@ use nti_core::{Force3, IncrementLimits, PlanarPose, PoseIncrement, ProsthesisSam
 use nti_data::{Dataset, DatasetWriter, EpisodeMeta, EpisodeSource, StepValues};
 use nti_forces::ForceSource;
 use nti_iiwa::Arm;
-use nti_policy::{Observation, Policy, TrainingEpisode};
-use nti_seg::FrameSource;
+use nti_policy::{Policy, TrainingEpisode};
+use nti_seg::{CoarseSegmenter, FrameSource};
 use nti_sim::{
     run_episode, CameraConfig, Controller, EpisodeOptions, EpisodeRecord, OperatorKind,
     PhantomConfig, ScriptedOperator,
@@ -110,8 +110,11 @@ pub fn training_episode(
     let mut states = Vec::with_capacity(n * 6);
     let mut actions = Vec::with_capacity(n * 3);
     for step in &episode.steps {
-        images.extend(perception.perceive(&step.frame).image);
-        states.extend(state_vector(&step.values.pose, &step.values.ee_force));
+        let perceived = perception.perceive(&step.frame);
+        let observation =
+            perception.observation(&perceived, &step.values.pose, &step.values.ee_force);
+        images.extend(observation.image);
+        states.extend(observation.state);
         actions.extend(step.values.action.to_array().iter().map(|&v| v as f32));
     }
     Ok(TrainingEpisode::new(shape, images, 6, states, 3, actions)?)
@@ -380,10 +383,134 @@ pub type Judge<'a> = dyn FnMut() -> Option<Result<(), String>> + 'a;
 /// made of it (for live progress and overlay pictures).
 pub type StepHook<'a> = dyn FnMut(&StepLog, &RgbImage, &Perceived) + 'a;
 
+/// The three devices of an autonomous trial behind their traits: the
+/// phantom's ([`run_phantom_trial`]) or the hardware's
+/// ([`crate::hardware::HardwareDevices`]).
+pub struct Devices<'a> {
+    /// The arm.
+    pub arm: &'a mut dyn Arm,
+    /// Camera 1.
+    pub camera: &'a mut dyn FrameSource,
+    /// The prosthesis force monitor ([`crate::hardware::NoProsthesis`] on
+    /// a setup without one).
+    pub forces: &'a mut dyn ForceSource,
+}
+
+/// What one control step starts from: the frame in hand and the arm's state
+/// read before it.
+#[derive(Debug, Clone, Copy)]
+pub struct ControlInput<'a> {
+    /// The Camera-1 frame.
+    pub frame: &'a RgbImage,
+    /// Measured end-effector pose.
+    pub pose: PlanarPose,
+    /// Measured end-effector force.
+    pub ee_force: Force3,
+    /// The pose last commanded: the step's target is this pose moved by the
+    /// step's increment.
+    pub commanded_pose: PlanarPose,
+    /// Age of the arm state on the loop's clock, seconds.
+    pub state_age_s: f64,
+}
+
+/// Wall-clock times of one control step's stages, seconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct StepTiming {
+    /// Segmentation and tube tracking.
+    pub perception_s: f64,
+    /// The policy (chunk prediction, confidence, ensemble).
+    pub policy_s: f64,
+    /// Frame in hand to the policy's action ([`StepLog::decide_s`]).
+    pub decide_s: f64,
+    /// Frame in hand to the command ready (the safety check and the target
+    /// included).
+    pub total_s: f64,
+}
+
+/// What one control step decided.
+#[derive(Debug, Clone)]
+pub struct ControlDecision {
+    /// What perception made of the frame.
+    pub perceived: Perceived,
+    /// The policy's ensembled confidence.
+    pub confidence: f32,
+    /// The safety layer's verdict on the step.
+    pub verdict: Decision,
+    /// The increment to send: the policy's action clamped to the limits,
+    /// zero when the verdict is a halt.
+    pub increment: PoseIncrement,
+    /// The target to command: `commanded_pose` moved by `increment`.
+    pub target: PlanarPose,
+    /// How long the stages took.
+    pub timing: StepTiming,
+}
+
+/// One control step, frame in hand to command ready: perceive the frame,
+/// build the observation, ask the policy, let the safety layer judge the
+/// step, clamp the action and compose the target. The autonomous loop
+/// ([`run_autonomous_trial`]) and the step benchmark
+/// ([`crate::benchmark`]) both run this function.
+///
+/// A panic in perception or in the policy, a policy error and a non-finite
+/// action or confidence are faults: `Err` with the [`HaltReason`] the layer
+/// recorded, before any verdict. A verdict of [`Decision::Halt`] comes with
+/// a zero increment; the caller must not command it.
+pub fn control_step<S: CoarseSegmenter>(
+    input: &ControlInput<'_>,
+    perception: &Perception<S>,
+    policy: &mut dyn Policy,
+    layer: &mut SafetyLayer,
+    limits: &IncrementLimits,
+) -> Result<ControlDecision, HaltReason> {
+    let started = Instant::now();
+    let perceived = unwind_as_error("perception", || perception.perceive(input.frame))
+        .map_err(|why| layer.fault(Fault::Camera(why)))?;
+    let perceived_at = Instant::now();
+    let observation = perception.observation(&perceived, &input.pose, &input.ee_force);
+    let act = match unwind_as_error("the policy", || policy.act(&observation)) {
+        Ok(Ok(a)) => a,
+        Ok(Err(e)) => return Err(layer.fault(Fault::Policy(e.to_string()))),
+        Err(why) => return Err(layer.fault(Fault::Policy(why))),
+    };
+    if !(act.action.iter().all(|v| v.is_finite()) && act.confidence.is_finite()) {
+        let why = format!(
+            "non-finite output: action {:?}, confidence {}",
+            act.action, act.confidence
+        );
+        return Err(layer.fault(Fault::Policy(why)));
+    }
+    let decided = Instant::now();
+    let verdict = layer.check(&StepObservation {
+        ee_force: input.ee_force,
+        confidence: Some(f64::from(act.confidence)),
+        tube_found: perceived.tube_found(),
+        state_age_s: input.state_age_s,
+    });
+    let increment = match verdict {
+        Decision::Continue => policy_increment(&act.action).clamped(limits),
+        Decision::Halt(_) => PoseIncrement::ZERO,
+    };
+    let target = input.commanded_pose.compose(&increment);
+    let timing = StepTiming {
+        perception_s: (perceived_at - started).as_secs_f64(),
+        policy_s: (decided - perceived_at).as_secs_f64(),
+        decide_s: (decided - started).as_secs_f64(),
+        total_s: started.elapsed().as_secs_f64(),
+    };
+    Ok(ControlDecision {
+        perceived,
+        confidence: act.confidence,
+        verdict,
+        increment,
+        target,
+        timing,
+    })
+}
+
 /// One autonomous intubation: per control step read the arm, check that its
-/// state and the prosthesis forces are fresh, grab a frame, perceive, ask
-/// the policy, let the safety layer decide, command the arm, drain the
-/// force source, and ask the judge.
+/// state and the prosthesis forces are fresh, grab a frame, run the
+/// [`control_step`] (perceive, ask the policy, let the safety layer
+/// decide), command the arm, drain the force source, and ask the judge.
 ///
 /// Every fault ends in a safe state: a safety limit, and any error of the
 /// arm's state, a command, the camera, the policy (a non-finite action or
@@ -394,11 +521,8 @@ pub type StepHook<'a> = dyn FnMut(&StepLog, &RgbImage, &Perceived) + 'a;
 /// held. The trial then ends [`TrialEnd::Halted`] with the reason. Only a
 /// configuration that fails [`TrialConfig::validate`] is an `Err`, before
 /// anything moves.
-#[allow(clippy::too_many_arguments)]
 pub fn run_autonomous_trial(
-    arm: &mut dyn Arm,
-    camera: &mut dyn FrameSource,
-    forces: &mut dyn ForceSource,
+    devices: Devices<'_>,
     policy: &mut dyn Policy,
     perception: &Perception,
     config: &TrialConfig,
@@ -406,6 +530,11 @@ pub fn run_autonomous_trial(
     on_step: &mut StepHook<'_>,
 ) -> Result<TrialLog, Error> {
     config.validate()?;
+    let Devices {
+        arm,
+        camera,
+        forces,
+    } = devices;
     let mut layer = SafetyLayer::new(config.safety)?;
     policy.reset();
     let mut retractor = Retractor::new(config.safety.retract_distance_m, config.limits);
@@ -445,58 +574,35 @@ pub fn run_autonomous_trial(
                 Ok(Err(e)) => break 'trial Some(layer.fault(Fault::Camera(e.to_string()))),
                 Err(why) => break 'trial Some(layer.fault(Fault::Camera(why))),
             };
-            let started = Instant::now();
-            let perceived =
-                match unwind_as_error("perception", || perception.perceive(&frame.value)) {
-                    Ok(p) => p,
-                    Err(why) => break 'trial Some(layer.fault(Fault::Camera(why))),
-                };
-            let observation = Observation {
-                image_shape: perception.image_shape(),
-                image: perceived.image.clone(),
-                state: state_vector(&state.pose, &state.ee_force),
-            };
-            let act = match unwind_as_error("the policy", || policy.act(&observation)) {
-                Ok(Ok(a)) => a,
-                Ok(Err(e)) => break 'trial Some(layer.fault(Fault::Policy(e.to_string()))),
-                Err(why) => break 'trial Some(layer.fault(Fault::Policy(why))),
-            };
-            if !(act.action.iter().all(|v| v.is_finite()) && act.confidence.is_finite()) {
-                let why = format!(
-                    "non-finite output: action {:?}, confidence {}",
-                    act.action, act.confidence
-                );
-                break 'trial Some(layer.fault(Fault::Policy(why)));
-            }
-            let decide_s = started.elapsed().as_secs_f64();
-            let decision = layer.check(&StepObservation {
+            let input = ControlInput {
+                frame: &frame.value,
+                pose: state.pose,
                 ee_force: state.ee_force,
-                confidence: Some(f64::from(act.confidence)),
-                tube_found: perceived.tube_found(),
+                commanded_pose: state.commanded_pose,
                 state_age_s,
-            });
-            let increment = match decision {
-                Decision::Continue => policy_increment(&act.action).clamped(&config.limits),
-                Decision::Halt(_) => PoseIncrement::ZERO,
+            };
+            let step = match control_step(&input, perception, policy, &mut layer, &config.limits) {
+                Ok(step) => step,
+                Err(r) => break 'trial Some(r),
             };
             let log = StepLog {
                 time_s: frame.time_s,
                 pose: state.pose,
                 ee_force: state.ee_force,
-                action: increment,
-                confidence: act.confidence,
-                tube_found: perceived.tube_found(),
-                decide_s,
+                action: step.increment,
+                confidence: step.confidence,
+                tube_found: step.perceived.tube_found(),
+                decide_s: step.timing.decide_s,
             };
-            on_step(&log, &frame.value, &perceived);
+            on_step(&log, &frame.value, &step.perceived);
             steps.push(log);
-            if let Decision::Halt(r) = decision {
+            if let Decision::Halt(r) = step.verdict {
                 break 'trial Some(r);
             }
-            if let Err(e) = arm.command(state.commanded_pose.compose(&increment)) {
+            if let Err(e) = arm.command(step.target) {
                 break 'trial Some(layer.fault(Fault::Command(e.to_string())));
             }
-            retractor.record(increment);
+            retractor.record(step.increment);
             clock.tick(config.control_period_s);
             match drain_forces(forces, &mut samples, max_samples) {
                 Ok(n) => clock.forces_read(n),
@@ -533,7 +639,7 @@ pub fn run_autonomous_trial(
             reason,
             HaltReason::StaleProsthesis { .. } | HaltReason::Fault(Fault::ForceSource(_))
         );
-        let mut devices = Devices {
+        let mut devices = SafeStateDevices {
             arm,
             forces: (!prosthesis_failed).then_some(forces),
             samples: &mut log.samples,
@@ -631,7 +737,7 @@ impl Pacer {
     }
 }
 
-/// What [`Devices::go_to_safe_state`] did.
+/// What [`SafeStateDevices::go_to_safe_state`] did.
 struct SafeState {
     retract_steps: usize,
     retract_aborted: Option<HaltReason>,
@@ -641,7 +747,7 @@ struct SafeState {
 }
 
 /// The devices a halted loop still drives.
-struct Devices<'a, 'b> {
+struct SafeStateDevices<'a, 'b> {
     arm: &'a mut dyn Arm,
     /// `None` once the prosthesis itself failed.
     forces: Option<&'a mut dyn ForceSource>,
@@ -652,7 +758,7 @@ struct Devices<'a, 'b> {
     pacer: &'b mut Pacer,
 }
 
-impl Devices<'_, '_> {
+impl SafeStateDevices<'_, '_> {
     /// Put the arm in the safe state of `reason`, at once: stop in place,
     /// or retract (each step checked like any motion; a failed check or a
     /// device error stops the arm where it is) and hold.
@@ -826,16 +932,18 @@ pub fn run_shared_phantom_trial(
     let mut forces = nti_sim::PhantomForceSensor::new(shared.clone());
     let mut judge =
         || nti_sim::termination(&shared.borrow()).map(|r| r.map_err(|m| format!("{m:?}")));
-    run_autonomous_trial(
-        &mut arm,
-        &mut cam,
-        &mut forces,
-        policy,
-        perception,
-        config,
-        &mut judge,
-        on_step,
-    )
+    let devices = Devices {
+        arm: &mut arm,
+        camera: &mut cam,
+        forces: &mut forces,
+    };
+    run_autonomous_trial(devices, policy, perception, config, &mut judge, on_step)
+}
+
+/// The shipped small RACCT checkpoint, `testdata/models/racct-small` of this
+/// crate (regenerated by `scripts/make_shipped_model.sh`).
+pub fn shipped_checkpoint() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/models/racct-small")
 }
 
 /// The force metrics of a trial's prosthesis trace (paper defaults), when
@@ -860,6 +968,100 @@ pub fn quantile(values: &[f64], q: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::perception::PerceptionConfig;
+    use nti_policy::{Observation, PolicyAction, PolicyError};
+
+    /// A policy that answers every observation with one action.
+    struct Fixed(Vec<f32>, f32);
+
+    impl Policy for Fixed {
+        fn reset(&mut self) {}
+        fn act(&mut self, _: &Observation) -> Result<PolicyAction, PolicyError> {
+            Ok(PolicyAction {
+                action: self.0.clone(),
+                confidence: self.1,
+            })
+        }
+    }
+
+    fn input(frame: &RgbImage) -> ControlInput<'_> {
+        ControlInput {
+            frame,
+            pose: PlanarPose::new(0.5, 0.3, 0.0),
+            ee_force: Force3::new(0.5, 0.0, 0.0),
+            commanded_pose: PlanarPose::new(0.5, 0.31, 0.0),
+            state_age_s: 0.0,
+        }
+    }
+
+    #[test]
+    fn a_step_the_layer_lets_through_sends_the_clamped_action_from_the_commanded_pose() {
+        let frame = RgbImage::from_pixel(64, 48, image::Rgb([20, 20, 20]));
+        let perception = Perception::new(PerceptionConfig::default());
+        let mut layer = SafetyLayer::new(SafetyLayerConfig::default()).unwrap();
+        let limits = IncrementLimits::default();
+        let mut policy = Fixed(vec![1.0, -0.0005, 0.0], 0.5);
+        let step = control_step(
+            &input(&frame),
+            &perception,
+            &mut policy,
+            &mut layer,
+            &limits,
+        )
+        .unwrap();
+        assert_eq!(step.verdict, Decision::Continue);
+        let expected = policy_increment(&[1.0, -0.0005, 0.0]).clamped(&limits);
+        assert_eq!(
+            expected.dx_m, limits.max_translation_m,
+            "the action was clamped"
+        );
+        assert_eq!(step.increment, expected);
+        assert_eq!(
+            step.target,
+            PlanarPose::new(0.5, 0.31, 0.0).compose(&expected)
+        );
+        assert!(!step.perceived.tube_found());
+        assert!(step.timing.decide_s <= step.timing.total_s);
+    }
+
+    #[test]
+    fn a_step_the_layer_halts_sends_nothing() {
+        let frame = RgbImage::from_pixel(64, 48, image::Rgb([20, 20, 20]));
+        let perception = Perception::new(PerceptionConfig::default());
+        let mut layer = SafetyLayer::new(SafetyLayerConfig::default()).unwrap();
+        let limits = IncrementLimits::default();
+        let mut policy = Fixed(vec![0.001, 0.0, 0.0], 0.5);
+        let mut at = input(&frame);
+        at.ee_force = Force3::new(9.5, 0.0, 0.0);
+        let step = control_step(&at, &perception, &mut policy, &mut layer, &limits).unwrap();
+        assert!(
+            matches!(step.verdict, Decision::Halt(_)),
+            "{:?}",
+            step.verdict
+        );
+        assert_eq!(step.increment, PoseIncrement::ZERO);
+        assert_eq!(step.target, at.commanded_pose);
+    }
+
+    #[test]
+    fn a_non_finite_action_is_a_policy_fault_before_any_verdict() {
+        let frame = RgbImage::from_pixel(64, 48, image::Rgb([20, 20, 20]));
+        let perception = Perception::new(PerceptionConfig::default());
+        let mut layer = SafetyLayer::new(SafetyLayerConfig::default()).unwrap();
+        let mut policy = Fixed(vec![f32::NAN, 0.0, 0.0], 0.5);
+        let reason = control_step(
+            &input(&frame),
+            &perception,
+            &mut policy,
+            &mut layer,
+            &IncrementLimits::default(),
+        )
+        .unwrap_err();
+        assert!(
+            matches!(&reason, HaltReason::Fault(Fault::Policy(why)) if why.contains("non-finite")),
+            "{reason:?}"
+        );
+    }
 
     #[test]
     fn a_trial_end_reads_as_words_and_pads_as_a_whole() {

@@ -8,7 +8,7 @@
 
 use nti::perception::{Perception, PerceptionConfig};
 use nti::safety_layer::{Fault, HaltReason};
-use nti::system::{run_autonomous_trial, ArmLeft, TrialConfig, TrialEnd, TrialLog};
+use nti::system::{run_autonomous_trial, ArmLeft, Devices, TrialConfig, TrialEnd, TrialLog};
 use nti_core::{Force3, PlanarPose, ProsthesisSample, Stamped};
 use nti_forces::{ForceError, ForceSource};
 use nti_iiwa::{Arm, ArmState, IiwaError};
@@ -249,10 +249,13 @@ fn trial(faults: &[(Injected, f64)]) -> Outcome {
     let mut judge = move || {
         nti_sim::termination(&judge_phantom.borrow()).map(|r| r.map_err(|m| format!("{m:?}")))
     };
+    let devices = Devices {
+        arm: &mut arm,
+        camera: &mut camera,
+        forces: &mut forces,
+    };
     let log = run_autonomous_trial(
-        &mut arm,
-        &mut camera,
-        &mut forces,
+        devices,
         &mut policy,
         &perception,
         &config,

@@ -6,7 +6,7 @@
 use image::{Rgb, RgbImage};
 use nti::perception::{Perception, PerceptionConfig};
 use nti::safety_layer::HaltReason;
-use nti::system::{run_autonomous_trial, TrialConfig, TrialEnd};
+use nti::system::{run_autonomous_trial, Devices, TrialConfig, TrialEnd};
 use nti_core::{Force3, PlanarPose, Stamped};
 use nti_iiwa::{Arm, ArmState, IiwaError};
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
@@ -124,9 +124,11 @@ fn run(
     config.safety.max_prosthesis_age_s = None;
     let mut forces = nti::hardware::NoProsthesis;
     run_autonomous_trial(
-        arm,
-        camera,
-        &mut forces,
+        Devices {
+            arm,
+            camera,
+            forces: &mut forces,
+        },
         policy,
         &perception,
         &config,
@@ -285,9 +287,11 @@ fn a_nan_or_out_of_range_limit_is_refused_before_anything_moves() {
             ..FakeArm::new()
         };
         let e = run_autonomous_trial(
-            &mut arm,
-            &mut FakeCamera { tube: true, t: 0.0 },
-            &mut nti::hardware::NoProsthesis,
+            Devices {
+                arm: &mut arm,
+                camera: &mut FakeCamera { tube: true, t: 0.0 },
+                forces: &mut nti::hardware::NoProsthesis,
+            },
             &mut FakePolicy { confidence: 0.9 },
             &perception,
             &config,
@@ -336,9 +340,11 @@ fn a_paced_loop_and_its_retraction_send_one_command_per_control_period() {
         reads: Vec::new(),
     };
     let log = run_autonomous_trial(
-        &mut arm,
-        &mut FakeCamera { tube: true, t: 0.0 },
-        &mut nti::hardware::NoProsthesis,
+        Devices {
+            arm: &mut arm,
+            camera: &mut FakeCamera { tube: true, t: 0.0 },
+            forces: &mut nti::hardware::NoProsthesis,
+        },
         &mut FakePolicy { confidence: 0.9 },
         &perception,
         &config,

@@ -1,0 +1,329 @@
+//! The main job (`autonomous_nti`): a series of autonomous intubations with
+//! RACCT on the phantom, or one on the hardware, with live progress, a line
+//! (or a JSON object) per trial, and a report directory — the Table-I-style
+//! summary beside the paper's RACCT row, the radar chart, a force trace per
+//! trial and overlay frames of the first two trials.
+//!
+//! On hardware a trial ends at the step limit or when the safety layer
+//! halts: the operator judges the outcome, and the loop is paced to the wall
+//! clock.
+
+use crate::hardware::HardwareDevices;
+use crate::perception::{Perceived, Perception, PerceptionConfig};
+use crate::report::{save_overlay, save_trial_trace, table_beside_paper};
+use crate::system::{
+    quantile, run_autonomous_trial, run_phantom_trial, shipped_checkpoint, trial_metrics, StepLog,
+    TrialConfig, TrialLog,
+};
+use crate::Error;
+use nti_core::Channel;
+use nti_forces::Trial;
+use nti_policy::{load_policy, Policy};
+use nti_sim::{CameraConfig, PhantomConfig};
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The group name of the main job's trials in its table.
+pub const GROUP: &str = "racct (nti phantom)";
+
+/// The paper's rows printed beside the main job's.
+pub const PAPER_GROUPS: [&str; 2] = ["racct", "experienced_teleoperation"];
+
+/// What the main job runs (the flags of `autonomous_nti`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MainJobConfig {
+    /// Number of trials on the phantom (a hardware run has one).
+    pub trials: usize,
+    /// Phantom seed of the first trial (trial i uses seed + i).
+    pub seed: u64,
+    /// Policy checkpoint directory; `None`: [`shipped_checkpoint`].
+    pub checkpoint: Option<PathBuf>,
+    /// The report directory.
+    pub report: PathBuf,
+    /// One JSON object per trial and a summary object instead of text.
+    pub json: bool,
+    /// The safety layer's confidence floor, when not the default.
+    pub min_confidence: Option<f64>,
+    /// The safety layer's end-effector force limit, newtons, when not the
+    /// default.
+    pub max_ee_force_n: Option<f64>,
+    /// The arm (`fri:HOST:PORT`); with `camera`, the run is on hardware.
+    pub arm: Option<String>,
+    /// Camera 1 (`v4l:/dev/videoN`).
+    pub camera: Option<String>,
+    /// The prosthesis force monitor (`serial:/dev/ttyX[:BAUD]`); without it
+    /// a hardware run expects no prosthesis.
+    pub forces: Option<String>,
+}
+
+impl MainJobConfig {
+    /// Whether any hardware device is named.
+    pub fn hardware(&self) -> bool {
+        self.arm.is_some() || self.camera.is_some() || self.forces.is_some()
+    }
+
+    /// The trial settings: the safety limits given, and on hardware the loop
+    /// paced to the wall clock (the phantom is lock-stepped to the
+    /// commands), without a prosthesis age check when no monitor is named.
+    pub fn trial_config(&self) -> TrialConfig {
+        let mut config = TrialConfig::default();
+        if let Some(c) = self.min_confidence {
+            config.safety.min_confidence = c;
+        }
+        if let Some(f) = self.max_ee_force_n {
+            config.safety.max_ee_force_n = f;
+        }
+        config.pace_to_wall_clock = self.hardware();
+        if self.hardware() && self.forces.is_none() {
+            config.safety.max_prosthesis_age_s = None;
+        }
+        config
+    }
+}
+
+/// Run the main job, writing the trial lines (or JSON objects) and the
+/// summary to `out` and the report directory to `config.report`.
+pub fn run_main_job(config: &MainJobConfig, out: &mut dyn Write) -> Result<(), Error> {
+    let checkpoint = config.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
+    let mut policy = load_policy(&checkpoint).map_err(|e| {
+        Error::Config(format!(
+            "{}: {e} (regenerate the shipped model with scripts/make_shipped_model.sh)",
+            checkpoint.display()
+        ))
+    })?;
+    let perception = Perception::new(PerceptionConfig::for_model(policy.config()));
+    let report = &config.report;
+    let overlays = report.join("overlays");
+    let traces = report.join("force_traces");
+    for d in [report, &overlays, &traces] {
+        std::fs::create_dir_all(d).map_err(|source| io_error(d, source))?;
+    }
+    let trial_config = config.trial_config();
+    let trials = if config.hardware() { 1 } else { config.trials };
+    let mut logs: Vec<(u64, TrialLog)> = Vec::new();
+    for i in 0..trials {
+        let seed = config.seed + i as u64;
+        let progress = Progress::new(i, trials, config.json);
+        let mut on_step = |log: &StepLog, frame: &image::RgbImage, p: &Perceived| {
+            progress.step(log);
+            let k = (log.time_s / trial_config.control_period_s).round() as usize;
+            if i < 2 && k.is_multiple_of(10) {
+                save_overlay(
+                    &overlays.join(format!("trial{i:02}_step{k:03}.png")),
+                    frame,
+                    p,
+                );
+            }
+        };
+        let log = if config.hardware() {
+            run_hardware_trial(
+                config,
+                &mut policy,
+                &perception,
+                &trial_config,
+                &mut on_step,
+            )?
+        } else {
+            run_phantom_trial(
+                &mut policy,
+                &perception,
+                &PhantomConfig::default(),
+                &CameraConfig::default(),
+                seed,
+                &trial_config,
+                &mut on_step,
+            )
+            .map_err(|e| Error::Config(format!("trial {} (seed {seed}): {e}", i + 1)))?
+        };
+        progress.bar.finish_and_clear();
+        let title = format!("trial {} (seed {seed}): {}", i + 1, log.end);
+        save_trial_trace(&log, &title, &traces.join(format!("trial{i:02}.png")))?;
+        let line = if config.json {
+            trial_json(i, seed, &log).to_string()
+        } else {
+            trial_line(i, seed, &log)
+        };
+        writeln!(out, "{line}").map_err(|e| io_error(Path::new("stdout"), e))?;
+        logs.push((seed, log));
+    }
+    summarise(config, &logs, out)
+}
+
+/// The one hardware trial: the devices opened from their specifications, the
+/// operator as the judge (the loop runs to the step limit or a halt).
+fn run_hardware_trial(
+    config: &MainJobConfig,
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    trial_config: &TrialConfig,
+    on_step: &mut dyn FnMut(&StepLog, &image::RgbImage, &Perceived),
+) -> Result<TrialLog, Error> {
+    let (Some(arm), Some(camera)) = (&config.arm, &config.camera) else {
+        return Err(Error::Config(
+            "hardware needs both --arm fri:HOST:PORT and --camera v4l:/dev/videoN".into(),
+        ));
+    };
+    let mut hardware = HardwareDevices::open(arm, camera, config.forces.as_deref())?;
+    let mut judge = || None;
+    run_autonomous_trial(
+        hardware.devices(),
+        policy,
+        perception,
+        trial_config,
+        &mut judge,
+        on_step,
+    )
+}
+
+/// Control-step latencies of a trial, milliseconds.
+fn latencies_ms(log: &TrialLog) -> Vec<f64> {
+    log.steps.iter().map(|s| s.decide_s * 1e3).collect()
+}
+
+/// The JSON object of trial `i` (0-based): outcome, duration, steps, the
+/// retraction after a halt, per-channel peaks and log impulses, latency and
+/// confidence.
+pub fn trial_json(i: usize, seed: u64, log: &TrialLog) -> serde_json::Value {
+    let metrics = trial_metrics(log);
+    let lat = latencies_ms(log);
+    let confidence: Vec<f64> = log.steps.iter().map(|s| f64::from(s.confidence)).collect();
+    let per = |f: fn(&nti_forces::ChannelMetrics) -> f64| {
+        metrics
+            .as_ref()
+            .map(|m| m.per_channel(f))
+            .unwrap_or_default()
+    };
+    json!({
+        "trial": i + 1, "seed": seed, "success": log.end.is_success(), "end": log.end.to_string(),
+        "duration_s": metrics.as_ref().map_or(0.0, |m| m.duration_s), "steps": log.steps.len(),
+        "retract_steps": log.retract_steps,
+        "retract_aborted": log.retract_aborted.as_ref().map(|r| r.to_string()),
+        "arm_left": log.arm_left.map(|a| format!("{a:?}").to_lowercase()),
+        "peak_n": per(|c| c.peak_n), "log_impulse": per(|c| c.log_impulse),
+        "latency_p50_ms": quantile(&lat, 0.5), "latency_p99_ms": quantile(&lat, 0.99),
+        "confidence_p50": quantile(&confidence, 0.5),
+        "confidence_min": confidence.iter().copied().fold(f64::INFINITY, f64::min),
+    })
+}
+
+/// The text line of trial `i` (0-based): outcome, duration, steps, the
+/// largest peak over the channels and the median latency.
+pub fn trial_line(i: usize, seed: u64, log: &TrialLog) -> String {
+    let metrics = trial_metrics(log);
+    let peak = metrics.as_ref().map_or(f64::NAN, |m| {
+        Channel::ALL
+            .iter()
+            .map(|c| m.channel(*c).peak_n)
+            .fold(0.0, f64::max)
+    });
+    format!(
+        "trial {:>2} seed {seed}: {:<40} {:5.1} s  {:3} steps  max peak {:4.2} N  decide p50 {:.1} ms",
+        i + 1,
+        log.end,
+        metrics.as_ref().map_or(0.0, |m| m.duration_s),
+        log.steps.len(),
+        peak,
+        quantile(&latencies_ms(log), 0.5)
+    )
+}
+
+/// The table beside the paper, the radar chart, and the summary (a JSON
+/// object or the Markdown table and the latency line).
+fn summarise(
+    config: &MainJobConfig,
+    logs: &[(u64, TrialLog)],
+    out: &mut dyn Write,
+) -> Result<(), Error> {
+    let report = &config.report;
+    let trials: Vec<Trial> = logs
+        .iter()
+        .filter_map(|(_, log)| {
+            trial_metrics(log).map(|metrics| Trial {
+                group: GROUP.into(),
+                success: log.end.is_success(),
+                metrics,
+            })
+        })
+        .collect();
+    let lat: Vec<f64> = logs.iter().flat_map(|(_, l)| latencies_ms(l)).collect();
+    let (table, markdown) = table_beside_paper(
+        report,
+        &trials,
+        &PAPER_GROUPS,
+        "RACCT on the phantom beside the paper",
+    )?;
+    let row = table.row(GROUP);
+    let mean = |s: Option<&nti_forces::Stat>| s.and_then(|s| s.mean);
+    let text = if config.json {
+        let per = |f: &dyn Fn(&nti_forces::GroupSummary, usize) -> Option<f64>| {
+            let mut o = serde_json::Map::new();
+            for c in Channel::ALL {
+                o.insert(c.name().into(), json!(row.and_then(|r| f(r, c.index()))));
+            }
+            serde_json::Value::Object(o)
+        };
+        json!({
+            "summary": true,
+            "trials": logs.len(),
+            "success_rate": row.map_or(0.0, |r| r.success_rate),
+            "mean_time_s": mean(row.map(|r| &r.time_s)),
+            "mean_peak_n": per(&|r, i| r.peak_n[i].mean),
+            "mean_log_impulse": per(&|r, i| r.log_impulse[i].mean),
+            "latency_p50_ms": quantile(&lat, 0.5),
+            "latency_p99_ms": quantile(&lat, 0.99),
+            "report": report.display().to_string(),
+        })
+        .to_string()
+    } else {
+        format!(
+            "\n{markdown}\ncontrol step (frame in hand to command ready): p50 {:.1} ms, p99 {:.1} ms over {} steps\nreport: {}",
+            quantile(&lat, 0.5),
+            quantile(&lat, 0.99),
+            lat.len(),
+            report.display()
+        )
+    };
+    writeln!(out, "{text}").map_err(|e| io_error(Path::new("stdout"), e))
+}
+
+fn io_error(path: &Path, source: std::io::Error) -> Error {
+    Error::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// The live progress line of one trial (hidden under `--json`).
+struct Progress {
+    bar: indicatif::ProgressBar,
+}
+
+impl Progress {
+    fn new(trial: usize, trials: usize, quiet: bool) -> Self {
+        let bar = if quiet {
+            indicatif::ProgressBar::hidden()
+        } else {
+            indicatif::ProgressBar::new_spinner()
+        };
+        bar.set_prefix(format!("trial {}/{}", trial + 1, trials));
+        if let Ok(s) = indicatif::ProgressStyle::with_template("{prefix} {spinner} {msg}") {
+            bar.set_style(s);
+        }
+        Self { bar }
+    }
+
+    fn step(&self, log: &StepLog) {
+        self.bar.set_message(format!(
+            "t {:5.1} s  x {:6.1} mm  z {:6.1} mm  θ {:5.1}°  |F_ee| {:4.2} N  confidence {:.2}{}",
+            log.time_s,
+            log.pose.x_m * 1e3,
+            log.pose.z_m * 1e3,
+            log.pose.theta_rad.to_degrees(),
+            log.ee_force.norm_n(),
+            log.confidence,
+            if log.tube_found { "" } else { "  (no tube)" }
+        ));
+        self.bar.tick();
+    }
+}
