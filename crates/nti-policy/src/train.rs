@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use candle_core::{Device, Tensor, Var};
+use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -18,6 +18,7 @@ use crate::config::{PolicyConfig, TrainConfig};
 use crate::data::TrainingEpisode;
 use crate::loss::{act_l1, confidence_variant_loss, kl_divergence};
 use crate::model::{is_trainable, ChunkingModel, StepInput};
+use crate::nn::optim::{AdamW, Param};
 use crate::nn::Ctx;
 use crate::normalise::NormStats;
 use crate::policy::ChunkingPolicy;
@@ -27,50 +28,6 @@ use crate::PolicyError;
 pub const OPTIMISER_FILE: &str = "optimizer.safetensors";
 /// Step counter and loss history file of a training checkpoint.
 pub const TRAIN_STATE_FILE: &str = "train_state.json";
-
-const BETA1: f64 = 0.9;
-const BETA2: f64 = 0.999;
-const ADAM_EPS: f64 = 1e-8;
-
-/// One trained tensor with its AdamW moments.
-struct Param {
-    name: String,
-    var: Var,
-    lr: f64,
-    m: Tensor,
-    v: Tensor,
-}
-
-/// Decoupled-weight-decay Adam (Loshchilov & Hutter), PyTorch's update:
-/// `p ← p (1 − lr·wd) − lr · m̂ / (sqrt(v̂) + 1e-8)`.
-struct AdamW {
-    params: Vec<Param>,
-    weight_decay: f64,
-    step: usize,
-}
-
-impl AdamW {
-    /// One update with every learning rate scaled by `lr_factor` (the schedule).
-    fn update(&mut self, grads: &[Tensor], lr_factor: f64) -> candle_core::Result<()> {
-        self.step += 1;
-        let t = self.step as i32;
-        let bc1 = 1.0 - BETA1.powi(t);
-        let bc2 = 1.0 - BETA2.powi(t);
-        for (p, g) in self.params.iter_mut().zip(grads) {
-            // Fused on the CPU (three in-place passes), the same bits as the composed ops.
-            let opt = crate::nn::fast::AdamW {
-                beta1: BETA1,
-                beta2: BETA2,
-                bias_correction: (bc1, bc2),
-                eps: ADAM_EPS,
-                lr: p.lr * lr_factor,
-                weight_decay: self.weight_decay,
-            };
-            crate::nn::fast::adamw_update(&p.var, &mut p.m, &mut p.v, g, &opt)?;
-        }
-        Ok(())
-    }
-}
 
 /// Loss of one optimiser step.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

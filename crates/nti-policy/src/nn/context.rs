@@ -1,0 +1,60 @@
+//! The forward pass's mode and its seeded generator: training (dropout, CVAE noise
+//! drawn from a seeded ChaCha generator, since Candle's CPU generator cannot be seeded)
+//! or inference.
+
+use candle_core::{Device, Shape, Tensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// Per-call forward state: training mode and the seeded generator for dropout and z.
+pub(crate) struct Ctx {
+    rng: Option<ChaCha8Rng>,
+}
+
+impl Ctx {
+    /// Inference: no dropout, z = 0 (or the posterior mean when a target is given).
+    pub(crate) fn eval() -> Self {
+        Ctx { rng: None }
+    }
+
+    /// Training with a generator seeded from `seed`.
+    pub(crate) fn train(seed: u64) -> Self {
+        Ctx {
+            rng: Some(ChaCha8Rng::seed_from_u64(seed)),
+        }
+    }
+
+    pub(crate) fn is_train(&self) -> bool {
+        self.rng.is_some()
+    }
+
+    /// Inverted dropout with a seeded mask (Candle's CPU generator cannot be seeded).
+    pub(crate) fn dropout(&mut self, x: &Tensor, p: f32) -> candle_core::Result<Tensor> {
+        let Some(rng) = self.rng.as_mut() else {
+            return Ok(x.clone());
+        };
+        if p <= 0.0 {
+            return Ok(x.clone());
+        }
+        let keep = 1.0 / (1.0 - p);
+        let mask: Vec<f32> = (0..x.elem_count())
+            .map(|_| if rng.random::<f32>() >= p { keep } else { 0.0 })
+            .collect();
+        let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
+        x.mul(&mask)
+    }
+
+    /// Standard normal noise of the given shape (the CVAE reparameterisation).
+    pub(crate) fn randn(&mut self, shape: &Shape, dev: &Device) -> candle_core::Result<Tensor> {
+        let n = shape.elem_count();
+        let values: Vec<f32> = match self.rng.as_mut() {
+            Some(rng) => {
+                let normal = Normal::new(0.0f32, 1.0).map_err(candle_core::Error::wrap)?;
+                (0..n).map(|_| normal.sample(rng)).collect()
+            }
+            None => vec![0.0; n],
+        };
+        Tensor::from_vec(values, shape, dev)
+    }
+}
