@@ -66,15 +66,15 @@ fn parse_args() -> Result<Args, String> {
             "--config" => config = Some(PathBuf::from(value()?)),
             "--time" => {
                 let v = value()?;
-                time_runs = v
-                    .parse()
-                    .map_err(|_| format!("--time: not a count: {v}"))?;
+                time_runs = v.parse().map_err(|_| format!("--time: not a count: {v}"))?;
             }
             "-h" | "--help" => return Err(USAGE.to_owned()),
             s => return Err(format!("unknown argument {s}; {USAGE}")),
         }
     }
-    let need = |v: Option<_>, name: &str| v.ok_or(format!("{name} is required; {USAGE}"));
+    fn need<T>(v: Option<T>, name: &str) -> Result<T, String> {
+        v.ok_or(format!("{name} is required; {USAGE}"))
+    }
     Ok(Args {
         checkpoint: need(checkpoint, "--checkpoint")?,
         image: need(image, "--image")?,
@@ -141,13 +141,20 @@ fn run() -> Result<(), String> {
         let tensors = [
             (
                 "low_res_logits",
-                candle_core::Tensor::from_vec(prediction.low_res_logits.clone(), (n, side, side), &dev),
+                candle_core::Tensor::from_vec(
+                    prediction.low_res_logits.clone(),
+                    (n, side, side),
+                    &dev,
+                ),
             ),
             (
                 "iou_predictions",
                 candle_core::Tensor::from_vec(prediction.iou_predictions.clone(), n, &dev),
             ),
-            ("masks", candle_core::Tensor::from_vec(masks, (n, h, w), &dev)),
+            (
+                "masks",
+                candle_core::Tensor::from_vec(masks, (n, h, w), &dev),
+            ),
         ];
         let mut map = std::collections::HashMap::new();
         for (name, t) in tensors {
@@ -160,7 +167,10 @@ fn run() -> Result<(), String> {
     if args.time_runs > 0 {
         let side = model.config().image_size;
         let enc = median_ms(args.time_runs, || {
-            model.embed_image(&frame).map(|_| ()).map_err(|e| e.to_string())
+            model
+                .embed_image(&frame)
+                .map(|_| ())
+                .map_err(|e| e.to_string())
         })?;
         let dec = median_ms(args.time_runs, || {
             model

@@ -209,7 +209,8 @@ fn depthwise(conv: &Conv, x: &FeatureMap) -> FeatureMap {
                                 *o += tap * v;
                             }
                         } else {
-                            for (o, v) in row[lo..hi].iter_mut().zip(line[first..].iter().step_by(s))
+                            for (o, v) in
+                                row[lo..hi].iter_mut().zip(line[first..].iter().step_by(s))
                             {
                                 *o += tap * v;
                             }
@@ -298,8 +299,8 @@ fn gelu_slice_avx2(chunk: &mut [f32]) {
 /// The exact GELU, `x · Φ(x) = x (1 + erf(x / √2)) / 2` (PyTorch's `nn.GELU()`), in place.
 pub(crate) fn gelu_in_place(data: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    let wide = std::arch::is_x86_feature_detected!("avx2")
-        && std::arch::is_x86_feature_detected!("fma");
+    let wide =
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma");
     #[cfg(not(target_arch = "x86_64"))]
     let wide = false;
     data.par_chunks_mut(1 << 14).for_each(|chunk| {
@@ -366,10 +367,11 @@ pub(crate) struct SqueezeExcite {
 impl SqueezeExcite {
     pub(crate) fn forward_in_place(&self, x: &mut FeatureMap) {
         let (c, n) = (x.channels, x.plane());
+        // Summed in f64: a plain f32 sum over a 256×256 plane drifts by ~1e-5.
         let mean: Vec<f32> = x
             .data
             .par_chunks(n)
-            .map(|p| p.iter().sum::<f32>() / n as f32)
+            .map(|p| (p.iter().map(|&v| f64::from(v)).sum::<f64>() / n as f64) as f32)
             .collect();
         let hidden: Vec<f32> = (0..self.reduced)
             .map(|r| {
@@ -428,8 +430,8 @@ mod tests {
                                 {
                                     continue;
                                 }
-                                let v = x.data
-                                    [(c * x.height + iy as usize) * x.width + ix as usize];
+                                let v =
+                                    x.data[(c * x.height + iy as usize) * x.width + ix as usize];
                                 s += conv.weight[((o * cin + ci) * k + ky) * k + kx] * v;
                             }
                         }
@@ -478,7 +480,10 @@ mod tests {
                 let want = naive(&conv, &x);
                 assert_eq!((got.height, got.width), (want.height, want.width));
                 for (a, b) in got.data.iter().zip(&want.data) {
-                    assert!((a - b).abs() < 1e-5, "{depthwise} k{k} s{stride}: {a} vs {b}");
+                    assert!(
+                        (a - b).abs() < 1e-5,
+                        "{depthwise} k{k} s{stride}: {a} vs {b}"
+                    );
                 }
             }
         }
