@@ -11,9 +11,12 @@
 #   training and the three rounds) the one with the most successes in 20 closed-loop
 #   trials on the validation seeds (nti::experiment::Selection). The same
 #   demonstrations, filter, recipe and seed as the RACCT row of
-#   `evaluate --train-seeds 0,1,2` for training seed 2. Seed 2 was chosen on the
-#   validation seeds among the recipe's training seeds 0, 1, 2 (docs/policy.md); the
-#   path is bit-identical to policy_study's (checked at seed 0: the same round-3 weights, md5).
+#   `evaluate --train-seeds 0,1,2` for training seed 2. Seed 2 was the best of the
+#   recipe's training seeds 0, 1, 2 on the validation seeds (19/20); the path is
+#   bit-identical to policy_study's (checked at seed 0: the same round-3 weights, md5).
+#   The shipped file is NOT this output: it is the chain `to1` (first policy: the
+#   earlier shipped weights), 20/20 on the validation seeds, chosen over this one's
+#   19/20 (docs/policy.md gives both, with their test and main-job numbers).
 # Usage: scripts/make_shipped_model.sh [EPISODES] [STEPS] [OUT] [SEED]
 set -euo pipefail
 cd "$(dirname "$0")/.."
