@@ -135,7 +135,10 @@ fn run(args: Args) -> Result<(), String> {
     let mut per_seed = Vec::new();
     let mut chosen = Vec::new();
     let first_seed = args.train_seeds.first().copied().unwrap_or(0);
-    for variant in Variant::ALL.into_iter().filter(|v| args.variants.contains(v)) {
+    for variant in Variant::ALL
+        .into_iter()
+        .filter(|v| args.variants.contains(v))
+    {
         let train_seeds = if args.seeded_variants.contains(&variant) {
             args.train_seeds.clone()
         } else {

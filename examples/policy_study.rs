@@ -17,8 +17,9 @@
 
 use clap::Parser;
 use nti::experiment::{
-    collect_demonstrations, finished_steps, fresh_dataset, oracle_training_episodes, run_oracle_trials, run_trials,
-    train_with_takeovers, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, ORACLE_EXTRA_STATE,
+    collect_demonstrations, finished_steps, fresh_dataset, oracle_training_episodes,
+    run_oracle_trials, run_trials, train_with_takeovers, SeedSet, TakeoverPlan, TakeoverReport,
+    TakeoverRule, ORACLE_EXTRA_STATE,
 };
 use nti::perception::{Perception, PerceptionConfig};
 use nti::system::{training_episodes, trial_metrics, TrialConfig};
@@ -205,8 +206,19 @@ fn run(a: Args) -> Result<(), String> {
     let ckpt = a.out.join("models").join(&a.tag);
     if a.takeover_rounds > 0 && finished_steps(&ckpt) == Some(a.steps) {
         // A stopped run resumes at its rounds: the first training was scored already.
-        eprintln!("{}: first training finished before; resuming the rounds", ckpt.display());
-        return rounds(&a, episodes, kept.len(), &cfg, &perception, &filter, started);
+        eprintln!(
+            "{}: first training finished before; resuming the rounds",
+            ckpt.display()
+        );
+        return rounds(
+            &a,
+            episodes,
+            kept.len(),
+            &cfg,
+            &perception,
+            &filter,
+            started,
+        );
     }
     let mut trainer = Trainer::new(&cfg, &train, episodes.clone()).map_err(|e| e.to_string())?;
     let report = trainer.run(Some(&ckpt)).map_err(|e| e.to_string())?;
