@@ -813,7 +813,10 @@ pub fn validation_successes(
         ends: Vec<String>,
     }
     let step = finished_steps(dir).ok_or_else(|| {
-        Error::Config(format!("{}: no finished training to validate", dir.display()))
+        Error::Config(format!(
+            "{}: no finished training to validate",
+            dir.display()
+        ))
     })?;
     let path = dir.join("validation.json");
     if let Ok(text) = std::fs::read_to_string(&path) {
@@ -1255,15 +1258,17 @@ fn same_training(
 ) -> Result<(), Error> {
     let path = dir.join(nti_policy::train::TRAIN_STATE_FILE);
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
-    let state: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
+    let state: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| Error::Config(format!("{}: {e}", path.display())))?;
     let trained: Option<TrainConfig> = state
         .get("train")
         .and_then(|t| serde_json::from_value(t.clone()).ok());
-    let same_train = trained.is_some_and(|t| TrainConfig {
-        progress: train.progress,
-        ..t
-    } == *train);
+    let same_train = trained.is_some_and(|t| {
+        TrainConfig {
+            progress: train.progress,
+            ..t
+        } == *train
+    });
     if found != config || !same_train {
         return Err(Error::Config(format!(
             "{} holds a model trained with other settings; remove it or use another directory",

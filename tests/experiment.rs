@@ -135,7 +135,10 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
         written
     );
     // The validation scores are kept too, not rerun.
-    assert_eq!(again.chosen_round(Variant::Racct, 7).unwrap(), (chosen, successes));
+    assert_eq!(
+        again.chosen_round(Variant::Racct, 7).unwrap(),
+        (chosen, successes)
+    );
     assert_eq!(
         std::fs::metadata(dir.path().join("models/racct-seed7/validation.json"))
             .unwrap()
@@ -156,7 +159,10 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
         .err()
         .unwrap()
         .to_string();
-    assert!(err.contains("r1 holds a model trained with other settings"), "{err}");
+    assert!(
+        err.contains("r1 holds a model trained with other settings"),
+        "{err}"
+    );
 
     // Other settings in the same directory are refused, naming the directory.
     let other = Recipe {
