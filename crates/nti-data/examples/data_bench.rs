@@ -20,64 +20,59 @@ use nti_data::{
 use std::path::PathBuf;
 use std::time::Instant;
 
+#[derive(clap::Parser)]
+#[command(
+    name = "data_bench",
+    about = "Write, load, filter and cache a synthetic dataset, timed"
+)]
 struct Args {
+    /// Episodes written.
+    #[arg(long, default_value_t = 50)]
     episodes: usize,
+    /// Steps per episode.
+    #[arg(long, default_value_t = 150)]
     steps: usize,
+    /// Frame width, pixels.
+    #[arg(long, default_value_t = 640)]
     width: u32,
+    /// Frame height, pixels.
+    #[arg(long, default_value_t = 480)]
     height: u32,
+    /// PNG compression: fast, balanced or none.
+    #[arg(long, default_value = "fast", value_parser = png)]
     png: PngCompression,
+    /// Durability of finished episodes: fsync or rename.
+    #[arg(long, default_value = "fsync", value_parser = durability)]
     durability: Durability,
+    /// Width of the cached frames, pixels.
+    #[arg(long, default_value_t = 160)]
     cache_width: u32,
+    /// Height of the cached frames, pixels.
+    #[arg(long, default_value_t = 120)]
     cache_height: u32,
+    /// Amplitude of the deterministic sensor noise, grey levels.
+    #[arg(long, default_value_t = 2)]
     noise: u32,
+    /// Dataset directory (default: a temporary one).
+    #[arg(long)]
     dir: Option<PathBuf>,
 }
 
-fn parse() -> Result<Args, String> {
-    let mut a = Args {
-        episodes: 50,
-        steps: 150,
-        width: 640,
-        height: 480,
-        png: PngCompression::Fast,
-        durability: Durability::Fsync,
-        cache_width: 160,
-        cache_height: 120,
-        noise: 2,
-        dir: None,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(flag) = it.next() {
-        let mut value = || it.next().ok_or(format!("{flag} needs a value"));
-        let num = |v: String| v.parse::<usize>().map_err(|e| format!("{flag}: {e}"));
-        match flag.as_str() {
-            "--episodes" => a.episodes = num(value()?)?,
-            "--steps" => a.steps = num(value()?)?,
-            "--width" => a.width = num(value()?)? as u32,
-            "--height" => a.height = num(value()?)? as u32,
-            "--cache-width" => a.cache_width = num(value()?)? as u32,
-            "--cache-height" => a.cache_height = num(value()?)? as u32,
-            "--noise" => a.noise = num(value()?)? as u32,
-            "--dir" => a.dir = Some(PathBuf::from(value()?)),
-            "--png" => {
-                a.png = match value()?.as_str() {
-                    "fast" => PngCompression::Fast,
-                    "balanced" => PngCompression::Balanced,
-                    "none" => PngCompression::Uncompressed,
-                    other => return Err(format!("--png {other}: expected fast, balanced or none")),
-                }
-            }
-            "--durability" => {
-                a.durability = match value()?.as_str() {
-                    "fsync" => Durability::Fsync,
-                    "rename" => Durability::RenameOnly,
-                    other => return Err(format!("--durability {other}: expected fsync or rename")),
-                }
-            }
-            other => return Err(format!("unknown argument {other}")),
-        }
+fn png(v: &str) -> Result<PngCompression, String> {
+    match v {
+        "fast" => Ok(PngCompression::Fast),
+        "balanced" => Ok(PngCompression::Balanced),
+        "none" => Ok(PngCompression::Uncompressed),
+        other => Err(format!("{other}: expected fast, balanced or none")),
     }
-    Ok(a)
+}
+
+fn durability(v: &str) -> Result<Durability, String> {
+    match v {
+        "fsync" => Ok(Durability::Fsync),
+        "rename" => Ok(Durability::RenameOnly),
+        other => Err(format!("{other}: expected fsync or rename")),
+    }
 }
 
 /// A phantom-like Camera-1 frame: a lit background gradient, the bright
@@ -131,7 +126,7 @@ fn dir_size(path: &std::path::Path) -> u64 {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let a = parse()?;
+    let a = <Args as clap::Parser>::parse();
     let tmp;
     let root = match &a.dir {
         Some(d) => d.clone(),

@@ -152,35 +152,33 @@ fn json_number(v: Option<f64>) -> String {
     v.map_or_else(|| "null".to_string(), |v| format!("{v:.3}"))
 }
 
+#[derive(clap::Parser)]
+#[command(
+    name = "policy_bench",
+    about = "Inference and training step timings of the small and paper presets"
+)]
+struct Args {
+    /// Batch of the paper preset's training step.
+    #[arg(long, default_value_t = 2)]
+    paper_batch: usize,
+    /// Timed steps (the small preset runs four times as many).
+    #[arg(long, default_value_t = 3)]
+    steps: usize,
+    /// Time inference only.
+    #[arg(long)]
+    no_train: bool,
+    /// Run one preset only.
+    #[arg(long, value_parser = ["small", "paper"])]
+    only: Option<String>,
+    /// One JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
 fn main() -> Result<(), nti_policy::PolicyError> {
-    let mut paper_batch = 2;
-    let mut steps = 3;
-    let mut train_too = true;
-    let mut json = false;
-    let mut only: Option<String> = None;
-    let usage = || -> ! {
-        eprintln!(
-            "usage: policy_bench [--paper-batch N] [--steps N] [--no-train] [--only small|paper] [--json]"
-        );
-        std::process::exit(2);
-    };
-    let mut args = std::env::args().skip(1);
-    while let Some(a) = args.next() {
-        match a.as_str() {
-            "--no-train" => train_too = false,
-            "--json" => json = true,
-            "--only" => match args.next() {
-                Some(v) if v == "small" || v == "paper" => only = Some(v),
-                _ => usage(),
-            },
-            "--paper-batch" | "--steps" => match args.next().and_then(|v| v.parse().ok()) {
-                Some(v) if a == "--steps" => steps = v,
-                Some(v) => paper_batch = v,
-                None => usage(),
-            },
-            _ => usage(),
-        }
-    }
+    let args = <Args as clap::Parser>::parse();
+    let (paper_batch, steps, json, only) = (args.paper_batch, args.steps, args.json, args.only);
+    let train_too = !args.no_train;
     let run = |name: &str| only.as_deref().is_none_or(|o| o == name);
     let small = if run("small") {
         Some(bench(

@@ -12,10 +12,22 @@ use std::time::Instant;
 #[path = "../tests/support/mod.rs"]
 mod support;
 
+#[derive(clap::Parser)]
+#[command(
+    name = "perception_profile",
+    about = "Time the coarse segmenter and the post-processing"
+)]
+struct Args {
+    /// What to run: coarse, post, all, reference or compare.
+    #[arg(default_value = "all", value_parser = ["coarse", "post", "all", "reference", "compare"])]
+    what: String,
+    /// Calls timed.
+    #[arg(default_value_t = 1000)]
+    iterations: usize,
+}
+
 fn main() {
-    let mut args = std::env::args().skip(1);
-    let what = args.next().unwrap_or_else(|| "all".into());
-    let iterations: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let Args { what, iterations } = <Args as clap::Parser>::parse();
     let (frame, _) = support::phantom_frame(5);
     let tracker = TubeTracker::new(TrackerConfig::default());
     let Ok(mask) = tracker.segmenter().segment(&frame) else {

@@ -14,25 +14,33 @@ use nti_sim::{
 };
 use std::path::PathBuf;
 
+#[derive(clap::Parser)]
+#[command(name = "sim_pictures", about = "The phantom's pictures for people")]
+struct Args {
+    /// Seed of the episode.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Scripted operator: experienced, doctor or novice.
+    #[arg(long, default_value = "experienced", value_parser = |s: &str| s.parse::<OperatorKind>())]
+    operator: OperatorKind,
+    /// Directory of the pictures.
+    #[arg(long, default_value = ".")]
+    out: PathBuf,
+}
+
 fn main() {
-    if let Err(e) = run() {
+    if let Err(e) = run(<Args as clap::Parser>::parse()) {
         eprintln!("sim_pictures: {e}");
         std::process::exit(1);
     }
 }
 
-fn run() -> Result<(), Box<dyn std::error::Error>> {
-    let (mut seed, mut kind, mut out) = (7_u64, OperatorKind::Experienced, PathBuf::from("."));
-    let mut it = std::env::args().skip(1);
-    while let Some(flag) = it.next() {
-        let mut value = || it.next().ok_or_else(|| format!("{flag} needs a value"));
-        match flag.as_str() {
-            "--seed" => seed = value()?.parse()?,
-            "--operator" => kind = value()?.parse()?,
-            "--out" => out = PathBuf::from(value()?),
-            other => return Err(format!("unknown argument '{other}'").into()),
-        }
-    }
+fn run(args: Args) -> Result<(), Box<dyn std::error::Error>> {
+    let Args {
+        seed,
+        operator: kind,
+        out,
+    } = args;
     let config = PhantomConfig::default();
     let mut op = ScriptedOperator::new(kind, seed);
     let options = EpisodeOptions {

@@ -54,57 +54,40 @@ fn overridden<T: serde::Serialize + serde::de::DeserializeOwned>(
     serde_json::from_value(v).map_err(|e| format!("{var}: {e}"))
 }
 
+#[derive(clap::Parser)]
+#[command(
+    name = "sim_stats",
+    about = "Calibration statistics of the phantom, without rendering"
+)]
 struct Args {
-    operators: Vec<OperatorKind>,
+    /// Operators: all, experienced, doctor or novice.
+    #[arg(long = "operator", default_value = "all", value_parser = operators)]
+    operators: OperatorSet,
+    /// Episodes per operator.
+    #[arg(long, default_value_t = 50)]
     episodes: u64,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// One line per episode.
+    #[arg(long)]
     verbose: bool,
 }
 
-fn parse() -> Result<Args, String> {
-    let mut a = Args {
-        operators: OperatorKind::ALL.to_vec(),
-        episodes: 50,
-        seed: 1,
-        verbose: false,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(flag) = it.next() {
-        let mut value = || it.next().ok_or_else(|| format!("{flag} needs a value"));
-        match flag.as_str() {
-            "--operator" => {
-                let v = value()?;
-                a.operators = if v == "all" {
-                    OperatorKind::ALL.to_vec()
-                } else {
-                    vec![v.parse()?]
-                };
-            }
-            "--episodes" => {
-                a.episodes = value()?.parse().map_err(|e| format!("--episodes: {e}"))?
-            }
-            "--seed" => a.seed = value()?.parse().map_err(|e| format!("--seed: {e}"))?,
-            "--verbose" => a.verbose = true,
-            "-h" | "--help" => {
-                return Err(
-                    "usage: sim_stats [--operator all|experienced|doctor|novice] [--episodes N] [--seed S] [--verbose]"
-                        .into(),
-                )
-            }
-            other => return Err(format!("unknown argument '{other}' (try --help)")),
-        }
+/// The operators of `--operator`.
+#[derive(Clone)]
+struct OperatorSet(Vec<OperatorKind>);
+
+fn operators(v: &str) -> Result<OperatorSet, String> {
+    if v == "all" {
+        Ok(OperatorSet(OperatorKind::ALL.to_vec()))
+    } else {
+        Ok(OperatorSet(vec![v.parse()?]))
     }
-    Ok(a)
 }
 
 fn main() {
-    let args = match parse() {
-        Ok(a) => a,
-        Err(e) => {
-            eprintln!("{e}");
-            std::process::exit(2);
-        }
-    };
+    let args = <Args as clap::Parser>::parse();
     if let Err(e) = run(&args) {
         eprintln!("sim_stats: {e}");
         std::process::exit(1);
@@ -130,7 +113,7 @@ fn run(args: &Args) -> Result<(), Box<dyn std::error::Error>> {
         "| operator | success | failures | time s | peak Fx | Fy | Fz | F1 | F2 | lnI Fx | Fy | Fz | F1 | F2 | kept |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
-    for &kind in &args.operators {
+    for &kind in &args.operators.0 {
         let var = format!("NTI_SIM_PROFILE_{}", kind.name().to_ascii_uppercase());
         let profile: OperatorProfile = overridden(kind.profile(), &var)?;
         let wall = Instant::now();

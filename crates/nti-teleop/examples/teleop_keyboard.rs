@@ -12,11 +12,19 @@ use nti_teleop::keyboard::TerminalKeyboard;
 use nti_teleop::{IncrementMapper, KeyboardConfig, MapStatus, MapperConfig};
 use std::time::{Duration, Instant};
 
+#[derive(clap::Parser)]
+#[command(
+    name = "teleop_keyboard",
+    about = "Drive a virtual end effector from the keyboard"
+)]
+struct Args {
+    /// How long to run, seconds.
+    #[arg(default_value_t = 30.0)]
+    seconds: f64,
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let seconds: f64 = match std::env::args().nth(1) {
-        Some(s) => s.parse()?,
-        None => 30.0,
-    };
+    let seconds = <Args as clap::Parser>::parse().seconds;
     let config = MapperConfig::default();
     let mut mapper = IncrementMapper::new(config)?;
     let epoch = Instant::now();
