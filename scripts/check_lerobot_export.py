@@ -60,7 +60,8 @@ def main() -> int:
     print(f"loaded {args.repo_id} from {args.export} in {time.perf_counter() - t0:.2f} s: "
           f"{ds.num_episodes} episodes, {ds.num_frames} frames, fps {ds.fps}, "
           f"codebase_version {ds.meta.info['codebase_version']}")
-    print(f"features: {', '.join(f'{k} {v['dtype']} {list(v['shape'])}' for k, v in ds.features.items())}")
+    described = [f"{k} {v['dtype']} {list(v['shape'])}" for k, v in ds.features.items()]
+    print("features: " + ", ".join(described))
 
     def fail(msg: str) -> int:
         print(f"MISMATCH: {msg}")

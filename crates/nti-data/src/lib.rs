@@ -51,12 +51,12 @@ pub mod writer;
 pub use cache::{FrameCache, FrameCacheConfig};
 pub use episode::{Episode, EpisodeSource, Outcome, Pose6, Step, StepValues};
 pub use filter::{filter_dataset, EpisodeVerdict, FilterReport, ForceFilterConfig};
+pub use format::{
+    features, DatasetInfo, EpisodeMeta, FeatureSpec, Manifest, FORMAT_NAME, SCHEMA_VERSION,
+};
 pub use lerobot::{
     export_lerobot, import_lerobot, LeRobotExport, LeRobotExportConfig, LeRobotFloat,
     LeRobotImport, LeRobotImportConfig,
-};
-pub use format::{
-    features, DatasetInfo, EpisodeMeta, FeatureSpec, Manifest, FORMAT_NAME, SCHEMA_VERSION,
 };
 pub use reader::{Dataset, EpisodeEntry};
 pub use stats::{DatasetStats, FeatureSummary};

@@ -249,7 +249,10 @@ mod layout {
         );
         assert_eq!(f["observation.state"]["shape"], serde_json::json!([6]));
         assert_eq!(f["observation.state"]["dtype"], "float32");
-        assert_eq!(f["action"]["names"], serde_json::json!(["dx", "dz", "dtheta"]));
+        assert_eq!(
+            f["action"]["names"],
+            serde_json::json!(["dx", "dz", "dtheta"])
+        );
         assert_eq!(
             f["prosthesis.forces"]["names"],
             serde_json::json!(["Fx", "Fy", "Fz", "F1", "F2"])
@@ -271,7 +274,9 @@ mod layout {
         let stats = json(&out.join("meta/stats.json"));
         let info = json(&out.join("meta/info.json"));
         for key in info["features"].as_object().unwrap().keys() {
-            for s in ["min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"] {
+            for s in [
+                "min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99",
+            ] {
                 assert!(stats[key][s].is_array(), "{key}/{s}");
             }
             assert_eq!(stats[key]["count"], serde_json::json!([12]), "{key}");
@@ -346,11 +351,10 @@ mod layout {
         let dir = tempfile::tempdir().unwrap();
         let (source, out) = exported(dir.path());
         let file = fs::File::open(out.join("data/chunk-000/file-000.parquet")).unwrap();
-        let reader =
-            parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-                .unwrap()
-                .build()
-                .unwrap();
+        let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
+            .unwrap()
+            .build()
+            .unwrap();
         let mut pngs = Vec::new();
         for batch in reader {
             let batch = batch.unwrap();
@@ -396,7 +400,8 @@ mod bad_input {
 
     fn edit_info(out: &Path, edit: impl Fn(&mut serde_json::Value)) {
         let p = out.join("meta/info.json");
-        let mut v: serde_json::Value = serde_json::from_str(&fs::read_to_string(&p).unwrap()).unwrap();
+        let mut v: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(&p).unwrap()).unwrap();
         edit(&mut v);
         fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
     }
@@ -416,7 +421,10 @@ mod bad_input {
         let dir = tempfile::tempdir().unwrap();
         nti_dataset(&dir.path().join("nti"), false);
         let err = import_error(&dir.path().join("nti"), dir.path());
-        assert!(err.to_string().contains("not a LeRobotDataset v3.0"), "{err}");
+        assert!(
+            err.to_string().contains("not a LeRobotDataset v3.0"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -464,10 +472,17 @@ mod bad_input {
         let dir = tempfile::tempdir().unwrap();
         let out = exported(dir.path());
         edit_info(&out, |v| {
-            v["features"].as_object_mut().unwrap().remove("prosthesis.forces");
+            v["features"]
+                .as_object_mut()
+                .unwrap()
+                .remove("prosthesis.forces");
         });
         let err = import_error(&out, dir.path());
-        assert!(err.to_string().contains("missing feature 'prosthesis.forces'"), "{err}");
+        assert!(
+            err.to_string()
+                .contains("missing feature 'prosthesis.forces'"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -525,10 +540,17 @@ mod bad_input {
         let source = nti_dataset(&dir.path().join("nti"), false);
         fs::create_dir(dir.path().join("full")).unwrap();
         fs::write(dir.path().join("full/keep.txt"), "mine").unwrap();
-        let err = export_lerobot(&source, dir.path().join("full"), &LeRobotExportConfig::default())
-            .unwrap_err();
+        let err = export_lerobot(
+            &source,
+            dir.path().join("full"),
+            &LeRobotExportConfig::default(),
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("not an empty directory"), "{err}");
-        assert_eq!(fs::read_to_string(dir.path().join("full/keep.txt")).unwrap(), "mine");
+        assert_eq!(
+            fs::read_to_string(dir.path().join("full/keep.txt")).unwrap(),
+            "mine"
+        );
 
         let mut w = DatasetWriter::create(
             dir.path().join("slow"),

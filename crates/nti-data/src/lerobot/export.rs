@@ -12,8 +12,8 @@ use crate::reader::{read_regular, EpisodeEntry};
 use crate::{DataError, Dataset};
 use arrow_array::builder::{Float64Builder, Int64Builder, ListBuilder, StringBuilder};
 use arrow_array::{
-    ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array,
-    RecordBatch, StringArray, StructArray,
+    ArrayRef, BinaryArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch,
+    StringArray, StructArray,
 };
 use arrow_schema::{DataType, Field, Fields, Schema, SchemaRef};
 use parquet::arrow::ArrowWriter;
@@ -138,6 +138,8 @@ struct DataFiles {
     chunk_index: usize,
     file_index: usize,
     writer: Option<(PathBuf, ArrowWriter<File>)>,
+    /// Frames in the current file.
+    frames_in_file: usize,
     written: Vec<String>,
 }
 
@@ -161,14 +163,16 @@ impl DataFiles {
         Ok(self.writer.as_mut().expect("opened above"))
     }
 
-    /// Close the current file if it reached LeRobot's size limit; the next
-    /// episode then starts the next file (and chunk, after
-    /// [`CHUNKS_SIZE`] files), as LeRobot numbers them.
-    fn roll_if_full(&mut self) -> Result<(), DataError> {
-        let full = self
-            .writer
-            .as_ref()
-            .is_some_and(|(_, w)| w.bytes_written() >= DATA_FILE_SIZE_MB * 1024 * 1024);
+    /// Close the current file if the next episode, of `next_frames` frames
+    /// at the file's average size per frame, would take it to LeRobot's size
+    /// limit (LeRobot's rule); that episode then starts the next file (and
+    /// chunk, after [`CHUNKS_SIZE`] files), numbered as LeRobot numbers them.
+    fn roll_before(&mut self, next_frames: usize) -> Result<(), DataError> {
+        let full = self.writer.as_ref().is_some_and(|(_, w)| {
+            let written = w.bytes_written() as f64;
+            let per_frame = written / self.frames_in_file.max(1) as f64;
+            written + per_frame * next_frames as f64 >= (DATA_FILE_SIZE_MB * 1024 * 1024) as f64
+        });
         if full {
             self.close()?;
             if self.file_index == CHUNKS_SIZE - 1 {
@@ -185,6 +189,7 @@ impl DataFiles {
         if let Some((path, writer)) = self.writer.take() {
             writer.close().map_err(parquet_err(&path))?;
         }
+        self.frames_in_file = 0;
         Ok(())
     }
 }
@@ -261,7 +266,11 @@ pub fn export_lerobot(
     if config.task.is_empty() {
         return Err(DataError::Config("the LeRobot task string is empty".into()));
     }
-    let with_pose6d = dataset.episodes().iter().filter(|e| e.meta.has_pose6d).count();
+    let with_pose6d = dataset
+        .episodes()
+        .iter()
+        .filter(|e| e.meta.has_pose6d)
+        .count();
     if with_pose6d != 0 && with_pose6d != dataset.len() {
         return Err(lerobot_err(
             root,
@@ -280,9 +289,7 @@ pub fn export_lerobot(
     // follow the same order.
     let mut feature_map = Map::new();
     let mut hf_map = Map::new();
-    let vector_hf = |width: usize| {
-        json!({"feature": {"dtype": float.dtype(), "_type": "Value"}, "length": width, "_type": "List"})
-    };
+    let vector_hf = |width: usize| json!({"feature": {"dtype": float.dtype(), "_type": "Value"}, "length": width, "_type": "List"});
     for f in &numeric {
         feature_map.insert(
             f.key.into(),
@@ -348,11 +355,13 @@ pub fn export_lerobot(
         chunk_index: 0,
         file_index: 0,
         writer: None,
+        frames_in_file: 0,
         written: Vec::new(),
     };
     let mut rows: Vec<EpisodeRow> = Vec::with_capacity(dataset.len());
     let mut total = 0usize;
     for (position, entry) in dataset.episodes().iter().enumerate() {
+        files.roll_before(entry.values.len())?;
         let row = export_episode(
             entry,
             position,
@@ -364,8 +373,8 @@ pub fn export_lerobot(
             &mut files,
         )?;
         total += row.length;
+        files.frames_in_file += row.length;
         rows.push(row);
-        files.roll_if_full()?;
     }
     files.close()?;
 
@@ -519,7 +528,11 @@ fn export_episode(
             }
             Column::Image => images.finish(),
             Column::Timestamp => vector_stats(
-                &[entry.values.iter().map(|v| float.stored(v.time_s)).collect()],
+                &[entry
+                    .values
+                    .iter()
+                    .map(|v| float.stored(v.time_s))
+                    .collect()],
                 StatKind::Float,
             ),
             Column::Int(k) => {
@@ -616,7 +629,9 @@ fn write_table(path: &Path, batch: &RecordBatch, metadata: Vec<KeyValue>) -> Res
 fn write_episodes_table(root: &Path, rows: &[EpisodeRow], task: &str) -> Result<(), DataError> {
     let path = root.join(chunk_file(EPISODES_DIR, 0, 0));
     let ints = |f: &dyn Fn(&EpisodeRow) -> usize| -> ArrayRef {
-        Arc::new(Int64Array::from_iter_values(rows.iter().map(|r| f(r) as i64)))
+        Arc::new(Int64Array::from_iter_values(
+            rows.iter().map(|r| f(r) as i64),
+        ))
     };
     let mut tasks = ListBuilder::new(StringBuilder::new());
     for _ in rows {
@@ -630,7 +645,10 @@ fn write_episodes_table(root: &Path, rows: &[EpisodeRow], task: &str) -> Result<
         ("data/chunk_index".into(), ints(&|r| r.chunk_index)),
         ("data/file_index".into(), ints(&|r| r.file_index)),
         ("dataset_from_index".into(), ints(&|r| r.from_index)),
-        ("dataset_to_index".into(), ints(&|r| r.from_index + r.length)),
+        (
+            "dataset_to_index".into(),
+            ints(&|r| r.from_index + r.length),
+        ),
     ];
     for (i, (key, first)) in rows[0].stats.iter().enumerate() {
         for (name, _) in first.named() {

@@ -128,7 +128,9 @@ fn layout(
         None => {
             return Err(lerobot_err(
                 &info_path,
-                format!("several image features {images:?} and none is '{CAM1}': choose one as Camera 1"),
+                format!(
+                "several image features {images:?} and none is '{CAM1}': choose one as Camera 1"
+            ),
             ))
         }
     };
@@ -150,7 +152,10 @@ fn layout(
         }
     };
 
-    let float_vector = |key: &str, widths: &[usize], names: &[&[&str]]| -> Result<usize, DataError> {
+    let float_vector = |key: &str,
+                        widths: &[usize],
+                        names: &[&[&str]]|
+     -> Result<usize, DataError> {
         let Some(f) = get(key) else {
             return Err(lerobot_err(
                 &info_path,
@@ -169,11 +174,18 @@ fn layout(
         if !matches!(f.dtype.as_str(), "float32" | "float64") {
             return Err(lerobot_err(
                 &info_path,
-                format!("feature '{key}' is {}, nti reads float32 or float64", f.dtype),
+                format!(
+                    "feature '{key}' is {}, nti reads float32 or float64",
+                    f.dtype
+                ),
             ));
         }
         if let Some(n) = &f.names {
-            let want = names.iter().find(|w| w.len() == width).copied().unwrap_or(&[]);
+            let want = names
+                .iter()
+                .find(|w| w.len() == width)
+                .copied()
+                .unwrap_or(&[]);
             if n.iter().map(String::as_str).ne(want.iter().copied()) {
                 return Err(lerobot_err(
                     &info_path,
@@ -316,7 +328,10 @@ fn floats_at(
             path,
             key,
             row,
-            &format!("{} is not float32 or float64 without nulls", col.data_type()),
+            &format!(
+                "{} is not float32 or float64 without nulls",
+                col.data_type()
+            ),
         )
     })?;
     if v.len() != width {
@@ -342,7 +357,10 @@ fn image_at<'a>(
             path,
             key,
             row,
-            &format!("{} where an image struct {{bytes, path}} was expected", col.data_type()),
+            &format!(
+                "{} where an image struct {{bytes, path}} was expected",
+                col.data_type()
+            ),
         )
     })?;
     let bytes = s
@@ -405,7 +423,9 @@ fn read_episodes(root: &Path) -> Result<Vec<EpisodeRow>, DataError> {
                 let length = index_at(length, r, "length", path)?;
                 let from_index = index_at(from, r, "dataset_from_index", path)?;
                 let to_index = index_at(to, r, "dataset_to_index", path)?;
-                let expected_from = rows.last().map_or(0, |e: &EpisodeRow| e.from_index + e.length);
+                let expected_from = rows
+                    .last()
+                    .map_or(0, |e: &EpisodeRow| e.from_index + e.length);
                 let problem = if i != rows.len() {
                     Some(format!("episode_index {i} where {} was expected (episodes must be numbered 0, 1, … in order)", rows.len()))
                 } else if length == 0 {
@@ -431,7 +451,9 @@ fn read_episodes(root: &Path) -> Result<Vec<EpisodeRow>, DataError> {
                     Some(other) => {
                         return Err(lerobot_err(
                             path,
-                            format!("episode {i}: nti/outcome '{other}' is not Success, Failure or Aborted"),
+                            format!(
+                            "episode {i}: nti/outcome '{other}' is not Success, Failure or Aborted"
+                        ),
                         ))
                     }
                 };
@@ -537,14 +559,12 @@ pub fn import_lerobot(
     let mut rows_in_files = 0usize;
     for path in &data_files {
         let file = crate::reader::open_regular(path)?;
-        let meta = parquet::arrow::arrow_reader::ArrowReaderMetadata::load(
-            &file,
-            Default::default(),
-        )
-        .map_err(|e| DataError::Parquet {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
+        let meta =
+            parquet::arrow::arrow_reader::ArrowReaderMetadata::load(&file, Default::default())
+                .map_err(|e| DataError::Parquet {
+                    path: path.clone(),
+                    message: e.to_string(),
+                })?;
         rows_in_files += meta.metadata().file_metadata().num_rows() as usize;
         let schema = meta.schema();
         let mut needed = vec![
@@ -607,7 +627,11 @@ pub fn import_lerobot(
                 let (values, frame) = rows.next_row()?.ok_or_else(|| {
                     lerobot_err(
                         root,
-                        format!("the data files end in episode {} of {}", rows.position, episodes.len()),
+                        format!(
+                            "the data files end in episode {} of {}",
+                            rows.position,
+                            episodes.len()
+                        ),
                     )
                 })?;
                 e.push(values, &frame)?;
@@ -618,7 +642,10 @@ pub fn import_lerobot(
             };
         }
         if rows.next_row()?.is_some() {
-            return Err(lerobot_err(root, "the data files hold more rows than the episodes table lists"));
+            return Err(lerobot_err(
+                root,
+                "the data files hold more rows than the episodes table lists",
+            ));
         }
     }
     let root_out: PathBuf = partial.commit()?;
@@ -638,7 +665,10 @@ struct RowStream<'a> {
     files: &'a [PathBuf],
     /// The next file to open.
     next_file: usize,
-    reader: Option<(PathBuf, parquet::arrow::arrow_reader::ParquetRecordBatchReader)>,
+    reader: Option<(
+        PathBuf,
+        parquet::arrow::arrow_reader::ParquetRecordBatchReader,
+    )>,
     /// The batch being read and its next row.
     batch: Option<RecordBatch>,
     row: usize,
@@ -703,10 +733,7 @@ impl RowStream<'_> {
     ) -> Result<(StepValues, image::RgbImage), DataError> {
         let col = |k: &str| column(batch, k, path);
         if self.position >= self.episodes.len() {
-            return Err(lerobot_err(
-                path,
-                "more rows than the episodes table lists",
-            ));
+            return Err(lerobot_err(path, "more rows than the episodes table lists"));
         }
         let found = (
             index_at(col(keys::EPISODE_INDEX)?, r, keys::EPISODE_INDEX, path)?,

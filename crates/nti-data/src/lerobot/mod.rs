@@ -297,13 +297,14 @@ impl PartialDir {
                 });
             }
         }
-        let name = target
-            .file_name()
-            .and_then(|n| n.to_str())
-            .ok_or_else(|| DataError::Invalid {
-                path: target.to_path_buf(),
-                message: "the output path has no usable file name".into(),
-            })?;
+        let name =
+            target
+                .file_name()
+                .and_then(|n| n.to_str())
+                .ok_or_else(|| DataError::Invalid {
+                    path: target.to_path_buf(),
+                    message: "the output path has no usable file name".into(),
+                })?;
         let parent = match target.parent() {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),

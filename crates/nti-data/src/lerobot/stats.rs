@@ -134,7 +134,11 @@ impl ImageStatsAccumulator {
                 }
                 255.0
             };
-            let sum: f64 = hist.iter().enumerate().map(|(v, &c)| v as f64 * c as f64).sum();
+            let sum: f64 = hist
+                .iter()
+                .enumerate()
+                .map(|(v, &c)| v as f64 * c as f64)
+                .sum();
             let mean = sum / n as f64;
             let var = hist
                 .iter()
