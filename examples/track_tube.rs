@@ -51,7 +51,9 @@ fn parse_box(s: &str) -> Result<PixelBox, String> {
             x_max,
             y_max,
         }),
-        _ => Err(format!("--box: want X0,Y0,X1,Y1 with X0<=X1 and Y0<=Y1: {s}")),
+        _ => Err(format!(
+            "--box: want X0,Y0,X1,Y1 with X0<=X1 and Y0<=Y1: {s}"
+        )),
     }
 }
 
@@ -91,7 +93,9 @@ fn parse_args() -> Result<Args, String> {
             }
             "--dump" => dump = Some(PathBuf::from(it.next().ok_or("--dump needs a folder")?)),
             "--segmenter" => {
-                let v = it.next().ok_or("--segmenter needs hsv or repvit-sam:PATH")?;
+                let v = it
+                    .next()
+                    .ok_or("--segmenter needs hsv or repvit-sam:PATH")?;
                 sam_checkpoint = match v.split_once(':') {
                     _ if v == "hsv" => None,
                     Some(("repvit-sam", path)) if !path.is_empty() => Some(PathBuf::from(path)),

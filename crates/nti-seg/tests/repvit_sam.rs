@@ -4,7 +4,7 @@
 //! that the f32 model holds exactly), and the loader's errors.
 //!
 //! `NTI_REPVIT_SAM_FULL=DIR` also checks the official 1024-pixel shape against goldens
-//! the script writes with `--full --out DIR` (not committed: 30 MB of weights).
+//! the script writes with `--full --out DIR` (not committed: 110 MB of weights).
 #![cfg(feature = "repvit-sam")]
 
 use std::path::{Path, PathBuf};
@@ -55,7 +55,10 @@ fn u8s(t: &Tensor) -> Vec<u8> {
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 fn max_abs(a: &[f32]) -> f32 {
@@ -86,7 +89,10 @@ fn check_parity(dir: &Path) {
         .filter(|(a, b)| a != b)
         .count();
     assert_eq!(resized.as_raw().len(), want.len());
-    assert_eq!(differing, 0, "resized image differs from Pillow's in {differing} bytes");
+    assert_eq!(
+        differing, 0,
+        "resized image differs from Pillow's in {differing} bytes"
+    );
 
     // The image embedding within 1e-4 of its largest magnitude.
     let emb = model.embed_image(&g.frame).unwrap();
@@ -288,7 +294,11 @@ fn non_finite_prompts_and_empty_frames_are_errors() {
         Err(SegError::EmptyImage { .. })
     ));
     let emb = model
-        .embed_image(&image::RgbImage::from_pixel(40, 30, image::Rgb([9, 90, 200])))
+        .embed_image(&image::RgbImage::from_pixel(
+            40,
+            30,
+            image::Rgb([9, 90, 200]),
+        ))
         .unwrap();
     let err = model
         .predict(&emb, &Prompt::from_box([0.0, f32::NAN, 3.0, 4.0]), true)

@@ -170,13 +170,7 @@ impl RepVitBlock {
                 depthwise: conv_bn(&tm.pp(0), inp, inp, cfg.kernel, stride, true)?,
                 squeeze_excite: se(1)?,
                 widen: Some(conv_bn(&tm.pp(2), inp, oup, 1, 1, false)?),
-                channel_mixer: ChannelMixer::load(
-                    &w.pp("channel_mixer"),
-                    oup,
-                    2 * oup,
-                    oup,
-                    true,
-                )?,
+                channel_mixer: ChannelMixer::load(&w.pp("channel_mixer"), oup, 2 * oup, oup, true)?,
             }
         } else if cfg.stride == 1 {
             Self {

@@ -204,11 +204,7 @@ impl MaskDecoder {
                 .matmul(&up.reshape((1, uc, uh * uw))?)?
                 .reshape((1, n_masks, uh, uw))?;
             let iou = self.iou_head.forward(&iou_token)?;
-            let (first, count) = if multimask {
-                (1, n_masks - 1)
-            } else {
-                (0, 1)
-            };
+            let (first, count) = if multimask { (1, n_masks - 1) } else { (0, 1) };
             Ok((
                 masks.narrow(1, first, count)?.contiguous()?,
                 iou.narrow(1, first, count)?.contiguous()?,

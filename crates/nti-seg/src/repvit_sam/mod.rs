@@ -26,8 +26,8 @@ mod kernels;
 mod mask_decoder;
 mod prompt_encoder;
 mod segmenter;
-pub mod transforms;
 mod transformer;
+pub mod transforms;
 mod weights;
 
 use candle_core::{Device, Tensor};
@@ -168,16 +168,19 @@ impl RepVitSamConfig {
 
     fn validate(&self) -> Result<(), SegError> {
         let bad = |m: String| Err(SegError::Config(m));
-        if self.image_size == 0 || self.image_size % 16 != 0 {
+        if self.image_size == 0 || !self.image_size.is_multiple_of(16) {
             return bad(format!(
                 "image_size {} must be a positive multiple of 16",
                 self.image_size
             ));
         }
-        if self.embed_dim == 0 || self.embed_dim % 8 != 0 {
-            return bad(format!("embed_dim {} must be a multiple of 8", self.embed_dim));
+        if self.embed_dim == 0 || !self.embed_dim.is_multiple_of(8) {
+            return bad(format!(
+                "embed_dim {} must be a multiple of 8",
+                self.embed_dim
+            ));
         }
-        if self.mask_in_chans < 4 || self.mask_in_chans % 4 != 0 {
+        if self.mask_in_chans < 4 || !self.mask_in_chans.is_multiple_of(4) {
             return bad(format!(
                 "mask_in_chans {} must be a multiple of 4",
                 self.mask_in_chans
@@ -385,10 +388,7 @@ impl RepVitSam {
         let (fw, fh) = embedding.frame_size;
         let (rw, rh) = embedding.resized_size;
         // `ResizeLongestSide.apply_coords`, in f64 as NumPy does.
-        let (sx, sy) = (
-            f64::from(rw) / f64::from(fw),
-            f64::from(rh) / f64::from(fh),
-        );
+        let (sx, sy) = (f64::from(rw) / f64::from(fw), f64::from(rh) / f64::from(fh));
         let finite = |v: f32, what: &'static str| {
             if v.is_finite() {
                 Ok(v)

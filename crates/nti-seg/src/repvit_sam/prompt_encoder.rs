@@ -89,7 +89,11 @@ impl PromptEncoder {
             point_embeddings,
             not_a_point: emb("not_a_point_embed")?,
             no_mask: w.pp("no_mask_embed").tensor("weight", &[1, d], device)?,
-            mask_convs: [conv(0, 1, c / 4, 2)?, conv(3, c / 4, c, 2)?, conv(6, c, d, 1)?],
+            mask_convs: [
+                conv(0, 1, c / 4, 2)?,
+                conv(3, c / 4, c, 2)?,
+                conv(6, c, d, 1)?,
+            ],
             mask_norms: [norm(1, c / 4)?, norm(4, c)?],
             dense_pe: Tensor::zeros((1, 1), candle_core::DType::F32, device).map_err(candle_err)?,
         };
@@ -97,7 +101,10 @@ impl PromptEncoder {
         let mut pe = vec![0f32; d * grid * grid];
         for y in 0..grid {
             for x in 0..grid {
-                let v = this.encode([(x as f32 + 0.5) / grid as f32, (y as f32 + 0.5) / grid as f32]);
+                let v = this.encode([
+                    (x as f32 + 0.5) / grid as f32,
+                    (y as f32 + 0.5) / grid as f32,
+                ]);
                 for (ch, value) in v.into_iter().enumerate() {
                     pe[(ch * grid + y) * grid + x] = value;
                 }

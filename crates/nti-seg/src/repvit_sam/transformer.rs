@@ -51,7 +51,7 @@ impl Attention {
         device: &Device,
     ) -> Result<Self, SegError> {
         let inner = dim / downsample;
-        if heads == 0 || inner % heads != 0 {
+        if heads == 0 || !inner.is_multiple_of(heads) {
             return Err(SegError::Config(format!(
                 "{heads} attention heads do not divide the width {inner}"
             )));

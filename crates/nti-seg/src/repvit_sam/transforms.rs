@@ -172,7 +172,10 @@ fn bilinear_plane(
     let tx = linear_taps(in_w, out_w);
     let mut out = vec![0f32; keep_h * keep_w];
     for (y, &(y0, y1, wy0, wy1)) in ty.iter().take(keep_h).enumerate() {
-        let (r0, r1) = (&src[y0 * in_w..(y0 + 1) * in_w], &src[y1 * in_w..(y1 + 1) * in_w]);
+        let (r0, r1) = (
+            &src[y0 * in_w..(y0 + 1) * in_w],
+            &src[y1 * in_w..(y1 + 1) * in_w],
+        );
         for (x, &(x0, x1, wx0, wx1)) in tx.iter().take(keep_w).enumerate() {
             let top = wx0 * r0[x0] + wx1 * r0[x1];
             let bottom = wx0 * r1[x0] + wx1 * r1[x1];
@@ -233,8 +236,7 @@ mod tests {
     fn bilinear_doubling_matches_pytorch_align_corners_false() {
         // F.interpolate(torch.tensor([[[[0., 1.], [2., 3.]]]]), (4, 4), mode="bilinear")
         let want = [
-            0.0, 0.25, 0.75, 1.0, 0.5, 0.75, 1.25, 1.5, 1.5, 1.75, 2.25, 2.5, 2.0, 2.25, 2.75,
-            3.0,
+            0.0, 0.25, 0.75, 1.0, 0.5, 0.75, 1.25, 1.5, 1.5, 1.75, 2.25, 2.5, 2.0, 2.25, 2.75, 3.0,
         ];
         let got = bilinear_plane(&[0.0, 1.0, 2.0, 3.0], (2, 2), (4, 4), (4, 4));
         assert_eq!(got, want);

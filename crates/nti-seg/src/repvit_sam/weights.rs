@@ -83,11 +83,13 @@ impl Checkpoint {
                     .map(|d| d.as_u64().and_then(|d| usize::try_from(d).ok()))
                     .collect::<Option<Vec<usize>>>()
             });
-            let offsets = field("data_offsets").and_then(|s| s.as_array()).and_then(|a| {
-                a.iter()
-                    .map(|d| d.as_u64().and_then(|d| usize::try_from(d).ok()))
-                    .collect::<Option<Vec<usize>>>()
-            });
+            let offsets = field("data_offsets")
+                .and_then(|s| s.as_array())
+                .and_then(|a| {
+                    a.iter()
+                        .map(|d| d.as_u64().and_then(|d| usize::try_from(d).ok()))
+                        .collect::<Option<Vec<usize>>>()
+                });
             let (Some(dtype), Some(shape), Some(offsets)) = (dtype, shape, offsets) else {
                 return Err(SegError::CheckpointTensor {
                     path: label,
