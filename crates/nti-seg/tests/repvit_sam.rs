@@ -313,3 +313,74 @@ fn non_finite_prompts_and_empty_frames_are_errors() {
         Err(SegError::BufferSize { .. })
     ));
 }
+
+#[test]
+fn the_segmenter_prompts_the_first_frame_with_its_box_then_follows_the_mask() {
+    use nti_seg::repvit_sam::{InitialBox, RepVitSamSegmenter, TrackingPrompt};
+    use nti_seg::{CoarseSegmenter, PixelBox};
+    let g = golden(&testdata());
+    let model = std::sync::Arc::new(
+        RepVitSam::load_with_config(testdata().join("weights.safetensors"), g.config.clone())
+            .unwrap(),
+    );
+    let first = PixelBox {
+        x_min: 12,
+        y_min: 30,
+        x_max: 145,
+        y_max: 90,
+    };
+    let segmenter = RepVitSamSegmenter::new(
+        model.clone(),
+        TrackingPrompt {
+            initial: InitialBox::Fixed(first),
+            margin_px: 5,
+        },
+    );
+    assert_eq!(segmenter.next_box(), None);
+    let mask = segmenter.segment(&g.frame).unwrap();
+    // The first frame: the configured box, the mask of highest predicted IoU.
+    let emb = model.embed_image(&g.frame).unwrap();
+    let p = model
+        .predict(&emb, &Prompt::from_box([12.0, 30.0, 145.0, 90.0]), true)
+        .unwrap();
+    assert_eq!(mask, p.masks[p.best()]);
+    assert_eq!(
+        u8s(&g.tensors["box.masks"]).len(),
+        3 * mask.as_raw().len(),
+        "the golden box case is this prompt"
+    );
+    // The next box: the mask's extent grown by 5 px, clamped to the frame.
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let on: Vec<(usize, usize)> = (0..w * h)
+        .filter(|&i| mask.as_raw()[i] != 0)
+        .map(|i| (i % w, i / w))
+        .collect();
+    let x0 = on.iter().map(|p| p.0).min().unwrap() as u32;
+    let x1 = on.iter().map(|p| p.0).max().unwrap() as u32;
+    let y0 = on.iter().map(|p| p.1).min().unwrap() as u32;
+    let y1 = on.iter().map(|p| p.1).max().unwrap() as u32;
+    let want = PixelBox {
+        x_min: x0.saturating_sub(5),
+        y_min: y0.saturating_sub(5),
+        x_max: (x1 + 5).min(w as u32 - 1),
+        y_max: (y1 + 5).min(h as u32 - 1),
+    };
+    assert_eq!(segmenter.next_box(), Some(want));
+    // The second frame is prompted with that box.
+    let second = segmenter.segment(&g.frame).unwrap();
+    let p2 = model
+        .predict(
+            &emb,
+            &Prompt::from_box([
+                want.x_min as f32,
+                want.y_min as f32,
+                want.x_max as f32,
+                want.y_max as f32,
+            ]),
+            true,
+        )
+        .unwrap();
+    assert_eq!(second, p2.masks[p2.best()]);
+    segmenter.reset();
+    assert_eq!(segmenter.next_box(), None);
+}
