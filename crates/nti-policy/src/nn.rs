@@ -7,14 +7,14 @@
 //! max-pool built from strided views (Candle's max-pool backward needs kernel == stride).
 //! [`fast`] holds the CPU kernels (fused convolution, max-pool) with their backward.
 //!
-//! - [`context`]: the forward pass's mode and seeded generator ([`Ctx`]);
-//! - [`init`]: seeded initialisation ([`SeededInit`]);
-//! - [`linear`]: fully connected layers ([`Linear`], [`linear::affine`]);
-//! - [`embedding`]: learned tables and sinusoidal position encodings;
-//! - [`layer_norm`]: [`LayerNorm`];
-//! - [`attention`]: [`attention::MultiheadAttention`];
-//! - [`transformer`]: ACT's [`EncoderLayer`] and [`DecoderLayer`];
-//! - [`optim`]: the optimiser, AdamW ([`optim::AdamW`]), as `candle_nn::optim`.
+//! - [`context`], the forward pass's mode and seeded generator ([`Ctx`]);
+//! - [`init`], seeded initialisation ([`SeededInit`]);
+//! - [`linear`], fully connected layers ([`Linear`], [`linear::affine`]);
+//! - [`embedding`], learned tables and sinusoidal position encodings;
+//! - [`layer_norm`], [`LayerNorm`];
+//! - [`attention`], [`attention::MultiheadAttention`];
+//! - [`transformer`], ACT's [`EncoderLayer`] and [`DecoderLayer`];
+//! - [`optim`], the optimiser, AdamW ([`optim::AdamW`]), as `candle_nn::optim`.
 
 pub(crate) mod attention;
 pub(crate) mod context;
