@@ -210,7 +210,20 @@ fn run(a: Args) -> Result<(), String> {
             "{}: first training finished before; resuming the rounds",
             ckpt.display()
         );
-        return rounds(
+    } else {
+        first_training(
+            &a,
+            &cfg,
+            &train,
+            &ckpt,
+            episodes.clone(),
+            &perception,
+            kept.len(),
+            started,
+        )?;
+    }
+    if a.takeover_rounds > 0 {
+        rounds(
             &a,
             episodes,
             kept.len(),
@@ -218,10 +231,26 @@ fn run(a: Args) -> Result<(), String> {
             &perception,
             &filter,
             started,
-        );
+        )?;
     }
-    let mut trainer = Trainer::new(&cfg, &train, episodes.clone()).map_err(|e| e.to_string())?;
-    let report = trainer.run(Some(&ckpt)).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// The first training of a run and its scoring (every periodic checkpoint too with
+/// `--score-checkpoints`).
+#[allow(clippy::too_many_arguments)]
+fn first_training(
+    a: &Args,
+    cfg: &PolicyConfig,
+    train: &TrainConfig,
+    ckpt: &std::path::Path,
+    episodes: Vec<nti_policy::TrainingEpisode>,
+    perception: &Perception,
+    kept: usize,
+    started: Instant,
+) -> Result<(), String> {
+    let mut trainer = Trainer::new(cfg, train, episodes).map_err(|e| e.to_string())?;
+    let report = trainer.run(Some(ckpt)).map_err(|e| e.to_string())?;
     let val_loss = report.validation.last().map(|v| v.1);
     eprintln!(
         "[{:4.0} s] trained {} steps, validation loss {val_loss:?}",
@@ -242,11 +271,11 @@ fn run(a: Args) -> Result<(), String> {
             let mut p = nti_policy::ChunkingPolicy::load(&dir).map_err(|e| e.to_string())?;
             let step = json!({ "checkpoint_step": dir.file_name().map(|n| n.to_string_lossy().to_string()) });
             score(
-                &a,
+                a,
                 &a.tag,
                 &mut p,
-                &perception,
-                kept.len(),
+                perception,
+                kept,
                 step,
                 cfg.recurrent_window,
                 first,
@@ -256,27 +285,16 @@ fn run(a: Args) -> Result<(), String> {
     }
     let fit = json!({ "val_loss": val_loss, "chunk": diagnostics });
     score(
-        &a,
+        a,
         &a.tag,
         &mut policy,
-        &perception,
-        kept.len(),
+        perception,
+        kept,
         fit,
         cfg.recurrent_window,
         &a.ensembles,
         started,
     )?;
-    if a.takeover_rounds > 0 {
-        rounds(
-            &a,
-            episodes,
-            kept.len(),
-            &cfg,
-            &perception,
-            &filter,
-            started,
-        )?;
-    }
     Ok(())
 }
 

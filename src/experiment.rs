@@ -153,9 +153,9 @@ impl Recipe {
     /// (as many successes as the paper's loss on 40, 15/20, with 19–34 % lower nostril
     /// peaks), and three expert-takeover rounds of 40 rollouts with the default
     /// [`TakeoverRule`] (15/20 → 15, 17, 20/20 after rounds 1, 2, 3), the result chosen
-    /// among the four models by 20 validation trials (training seeds differ by up to 7
-    /// of 20 in the last round). The shipped RACCT is this recipe's
-    /// (scripts/make_shipped_model.sh).
+    /// among the four models by 20 validation trials (the last round was the best in
+    /// only 3 of 9 trainings). scripts/make_shipped_model.sh trains it with seed 2; the
+    /// shipped RACCT is an earlier chain of it (docs/policy.md).
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
@@ -1059,6 +1059,30 @@ impl Study {
     /// was stopped, trained otherwise; of the first training and its takeover rounds, the
     /// model the recipe's [`Selection`] chooses (validation trials kept beside each).
     pub fn policy(&mut self, variant: Variant, train_seed: u64) -> Result<ChunkingPolicy, Error> {
+        let (_, dir, _) = self.trained(variant, train_seed)?;
+        Ok(ChunkingPolicy::load(&dir)?)
+    }
+
+    /// The round the recipe's [`Selection`] chose for `variant` and `train_seed`, with
+    /// the validation successes of every round (empty for [`Selection::Last`]); trains
+    /// first if needed.
+    pub fn chosen_round(
+        &mut self,
+        variant: Variant,
+        train_seed: u64,
+    ) -> Result<(usize, Vec<usize>), Error> {
+        let (k, _, successes) = self.trained(variant, train_seed)?;
+        Ok((k, successes))
+    }
+
+    /// Trains (or checks the kept models of) `variant` with `train_seed` and returns
+    /// what [`selected_model`] gives: the chosen round, its directory, the validation
+    /// successes of every round compared.
+    fn trained(
+        &mut self,
+        variant: Variant,
+        train_seed: u64,
+    ) -> Result<(usize, PathBuf, Vec<usize>), Error> {
         let label = Group::Policy {
             variant,
             train_seed,
@@ -1098,29 +1122,7 @@ impl Study {
                 &mut |_, _, _| Ok(()),
             )?;
         }
-        let (_, dir, _) = selected_model(&ckpt, rounds, self.recipe.selection, &self.perception)?;
-        Ok(ChunkingPolicy::load(&dir)?)
-    }
-
-    /// The round the recipe's [`Selection`] chose for `variant` and `train_seed`, with
-    /// the validation successes of every round (empty for [`Selection::Last`]); trains
-    /// first if needed.
-    pub fn chosen_round(
-        &mut self,
-        variant: Variant,
-        train_seed: u64,
-    ) -> Result<(usize, Vec<usize>), Error> {
-        self.policy(variant, train_seed)?;
-        let label = Group::Policy {
-            variant,
-            train_seed,
-        }
-        .label();
-        let rounds = self.recipe.takeover.map_or(0, |p| p.rounds);
-        let ckpt = self.dir.join("models").join(label);
-        let (k, _, successes) =
-            selected_model(&ckpt, rounds, self.recipe.selection, &self.perception)?;
-        Ok((k, successes))
+        selected_model(&ckpt, rounds, self.recipe.selection, &self.perception)
     }
 
     /// The trials of `group` on `seeds`: read back when the group finished before, run
