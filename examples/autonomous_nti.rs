@@ -1,7 +1,7 @@
 //! The main job: autonomous nasotracheal intubation with RACCT.
 //!
 //! `cargo run --release --example autonomous_nti -- [--trials 5] [--seed 1000]
-//! [--checkpoint DIR] [--report DIR] [--json]`
+//! [--checkpoint DIR] [--report DIR] [--json] [--segmenter hsv|repvit-sam:PATH]`
 //!
 //! By default: the physics phantom and the shipped small RACCT checkpoint
 //! (`testdata/models/racct-small`). Each trial runs the control loop — Camera-1 frame,
@@ -22,12 +22,17 @@
 //! A bad flag (a NaN or out-of-range `--max-ee-force-n` or `--min-confidence`, zero
 //! trials, seeds past `u64::MAX`) exits with status 2 and names the flag.
 //!
+//! `--segmenter repvit-sam:PATH` segments with RepViT-SAM instead of the HSV default
+//! (prompted per frame with the HSV mask's box, then the last tracked tube's box; see
+//! docs/seg.md); a checkpoint that does not load exits with status 1 naming the tensor.
+//!
 //! The job itself is [`nti::main_job::run_main_job`].
 
 use clap::{CommandFactory, Parser};
 use nti::hardware::DeviceRole;
 use nti::main_job::{run_main_job, MainJobConfig};
 use nti::safety_layer::SafetyLayerConfig;
+use nti::seg::SegmenterSpec;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -68,6 +73,10 @@ struct Args {
     /// needs --arm and --camera; without it a hardware run expects no prosthesis).
     #[arg(long, requires = "arm", value_parser = |s: &str| DeviceRole::Forces.check(s))]
     forces: Option<String>,
+    /// Coarse segmenter: hsv, or repvit-sam:PATH (a converted RepViT-SAM checkpoint, or a
+    /// directory with weights.safetensors and model.json; docs/seg.md).
+    #[arg(long, default_value = "hsv", value_parser = |s: &str| s.parse::<SegmenterSpec>())]
+    segmenter: SegmenterSpec,
 }
 
 fn main() -> ExitCode {
@@ -94,6 +103,7 @@ fn main() -> ExitCode {
         arm: args.arm,
         camera: args.camera,
         forces: args.forces,
+        segmenter: args.segmenter,
     };
     match run_main_job(&config, &mut std::io::stdout()) {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,7 +1,7 @@
 //! Collect demonstrations on the phantom into a dataset.
 //!
 //! `cargo run --release --example collect_demos -- --out DIR [--operator experienced]
-//! [--episodes 20] [--seed 1]`
+//! [--episodes 20] [--seed 1] [--segmenter hsv|repvit-sam:PATH]`
 //!
 //! Scripted operators (`experienced`, `doctor`, `novice`) drive the phantom through the
 //! same increment interface as a person on the handle; every control step is recorded
@@ -16,10 +16,15 @@
 //! (space toggles it on the keyboard). Esc or Ctrl-C stops; the unfinished episode is not
 //! written. The gamepad and SpaceMouse need `--features gamepad` / `--features spacemouse`.
 //!
+//! `--segmenter` checks perception on what was recorded: each episode's line adds in how
+//! many frames the tube was tracked and the mean IoU with the truth mask (a RepViT-SAM
+//! checkpoint that does not load exits with status 1 naming the tensor, before recording).
+//!
 //! The collection is [`nti::demos::collect_scripted`] and [`nti::demos::collect_with_person`].
 
 use clap::{CommandFactory, Parser};
 use nti::demos::{collect_scripted, collect_with_person, CollectConfig};
+use nti::seg::SegmenterSpec;
 use nti_sim::OperatorKind;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -53,6 +58,11 @@ struct Args {
     /// is recorded (0: none).
     #[arg(long, default_value_t = 0.0)]
     dart: f64,
+    /// Also run every recorded frame through perception with this segmenter (hsv, or
+    /// repvit-sam:PATH; docs/seg.md) and report per episode in how many frames the tube
+    /// was tracked and the mean IoU with the phantom's truth mask.
+    #[arg(long, value_parser = |s: &str| s.parse::<SegmenterSpec>())]
+    segmenter: Option<SegmenterSpec>,
 }
 
 fn main() -> ExitCode {
@@ -74,6 +84,7 @@ fn main() -> ExitCode {
         episodes: args.episodes,
         seed: args.seed,
         dart: args.dart,
+        segmenter: args.segmenter,
     };
     // Ctrl-C stops before the next episode (a person's: at once, unwritten).
     let stop = Arc::new(AtomicBool::new(false));

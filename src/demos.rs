@@ -10,11 +10,13 @@
 use crate::console::{ConsoleConfig, HumanOperator};
 use crate::experiment::{demonstration, demonstrator_name};
 use crate::hardware::open_teleop;
+use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{record_episode, write_episode};
 use crate::Error;
 use nti_core::Channel;
 use nti_data::{DatasetInfo, DatasetWriter, WriterConfig};
 use nti_forces::{plot_force_trace, ForceTrace, MetricsConfig, SafetyThresholds};
+use nti_seg::{BinaryMask, SegmenterSpec};
 use nti_sim::render::schematic;
 use nti_sim::{
     run_episode, CameraConfig, EpisodeOptions, OperatorKind, Phantom, PhantomConfig,
@@ -41,6 +43,98 @@ pub struct CollectConfig {
     /// DART noise of the scripted operator as a fraction of the increment
     /// limits (0: none).
     pub dart: f64,
+    /// With a segmenter (`hsv` or `repvit-sam:PATH`), every recorded frame
+    /// also goes through [`Perception`] with it, and each episode's line
+    /// says how it saw the episode ([`check_perception`]); nothing recorded
+    /// changes.
+    pub segmenter: Option<SegmenterSpec>,
+}
+
+/// How perception saw a recorded episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PerceptionCheck {
+    /// Frames perceived.
+    pub frames: usize,
+    /// Frames in which a tube was tracked.
+    pub tracked: usize,
+    /// Mean intersection over union of the mask the model image is made
+    /// from (the selected tube, or the cleaned coarse mask) with the
+    /// renderer's truth mask, over the frames that have one (NaN if none).
+    pub mean_iou: f64,
+}
+
+impl std::fmt::Display for PerceptionCheck {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "tube tracked in {}/{} frames, mean IoU with the truth mask {:.3}",
+            self.tracked, self.frames, self.mean_iou
+        )
+    }
+}
+
+/// Every rendered frame of `record` through `perception`, from a fresh
+/// tracking prompt as a trial starts: in how many a tube was tracked, and
+/// the mean IoU of the perceived mask with the renderer's truth mask.
+pub fn check_perception(
+    perception: &Perception,
+    record: &nti_sim::EpisodeRecord,
+) -> Result<PerceptionCheck, Error> {
+    perception.reset();
+    let (mut frames, mut tracked, mut iou_sum, mut with_truth) = (0, 0, 0.0, 0usize);
+    for step in &record.steps {
+        let Some(frame) = &step.frame else {
+            continue;
+        };
+        let iou =
+            perception.perceive_with(frame, |mask, perceived| -> Result<_, nti_seg::SegError> {
+                frames += 1;
+                tracked += usize::from(perceived.tube_found());
+                let Some(truth) = &step.mask else {
+                    return Ok(None);
+                };
+                let truth = BinaryMask::from_gray(truth)?;
+                if (mask.width(), mask.height()) == (truth.width(), truth.height()) {
+                    mask.iou(&truth).map(Some)
+                } else {
+                    // The segmenter rejected the frame: nothing was perceived.
+                    BinaryMask::new(truth.width(), truth.height())?
+                        .iou(&truth)
+                        .map(Some)
+                }
+            })?;
+        if let Some(iou) = iou {
+            iou_sum += iou;
+            with_truth += 1;
+        }
+    }
+    Ok(PerceptionCheck {
+        frames,
+        tracked,
+        mean_iou: if with_truth == 0 {
+            f64::NAN
+        } else {
+            iou_sum / with_truth as f64
+        },
+    })
+}
+
+/// Perception with `spec`'s segmenter, if one is given, at the default
+/// model resolution (only the frame-sized mask is checked).
+fn checking_perception(spec: Option<&SegmenterSpec>) -> Result<Option<Perception>, Error> {
+    spec.map(|spec| Perception::open(PerceptionConfig::default(), spec))
+        .transpose()
+}
+
+/// `, <the check>` with a perception, nothing without.
+fn check_words(
+    perception: Option<&Perception>,
+    record: &nti_sim::EpisodeRecord,
+) -> Result<String, Error> {
+    Ok(match perception {
+        Some(p) => format!(", {}", check_perception(p, record)?),
+        None => String::new(),
+    })
 }
 
 /// The dataset at `out`: appended to when it exists, created otherwise
@@ -74,6 +168,7 @@ pub fn collect_scripted(
     let operator = config.operator;
     let phantom = PhantomConfig::default();
     let camera = CameraConfig::default();
+    let perception = checking_perception(config.segmenter.as_ref())?;
     let mut writer = open_dataset(&config.out, &phantom, &camera)?;
     let bar = indicatif::ProgressBar::new(config.episodes as u64);
     bar.set_style(
@@ -95,9 +190,10 @@ pub fn collect_scripted(
             .map_err(|e| Error::Config(format!("episode seed {seed}: {e}")))?;
         n += 1;
         ok += usize::from(record.outcome.success);
+        let check = check_words(perception.as_ref(), &record)?;
         bar.set_message(format!("{ok}/{n} succeeded"));
         bar.println(format!(
-            "episode {:>3} seed {seed}: {} in {:.1} s, {} steps, peak {:.2} N",
+            "episode {:>3} seed {seed}: {} in {:.1} s, {} steps, peak {:.2} N{check}",
             meta.episode_index,
             outcome_words(&record.outcome),
             record.outcome.duration_s,
@@ -149,6 +245,7 @@ pub fn collect_with_person(
         Box::new(std::io::stdout()),
     )
     .map_err(|e| Error::Config(e.to_string()))?;
+    let perception = checking_perception(config.segmenter.as_ref())?;
     let mut writer = open_dataset(&config.out, &phantom, &camera)?;
     let help = match device {
         "keyboard" => "space: dead-man on/off   Up/Down: x   W/S: z   A/D: tip flexion   Esc: quit",
@@ -175,11 +272,12 @@ pub fn collect_with_person(
         let meta = write_episode(&mut writer, &record, &format!("person-{device}"), seed)
             .map_err(|e| Error::Config(format!("episode seed {seed}: {e}")))?;
         results.push(format!(
-            "episode {} seed {seed}: {} in {:.1} s, passes the 70 % filter: {}",
+            "episode {} seed {seed}: {} in {:.1} s, passes the 70 % filter: {}{}",
             meta.episode_index,
             outcome_words(&record.outcome),
             record.outcome.duration_s,
-            record.outcome.assessment.passes_filter
+            record.outcome.assessment.passes_filter,
+            check_words(perception.as_ref(), &record)?
         ));
         std::thread::sleep(std::time::Duration::from_secs(2));
     }

@@ -19,6 +19,7 @@ use crate::Error;
 use nti_core::Channel;
 use nti_forces::Trial;
 use nti_policy::{load_policy, Policy};
+use nti_seg::SegmenterSpec;
 use nti_sim::{CameraConfig, PhantomConfig};
 use serde_json::json;
 use std::io::Write;
@@ -55,6 +56,9 @@ pub struct MainJobConfig {
     /// The prosthesis force monitor (`serial:/dev/ttyX[:BAUD]`); without it
     /// a hardware run expects no prosthesis.
     pub forces: Option<String>,
+    /// The coarse segmenter of perception (`hsv`, the default, or
+    /// `repvit-sam:PATH`; see [`Perception::open`]).
+    pub segmenter: SegmenterSpec,
 }
 
 impl MainJobConfig {
@@ -92,7 +96,10 @@ pub fn run_main_job(config: &MainJobConfig, out: &mut dyn Write) -> Result<(), E
             checkpoint.display()
         ))
     })?;
-    let perception = Perception::new(PerceptionConfig::for_model(policy.config()));
+    let perception = Perception::open(
+        PerceptionConfig::for_model(policy.config()),
+        &config.segmenter,
+    )?;
     let report = &config.report;
     let overlays = report.join("overlays");
     let traces = report.join("force_traces");

@@ -9,7 +9,10 @@
 use image::RgbImage;
 use nti_core::{Force3, PlanarPose};
 use nti_policy::{Observation, PolicyConfig};
-use nti_seg::{BinaryMask, CoarseSegmenter, TrackerConfig, TubeObservation, TubeTracker};
+use nti_seg::{
+    BinaryMask, CoarseSegmenter, HsvSegmenter, Segmenter, SegmenterSpec, TrackerConfig,
+    TubeObservation, TubeTracker,
+};
 use serde::{Deserialize, Serialize};
 
 /// Resolution of the model's image and the tracker's settings.
@@ -72,20 +75,40 @@ impl Perceived {
     }
 }
 
-/// Frame-to-observation perception with a tube tracker.
+/// Frame-to-observation perception with a tube tracker over a coarse
+/// segmenter: by default a [`Segmenter`] chosen at run time (HSV, or
+/// RepViT-SAM with its tracking box prompt), or any other
+/// [`CoarseSegmenter`] through [`Perception::with_segmenter`].
+///
+/// A segmenter with a tracking prompt keeps state from frame to frame (the
+/// last tracked tube's box); [`Perception::reset`] clears it, and the
+/// control loop and the training episodes call it before each trial or
+/// episode.
 #[derive(Debug, Clone)]
-pub struct Perception<S: CoarseSegmenter = nti_seg::HsvSegmenter> {
+pub struct Perception<S: CoarseSegmenter = Segmenter> {
     tracker: TubeTracker<S>,
     config: PerceptionConfig,
 }
 
 impl Perception {
-    /// Perception with the default classical segmenter.
+    /// Perception with the default classical segmenter (HSV, configured by
+    /// `config.tracker.segmenter`).
     pub fn new(config: PerceptionConfig) -> Self {
-        Self {
-            tracker: TubeTracker::new(config.tracker.clone()),
-            config,
-        }
+        let hsv = HsvSegmenter::new(config.tracker.segmenter.clone());
+        Self::with_segmenter(config, Segmenter::Hsv(hsv))
+    }
+
+    /// Perception with the segmenter `spec` names (`hsv`, or
+    /// `repvit-sam:PATH`: RepViT-SAM prompted on the first frame with the box
+    /// of the HSV mask of `config.tracker.segmenter`, later with the last
+    /// tracked tube's box grown by 24 px; one image embedding per frame).
+    /// A checkpoint that does not load is an error naming the file and the
+    /// tensor at fault.
+    pub fn open(config: PerceptionConfig, spec: &SegmenterSpec) -> Result<Self, crate::Error> {
+        let segmenter = spec
+            .build(&config.tracker.segmenter, None)
+            .map_err(|e| crate::Error::Config(format!("segmenter {spec}: {e}")))?;
+        Ok(Self::with_segmenter(config, segmenter))
     }
 }
 
@@ -101,6 +124,17 @@ impl<S: CoarseSegmenter> Perception<S> {
     /// The configuration.
     pub fn config(&self) -> &PerceptionConfig {
         &self.config
+    }
+
+    /// The coarse segmenter.
+    pub fn segmenter(&self) -> &S {
+        self.tracker.segmenter()
+    }
+
+    /// Forgets what earlier frames taught the segmenter (RepViT-SAM's
+    /// tracked box): the next frame is perceived as a first one.
+    pub fn reset(&self) {
+        self.tracker.segmenter().reset();
     }
 
     /// The model image's shape `[C, H, W]`.
@@ -138,6 +172,17 @@ impl<S: CoarseSegmenter> Perception<S> {
     /// Segment and track one frame. Never fails: a frame the segmenter
     /// cannot handle gives an empty image and the reason.
     pub fn perceive(&self, frame: &RgbImage) -> Perceived {
+        self.perceive_with(frame, |_, perceived| perceived)
+    }
+
+    /// [`Perception::perceive`], also handing `f` the frame-sized mask the
+    /// model image was made from (the selected tube, or the cleaned coarse
+    /// mask; 1×1 and empty when the segmenter rejected the frame).
+    pub fn perceive_with<R>(
+        &self,
+        frame: &RgbImage,
+        f: impl FnOnce(&BinaryMask, Perceived) -> R,
+    ) -> R {
         let (w, h) = (self.config.image_width, self.config.image_height);
         // The tracker's own buffers hold the coarse mask and the stage
         // images, so a stream of frames allocates nothing frame-sized. A
@@ -145,20 +190,23 @@ impl<S: CoarseSegmenter> Perception<S> {
         // which downsample to an empty image.
         self.tracker
             .track_frame_with(frame, |stages, result| match result {
-                Ok(tube) => Perceived {
-                    image: downsample_mask(
-                        stages.selected.as_ref().unwrap_or(&stages.cleaned),
-                        w,
-                        h,
-                    ),
-                    tube: Some(tube),
-                    failure: None,
-                },
-                Err(e) => Perceived {
-                    image: downsample_mask(&stages.cleaned, w, h),
-                    tube: None,
-                    failure: Some(e.to_string()),
-                },
+                Ok(tube) => {
+                    let mask = stages.selected.as_ref().unwrap_or(&stages.cleaned);
+                    let perceived = Perceived {
+                        image: downsample_mask(mask, w, h),
+                        tube: Some(tube),
+                        failure: None,
+                    };
+                    f(mask, perceived)
+                }
+                Err(e) => {
+                    let perceived = Perceived {
+                        image: downsample_mask(&stages.cleaned, w, h),
+                        tube: None,
+                        failure: Some(e.to_string()),
+                    };
+                    f(&stages.cleaned, perceived)
+                }
             })
     }
 }

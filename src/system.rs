@@ -104,6 +104,10 @@ pub fn training_episode(
     perception: &Perception,
 ) -> Result<TrainingEpisode, Error> {
     let episode = dataset.load_episode(position)?;
+    // Each episode starts as a trial does: a tracking prompt from scratch
+    // (a copy, so that episodes perceived on other threads do not share it).
+    let perception = perception.clone();
+    perception.reset();
     let shape = perception.image_shape();
     let n = episode.steps.len();
     let mut images = Vec::with_capacity(n * shape.iter().product::<usize>());
@@ -537,6 +541,7 @@ pub fn run_autonomous_trial(
     } = devices;
     let mut layer = SafetyLayer::new(config.safety)?;
     policy.reset();
+    perception.reset();
     let mut retractor = Retractor::new(config.safety.retract_distance_m, config.limits);
     let mut steps = Vec::new();
     let mut samples: Vec<Stamped<ProsthesisSample>> = Vec::new();

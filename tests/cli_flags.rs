@@ -156,3 +156,98 @@ fn autonomous_nti_refuses_half_a_hardware_setup_and_wrong_device_kinds() {
     );
     assert_refused("autonomous_nti", &["--forces", "usb:3"], "--forces");
 }
+
+#[test]
+fn the_perceiving_examples_refuse_an_unknown_segmenter_naming_the_flag() {
+    let out = std::env::temp_dir().join("nti-cli-flags-never-written");
+    let out = out.to_str().unwrap();
+    assert_refused("autonomous_nti", &["--segmenter", "sam"], "--segmenter");
+    assert_refused(
+        "collect_demos",
+        &["--out", out, "--segmenter", "repvit-sam:"],
+        "--segmenter",
+    );
+    assert_refused(
+        "track_tube",
+        &["frame.png", "--segmenter", "HSV"],
+        "--segmenter",
+    );
+    assert_refused("track_tube", &["frame.png", "--box", "9,0,1,5"], "--box");
+    assert!(!std::path::Path::new(out).exists());
+}
+
+/// The goldens' RepViT-SAM directory (`testdata/repvit_sam`) with its weights cut short.
+fn truncated_repvit_sam(dir: &std::path::Path) -> String {
+    let goldens = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/repvit_sam");
+    let bytes = std::fs::read(goldens.join("weights.safetensors")).unwrap();
+    std::fs::write(dir.join("weights.safetensors"), &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::copy(goldens.join("model.json"), dir.join("model.json")).unwrap();
+    dir.to_str().unwrap().to_owned()
+}
+
+#[test]
+fn a_truncated_repvit_sam_checkpoint_exits_non_zero_naming_the_tensor() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = truncated_repvit_sam(dir.path());
+    let spec = format!("repvit-sam:{ckpt}");
+    let report = dir.path().join("report");
+    let data = dir.path().join("dataset");
+    let weights = format!("{ckpt}/weights.safetensors");
+    let mask = dir.path().join("mask.png");
+    let goldens = concat!(env!("CARGO_MANIFEST_DIR"), "/testdata/repvit_sam");
+    let (config, frame) = (
+        format!("{goldens}/model.json"),
+        format!("{goldens}/frame.png"),
+    );
+    let runs: [(&str, Vec<&str>); 4] = [
+        (
+            "autonomous_nti",
+            vec![
+                "--trials",
+                "1",
+                "--report",
+                report.to_str().unwrap(),
+                "--segmenter",
+                &spec,
+            ],
+        ),
+        (
+            "collect_demos",
+            vec![
+                "--out",
+                data.to_str().unwrap(),
+                "--episodes",
+                "1",
+                "--segmenter",
+                &spec,
+            ],
+        ),
+        ("track_tube", vec!["frame.png", "--segmenter", &spec]),
+        (
+            "segment_tube",
+            vec![
+                "--checkpoint",
+                &weights,
+                "--config",
+                &config,
+                "--image",
+                &frame,
+                "--box",
+                "12,30,145,90",
+                "--out",
+                mask.to_str().unwrap(),
+            ],
+        ),
+    ];
+    for (name, args) in runs {
+        let Some((code, stderr)) = run(name, &args) else {
+            continue;
+        };
+        assert_eq!(code, Some(1), "{name}: {stderr}");
+        assert!(
+            stderr.contains("tensor ") && stderr.contains("truncated"),
+            "{name} must name the tensor cut short: {stderr}"
+        );
+    }
+    assert!(!report.exists() && !data.exists() && !mask.exists());
+}

@@ -1,7 +1,7 @@
 //! Coarse segmentation: RGB frame in, binary mask out ([`CoarseSegmenter`]),
 //! and the classical colour/brightness implementation ([`HsvSegmenter`]).
 
-use crate::mask::BinaryMask;
+use crate::mask::{BinaryMask, PixelBox};
 use crate::morphology::BitMask;
 use crate::SegError;
 use image::RgbImage;
@@ -20,6 +20,17 @@ pub trait CoarseSegmenter {
         *out = self.segment(frame)?;
         Ok(())
     }
+
+    /// Told the bounding box of the tube the tracker found in the frame just
+    /// segmented (`frame_width × frame_height` pixels), so that a segmenter that
+    /// tracks its prompt ([`RepVitSamSegmenter`](crate::RepVitSamSegmenter))
+    /// prompts the next frame with it. [`TubeTracker`](crate::TubeTracker) calls it
+    /// after every frame in which it found a tube. The default ignores it.
+    fn observe_tube(&self, _tube_box: PixelBox, _frame_width: u32, _frame_height: u32) {}
+
+    /// Forgets what earlier frames taught (a new trial or episode starts): the
+    /// next frame is segmented as a first one. The default does nothing.
+    fn reset(&self) {}
 }
 
 /// A box in HSV space. Hue in degrees `[0, 360)`; when `hue_min_deg >

@@ -6,7 +6,8 @@
 //! curvature score of the RACCT paper (Sec. III-A). The pipeline is
 //!
 //! 1. a coarse mask from a [`CoarseSegmenter`] (the classical
-//!    [`HsvSegmenter`] by default);
+//!    [`HsvSegmenter`] by default, or RepViT-SAM, `RepVitSamSegmenter`;
+//!    [`Segmenter`] is either, chosen at run time by a [`SegmenterSpec`]);
 //! 2. connected components of the mask ([`label_components`], 4-connectivity);
 //! 3. removal of components of area ≤ a threshold ([`remove_small_components`]);
 //! 4. thinning, pixel-identical to scikit-image ([`skeletonize`]);
@@ -39,8 +40,10 @@
 //! ```
 
 pub mod analysis;
+pub mod choice;
 pub mod coarse;
 pub mod distance;
+pub mod files;
 pub mod filter;
 pub mod fit;
 pub mod label;
@@ -56,6 +59,7 @@ pub mod source;
 pub mod tracker;
 
 pub use analysis::{analyze_skeleton, AnalysisConfig, SkeletonAnalysis};
+pub use choice::{Segmenter, SegmenterSpec};
 pub use coarse::{CoarseSegmenter, HsvRange, HsvSegmenter, HsvSegmenterConfig};
 pub use distance::distance_to_background;
 pub use filter::{select_largest_mean_x, FilterConfig, Rejection};
@@ -138,6 +142,20 @@ pub enum SegError {
         path: String,
         /// What went wrong.
         reason: String,
+    },
+    /// A file could not be written (or its folder created).
+    #[error("cannot write {path}: {reason}")]
+    Write {
+        /// The file or folder.
+        path: String,
+        /// What went wrong.
+        reason: String,
+    },
+    /// Coarse segmentation of an image file found nothing to track.
+    #[error("coarse segmentation found no tube-coloured pixel in {path} (pass --mask for a mask)")]
+    NothingSegmented {
+        /// The image file.
+        path: String,
     },
     /// A model checkpoint that cannot be read at all (missing file, bad header).
     #[error("checkpoint {path}: {reason}")]

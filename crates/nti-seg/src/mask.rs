@@ -114,6 +114,29 @@ impl BinaryMask {
         self.data.iter().map(|&v| v as usize).sum()
     }
 
+    /// Intersection over union with `other` (same size): |A ∩ B| / |A ∪ B|, and 1
+    /// when both are empty (they agree everywhere).
+    ///
+    /// ```
+    /// use nti_seg::BinaryMask;
+    /// let a = BinaryMask::from_fn(4, 1, |x, _| x < 2).unwrap(); // 2 pixels
+    /// let b = BinaryMask::from_fn(4, 1, |x, _| x >= 1).unwrap(); // 3 pixels
+    /// assert_eq!(a.iou(&b).unwrap(), 0.25); // 1 shared of 4
+    /// ```
+    pub fn iou(&self, other: &BinaryMask) -> Result<f64, SegError> {
+        self.ensure_same_size(other.width, other.height)?;
+        let (mut both, mut either) = (0usize, 0usize);
+        for (&a, &b) in self.data.iter().zip(&other.data) {
+            both += usize::from(a & b);
+            either += usize::from(a | b);
+        }
+        Ok(if either == 0 {
+            1.0
+        } else {
+            both as f64 / either as f64
+        })
+    }
+
     /// Errors unless `other` has the same size (for stages that combine masks
     /// or draw a mask over a frame).
     pub fn ensure_same_size(&self, width: u32, height: u32) -> Result<(), SegError> {
@@ -186,5 +209,36 @@ impl PixelBox {
     /// Height in pixels (`y_max - y_min + 1`).
     pub fn height(&self) -> u32 {
         self.y_max - self.y_min + 1
+    }
+}
+
+impl std::str::FromStr for PixelBox {
+    type Err = SegError;
+
+    /// `X0,Y0,X1,Y1`: pixel indices, inclusive, with `X0 <= X1` and `Y0 <= Y1`.
+    ///
+    /// ```
+    /// use nti_seg::PixelBox;
+    /// let b: PixelBox = "40,120, 600,400".parse().unwrap();
+    /// assert_eq!((b.x_min, b.y_min, b.x_max, b.y_max), (40, 120, 600, 400));
+    /// assert!("600,120,40,400".parse::<PixelBox>().is_err());
+    /// ```
+    fn from_str(s: &str) -> Result<Self, SegError> {
+        let v: Vec<u32> = s
+            .split(',')
+            .map(|p| p.trim().parse::<u32>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| SegError::Config(format!("not four pixel indices X0,Y0,X1,Y1: {s}")))?;
+        match v.as_slice() {
+            &[x_min, y_min, x_max, y_max] if x_min <= x_max && y_min <= y_max => Ok(PixelBox {
+                x_min,
+                y_min,
+                x_max,
+                y_max,
+            }),
+            _ => Err(SegError::Config(format!(
+                "want X0,Y0,X1,Y1 with X0<=X1 and Y0<=Y1: {s}"
+            ))),
+        }
     }
 }

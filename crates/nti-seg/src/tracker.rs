@@ -235,7 +235,8 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
         &self.segmenter
     }
 
-    /// Segments `frame` coarsely, then tracks the mask.
+    /// Segments `frame` coarsely, then tracks the mask. A found tube's box goes to
+    /// the segmenter ([`CoarseSegmenter::observe_tube`]) for the next frame.
     pub fn track_frame(&self, frame: &RgbImage) -> Result<TubeObservation, SegError> {
         self.with_workspace(|ws| {
             let mut coarse = std::mem::replace(&mut ws.coarse, BinaryMask::placeholder());
@@ -243,6 +244,7 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
                 Ok(()) => self.run_in(ws, &coarse, false),
                 Err(e) => Err(e),
             };
+            self.tell_segmenter(frame, &result);
             ws.coarse = coarse;
             result
         })
@@ -252,7 +254,8 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
     /// images and the result to `f`, all in buffers the tracker keeps
     /// between frames (so that a stream of frames allocates nothing in
     /// proportion to the image). A frame the segmenter rejects gives `f`
-    /// the error and 1×1 empty stage images.
+    /// the error and 1×1 empty stage images. A found tube's box goes to the
+    /// segmenter ([`CoarseSegmenter::observe_tube`]) for the next frame.
     ///
     /// ```
     /// use nti_seg::{TrackerConfig, TubeTracker};
@@ -273,6 +276,7 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
             let result = match self.segmenter.segment_into(frame, &mut coarse) {
                 Ok(()) => {
                     let result = self.run_in(ws, &coarse, true);
+                    self.tell_segmenter(frame, &result);
                     f(&ws.stages, result)
                 }
                 Err(e) => f(&Workspace::default().stages, Err(e)),
@@ -280,6 +284,14 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
             ws.coarse = coarse;
             result
         })
+    }
+
+    /// Hands a found tube's box to the segmenter ([`CoarseSegmenter::observe_tube`]).
+    fn tell_segmenter(&self, frame: &RgbImage, result: &Result<TubeObservation, SegError>) {
+        if let Ok(tube) = result {
+            self.segmenter
+                .observe_tube(tube.bbox, frame.width(), frame.height());
+        }
     }
 
     /// Tracks the tube in a coarse mask.

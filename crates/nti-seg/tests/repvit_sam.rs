@@ -384,3 +384,128 @@ fn the_segmenter_prompts_the_first_frame_with_its_box_then_follows_the_mask() {
     segmenter.reset();
     assert_eq!(segmenter.next_box(), None);
 }
+
+#[test]
+fn the_tracker_hands_each_found_tube_back_as_the_next_prompt() {
+    use nti_seg::repvit_sam::{InitialBox, RepVitSamSegmenter, TrackingPrompt};
+    use nti_seg::{CoarseSegmenter, PixelBox, TrackerConfig, TubeTracker};
+    let g = golden(&testdata());
+    let model = std::sync::Arc::new(RepVitSam::open(testdata()).unwrap());
+    assert_eq!(model.config(), &g.config);
+    let segmenter = RepVitSamSegmenter::new(
+        model,
+        TrackingPrompt {
+            initial: InitialBox::Fixed(PixelBox {
+                x_min: 12,
+                y_min: 30,
+                x_max: 145,
+                y_max: 90,
+            }),
+            margin_px: 3,
+        },
+    );
+    let tracker = TubeTracker::with_segmenter(TrackerConfig::default(), segmenter);
+    let (w, h) = g.frame.dimensions();
+    let grown = |b: PixelBox| PixelBox {
+        x_min: b.x_min.saturating_sub(3),
+        y_min: b.y_min.saturating_sub(3),
+        x_max: (b.x_max + 3).min(w - 1),
+        y_max: (b.y_max + 3).min(h - 1),
+    };
+    // Random weights: whatever the mask, the next prompt is the tracked tube's box
+    // when one was found, else the box of the mask (or the old box when it is empty).
+    for _ in 0..2 {
+        let mask = tracker.segmenter().segment(&g.frame).unwrap();
+        let after_segment = tracker.segmenter().next_box();
+        tracker.segmenter().reset();
+        let result = tracker.track_frame(&g.frame);
+        match result {
+            Ok(tube) => assert_eq!(tracker.segmenter().next_box(), Some(grown(tube.bbox))),
+            Err(_) => assert_eq!(tracker.segmenter().next_box(), after_segment),
+        }
+        assert!(mask.width() == w && mask.height() == h);
+    }
+    // A tube the tracker reports through the trait moves the prompt.
+    let b = PixelBox {
+        x_min: 50,
+        y_min: 40,
+        x_max: 60,
+        y_max: 70,
+    };
+    tracker.segmenter().observe_tube(b, w, h);
+    assert_eq!(tracker.segmenter().next_box(), Some(grown(b)));
+    CoarseSegmenter::reset(tracker.segmenter());
+    assert_eq!(tracker.segmenter().next_box(), None);
+}
+
+#[test]
+fn a_directory_checkpoint_reads_its_model_json_and_a_wrong_one_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        testdata().join("weights.safetensors"),
+        dir.path().join("weights.safetensors"),
+    )
+    .unwrap();
+    // No model.json: the file that is missing is named.
+    let err = RepVitSam::open(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("model.json"), "{err}");
+    std::fs::write(dir.path().join("model.json"), "{\"image_size\": \"big\"}").unwrap();
+    let err = RepVitSam::open(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("not a model config"), "{err}");
+}
+
+#[test]
+fn segment_file_writes_the_best_mask_and_the_logits_of_the_goldens() {
+    use nti_seg::files::{segment_file, SegmentFile};
+    let g = golden(&testdata());
+    let dir = tempfile::tempdir().unwrap();
+    let job = SegmentFile {
+        checkpoint: testdata().join("weights.safetensors"),
+        config: Some(testdata().join("model.json")),
+        image: testdata().join("frame.png"),
+        box_xyxy: [12.0, 30.0, 145.0, 90.0],
+        out: dir.path().join("mask.png"),
+        logits_out: Some(dir.path().join("logits.safetensors")),
+        time_runs: 0,
+    };
+    let mut out = Vec::new();
+    segment_file(&job, &mut out).unwrap();
+    let text = String::from_utf8(out).unwrap();
+    assert!(text.contains("mask.png: mask "), "{text}");
+    let logits = candle_core::safetensors::load(
+        dir.path().join("logits.safetensors"),
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let want_masks = u8s(&g.tensors["box.masks"]);
+    assert_eq!(u8s(&logits["masks"]), want_masks);
+    let iou = f32s(&logits["iou_predictions"]);
+    assert!(max_abs_diff(&iou, &f32s(&g.tensors["box.iou_predictions"])) < 1e-3);
+    let best = (0..iou.len()).fold(0, |b, i| if iou[i] > iou[b] { i } else { b });
+    let png = image::open(dir.path().join("mask.png")).unwrap().to_luma8();
+    let n = png.as_raw().len();
+    let want: Vec<u8> = want_masks[best * n..(best + 1) * n]
+        .iter()
+        .map(|&v| v * 255)
+        .collect();
+    assert_eq!(png.as_raw(), &want);
+    // A truncated checkpoint: the error names the tensor cut short.
+    let (header, data) = weights_parts();
+    let mut bytes = assemble(&header, &data);
+    bytes.truncate(bytes.len() * 2 / 3);
+    let cut = dir.path().join("cut.safetensors");
+    std::fs::write(&cut, bytes).unwrap();
+    let err = segment_file(
+        &SegmentFile {
+            checkpoint: cut,
+            ..job
+        },
+        &mut Vec::new(),
+    )
+    .unwrap_err();
+    let (tensor, reason) = tensor_named(err);
+    assert!(
+        reason.contains("truncated") && !tensor.is_empty(),
+        "{tensor}: {reason}"
+    );
+}

@@ -3,7 +3,7 @@
 //!
 //! - [`RepVitSam`]: the model, read from a safetensors file with the official state
 //!   dict's tensor names (convert the released `repvit_sam.pt` with
-//!   `scripts/convert_repvit_sam.py`; see `docs/segmentation-repvit-sam.md`). Any
+//!   `scripts/convert_repvit_sam.py`; see `docs/seg.md`). Any
 //!   missing, mis-shaped or unexpected tensor is an error that names it
 //!   ([`SegError::CheckpointTensor`]).
 //! - [`RepVitSam::embed_image`]: SAM's pre-processing (longest side to the input side
@@ -156,6 +156,21 @@ impl Default for RepVitSamConfig {
 }
 
 impl RepVitSamConfig {
+    /// Reads a model shape from a JSON file (the `model.json` of
+    /// `scripts/make_repvit_sam_goldens.py`; fields it lacks keep the released
+    /// model's values, fields the config does not know are ignored).
+    pub fn from_json_file(path: impl AsRef<std::path::Path>) -> Result<Self, SegError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| SegError::Checkpoint {
+            path: path.display().to_string(),
+            reason: format!("cannot read the model config: {e}"),
+        })?;
+        serde_json::from_str(&text).map_err(|e| SegError::Checkpoint {
+            path: path.display().to_string(),
+            reason: format!("not a model config: {e}"),
+        })
+    }
+
     /// Side of the square image embedding (`image_size / 16`).
     pub fn embedding_side(&self) -> usize {
         self.image_size / 16
@@ -305,6 +320,19 @@ impl RepVitSam {
     /// safetensors file.
     pub fn load(path: impl AsRef<std::path::Path>) -> Result<Self, SegError> {
         Self::load_with_config(path, RepVitSamConfig::default())
+    }
+
+    /// Loads a model from `path`: a converted checkpoint of the released shape, or a
+    /// directory holding `weights.safetensors` and the `model.json` of its shape (the
+    /// layout `scripts/make_repvit_sam_goldens.py` writes, e.g. `testdata/repvit_sam`).
+    pub fn open(path: impl AsRef<std::path::Path>) -> Result<Self, SegError> {
+        let path = path.as_ref();
+        if path.is_dir() {
+            let config = RepVitSamConfig::from_json_file(path.join("model.json"))?;
+            Self::load_with_config(path.join("weights.safetensors"), config)
+        } else {
+            Self::load(path)
+        }
     }
 
     /// Loads a model of shape `config` from a safetensors file.

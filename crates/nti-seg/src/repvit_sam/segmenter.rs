@@ -83,10 +83,12 @@ fn mask_box(mask: &BinaryMask) -> Option<PixelBox> {
 ///
 /// Each [`segment`](CoarseSegmenter::segment) prompts the model with the current box
 /// (multimask output), keeps the mask with the highest predicted IoU, and makes that
-/// mask's bounding box grown by the margin the next frame's box. A loop that tracks the
-/// tube should hand each [`TubeObservation`] to [`RepVitSamSegmenter::observe`], which
-/// makes the tracked tube's box (grown by the margin) the next prompt instead, so that
-/// clutter the coarse mask caught does not widen the prompt. An empty mask keeps the box.
+/// mask's bounding box grown by the margin the next frame's box. A
+/// [`TubeTracker`](crate::TubeTracker) over it hands each tube it finds back
+/// ([`CoarseSegmenter::observe_tube`], or [`RepVitSamSegmenter::observe`] by hand),
+/// which makes the tracked tube's box (grown by the margin) the next prompt instead, so
+/// that clutter the coarse mask caught does not widen the prompt. An empty mask keeps
+/// the box. [`CoarseSegmenter::reset`] starts again from the initial box.
 #[derive(Debug)]
 pub struct RepVitSamSegmenter {
     model: Arc<RepVitSam>,
@@ -125,12 +127,18 @@ impl RepVitSamSegmenter {
         self.next_box.lock().map(|b| *b).unwrap_or(None)
     }
 
-    /// Makes the tracked tube's bounding box, grown by the margin, the next prompt.
+    /// Makes the tracked tube's bounding box, grown by the margin, the next prompt
+    /// (what [`TubeTracker`](crate::TubeTracker) does after each frame through
+    /// [`CoarseSegmenter::observe_tube`]).
     pub fn observe(&self, tube: &TubeObservation, frame_width: u32, frame_height: u32) {
+        self.observe_box(tube.bbox, frame_width, frame_height);
+    }
+
+    fn observe_box(&self, tube_box: PixelBox, frame_width: u32, frame_height: u32) {
         if frame_width == 0 || frame_height == 0 {
             return;
         }
-        let b = grow(tube.bbox, self.prompt.margin_px, frame_width, frame_height);
+        let b = grow(tube_box, self.prompt.margin_px, frame_width, frame_height);
         if let Ok(mut next) = self.next_box.lock() {
             *next = Some(b);
         }
@@ -201,6 +209,14 @@ impl CoarseSegmenter for RepVitSamSegmenter {
             *slot = Some(next);
         }
         Ok(mask)
+    }
+
+    fn observe_tube(&self, tube_box: PixelBox, frame_width: u32, frame_height: u32) {
+        self.observe_box(tube_box, frame_width, frame_height);
+    }
+
+    fn reset(&self) {
+        RepVitSamSegmenter::reset(self);
     }
 }
 
