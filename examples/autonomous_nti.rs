@@ -25,12 +25,17 @@
 //! `--segmenter repvit-sam:PATH` segments with RepViT-SAM instead of the HSV default
 //! (prompted per frame with the HSV mask's box, then the last tracked tube's box; see
 //! docs/seg.md); a checkpoint that does not load exits with status 1 naming the tensor.
+//! `--checkpoint DIR --lerobot` runs a LeRobot ACT checkpoint (its `pretrained_model/`
+//! directory) instead of an nti one. `--rerun run.rrd` records every control step for the
+//! Rerun viewer, `--rerun-spawn` streams to a live one (both need `--features rerun`; see
+//! docs/rerun.md).
 //!
 //! The job itself is [`nti::main_job::run_main_job`].
 
 use clap::{CommandFactory, Parser};
 use nti::hardware::DeviceRole;
-use nti::main_job::{run_main_job, MainJobConfig};
+use nti::main_job::{run_main_job_observed, MainJobConfig};
+use nti::observe::observer_from_flags;
 use nti::safety_layer::SafetyLayerConfig;
 use nti::seg::SegmenterSpec;
 use std::path::PathBuf;
@@ -77,6 +82,18 @@ struct Args {
     /// directory with weights.safetensors and model.json; docs/seg.md).
     #[arg(long, default_value = "hsv", value_parser = |s: &str| s.parse::<SegmenterSpec>())]
     segmenter: SegmenterSpec,
+    /// The checkpoint is a LeRobot ACT `pretrained_model/` directory (config.json,
+    /// model.safetensors, the normaliser files), not an nti one.
+    #[arg(long, requires = "checkpoint")]
+    lerobot: bool,
+    /// Record the run to a Rerun file, FILE.rrd, to open with `rerun FILE.rrd` (needs
+    /// `--features rerun`).
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun: Option<PathBuf>,
+    /// Stream the run to a live Rerun viewer, the `rerun` executable on PATH (needs
+    /// `--features rerun`).
+    #[arg(long, conflicts_with = "rerun")]
+    rerun_spawn: bool,
 }
 
 fn main() -> ExitCode {
@@ -104,8 +121,12 @@ fn main() -> ExitCode {
         camera: args.camera,
         forces: args.forces,
         segmenter: args.segmenter,
+        lerobot: args.lerobot,
     };
-    match run_main_job(&config, &mut std::io::stdout()) {
+    let run = observer_from_flags(args.rerun, args.rerun_spawn, "autonomous_nti").and_then(
+        |mut observer| run_main_job_observed(&config, &mut std::io::stdout(), observer.as_mut()),
+    );
+    match run {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("autonomous_nti: {e}");

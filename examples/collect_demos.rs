@@ -19,11 +19,14 @@
 //! `--segmenter` checks perception on what was recorded: each episode's line adds in how
 //! many frames the tube was tracked and the mean IoU with the truth mask (a RepViT-SAM
 //! checkpoint that does not load exits with status 1 naming the tensor, before recording).
+//! `--rerun FILE.rrd` (or `--rerun-spawn`) records every control step of the scripted
+//! episodes for the Rerun viewer (`--features rerun`).
 //!
 //! The collection is [`nti::demos::collect_scripted`] and [`nti::demos::collect_with_person`].
 
 use clap::{CommandFactory, Parser};
-use nti::demos::{collect_scripted, collect_with_person, CollectConfig};
+use nti::demos::{collect_scripted_observed, collect_with_person, CollectConfig};
+use nti::observe::observer_from_flags;
 use nti::seg::SegmenterSpec;
 use nti_sim::OperatorKind;
 use std::process::ExitCode;
@@ -63,6 +66,14 @@ struct Args {
     /// was tracked and the mean IoU with the phantom's truth mask.
     #[arg(long, value_parser = |s: &str| s.parse::<SegmenterSpec>())]
     segmenter: Option<SegmenterSpec>,
+    /// Record the run to a Rerun file, FILE.rrd, to open with `rerun FILE.rrd` (needs
+    /// `--features rerun`).
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun: Option<std::path::PathBuf>,
+    /// Stream the run to a live Rerun viewer, the `rerun` executable on PATH (needs
+    /// `--features rerun`).
+    #[arg(long, conflicts_with = "rerun")]
+    rerun_spawn: bool,
 }
 
 fn main() -> ExitCode {
@@ -95,8 +106,13 @@ fn main() -> ExitCode {
     }
     let mut out = std::io::stdout();
     let result = match &args.device {
+        Some(_) if args.rerun.is_some() || args.rerun_spawn => Err(nti::Error::Config(
+            "--rerun and --rerun-spawn record scripted operators, not --device".into(),
+        )),
         Some(device) => collect_with_person(&config, device, stop, &mut out),
-        None => collect_scripted(&config, &stop, &mut out),
+        None => observer_from_flags(args.rerun, args.rerun_spawn, "collect_demos").and_then(
+            |mut observer| collect_scripted_observed(&config, &stop, &mut out, observer.as_mut()),
+        ),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,9 +9,13 @@
 //! `LeRobotDataset(NAME, root=OUT)`. Atomic: a failed or killed export leaves nothing
 //! at OUT. `--float64` keeps every number exactly (LeRobot's policies expect the default
 //! float32). `--reference-json FILE` also writes what nti's reader reads (every value,
-//! and pixel checksums of every frame) for `scripts/check_lerobot_export.py`.
+//! and pixel checksums of every frame) for `scripts/check_lerobot_export.py`. `--perceived`
+//! exports the frames as nti's perception sees them (docs/data-format.md, the cross-stack
+//! loop).
 
 use clap::Parser;
+use nti::demos::perceived_dataset;
+use nti::perception::{Perception, PerceptionConfig};
 use nti_data::{export_lerobot, Dataset, LeRobotExportConfig, LeRobotFloat};
 use serde_json::json;
 use std::path::PathBuf;
@@ -40,6 +44,11 @@ struct Args {
     /// scripts/check_lerobot_export.py.
     #[arg(long)]
     reference_json: Option<PathBuf>,
+    /// Export each frame as nti's perception sees it (the policy's 64 × 48 mask image,
+    /// grey) instead of the camera frame: the image a LeRobot policy is given by
+    /// `autonomous_nti --lerobot` (nti::demos::perceived_dataset).
+    #[arg(long)]
+    perceived: bool,
 }
 
 /// Per-channel sums and a position-weighted sum of a frame's RGB bytes (row-major,
@@ -92,7 +101,13 @@ fn reference(dataset: &Dataset, float: LeRobotFloat) -> Result<serde_json::Value
 }
 
 fn run(args: Args) -> Result<(), String> {
-    let dataset = Dataset::open(&args.dataset).map_err(|e| e.to_string())?;
+    let mut dataset = Dataset::open(&args.dataset).map_err(|e| e.to_string())?;
+    let scratch = tempfile::tempdir().map_err(|e| e.to_string())?;
+    if args.perceived {
+        let perception = Perception::new(PerceptionConfig::default());
+        let out = scratch.path().join("perceived");
+        dataset = perceived_dataset(&dataset, &out, &perception).map_err(|e| e.to_string())?;
+    }
     let config = LeRobotExportConfig {
         task: args.task,
         float: if args.float64 {

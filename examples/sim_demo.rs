@@ -6,11 +6,13 @@
 //! Prints one line (or, with `--json`, one JSON object) per episode and a
 //! summary. `--out DIR` writes, per episode, Camera-1 frames and truth masks
 //! (every 10th control step; frames as JPEG, masks as PNG), the force-trace plot, and a schematic picture
-//! of the airway with the tube at a few instants. The run is
+//! of the airway with the tube at a few instants. `--rerun FILE.rrd` (or `--rerun-spawn`)
+//! records every control step for the Rerun viewer (`--features rerun`). The run is
 //! [`nti::demos::show_scripted_episodes`].
 
 use clap::Parser;
-use nti::demos::{show_scripted_episodes, ShowConfig};
+use nti::demos::{show_scripted_episodes_observed, ShowConfig};
+use nti::observe::observer_from_flags;
 use nti_sim::OperatorKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -33,6 +35,14 @@ struct Args {
     /// One JSON object per episode instead of a line.
     #[arg(long)]
     json: bool,
+    /// Record the run to a Rerun file, FILE.rrd, to open with `rerun FILE.rrd` (needs
+    /// `--features rerun`).
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun: Option<PathBuf>,
+    /// Stream the run to a live Rerun viewer, the `rerun` executable on PATH (needs
+    /// `--features rerun`).
+    #[arg(long, conflicts_with = "rerun")]
+    rerun_spawn: bool,
 }
 
 fn main() -> ExitCode {
@@ -44,7 +54,11 @@ fn main() -> ExitCode {
         out: args.out,
         json: args.json,
     };
-    match show_scripted_episodes(&config, &mut std::io::stdout()) {
+    let run =
+        observer_from_flags(args.rerun, args.rerun_spawn, "sim_demo").and_then(|mut observer| {
+            show_scripted_episodes_observed(&config, &mut std::io::stdout(), observer.as_mut())
+        });
+    match run {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("sim_demo: {e}");

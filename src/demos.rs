@@ -10,6 +10,7 @@
 use crate::console::{ConsoleConfig, HumanOperator};
 use crate::experiment::{demonstration, demonstrator_name};
 use crate::hardware::open_teleop;
+use crate::observe::{NoObserver, RunObserver};
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{record_episode, write_episode};
 use crate::Error;
@@ -165,6 +166,18 @@ pub fn collect_scripted(
     stop: &AtomicBool,
     out: &mut dyn Write,
 ) -> Result<(), Error> {
+    collect_scripted_observed(config, stop, out, &mut NoObserver)
+}
+
+/// [`collect_scripted`] with an observer told of every episode once it is
+/// recorded (the Rerun recorder of `collect_demos --rerun`), finished at the
+/// end.
+pub fn collect_scripted_observed(
+    config: &CollectConfig,
+    stop: &AtomicBool,
+    out: &mut dyn Write,
+    observer: &mut dyn RunObserver,
+) -> Result<(), Error> {
     let operator = config.operator;
     let phantom = PhantomConfig::default();
     let camera = CameraConfig::default();
@@ -188,6 +201,9 @@ pub fn collect_scripted(
                 Ok((write_episode(&mut writer, &record, &name, seed)?, record))
             })
             .map_err(|e| Error::Config(format!("episode seed {seed}: {e}")))?;
+        observer.begin(i, seed, &demonstrator_name(operator, config.dart));
+        observer.episode(&record);
+        observer.end(&outcome_words(&record.outcome));
         n += 1;
         ok += usize::from(record.outcome.success);
         let check = check_words(perception.as_ref(), &record)?;
@@ -210,6 +226,7 @@ pub fn collect_scripted(
         bar.inc(1);
     }
     bar.finish_and_clear();
+    observer.finish()?;
     writeln!(
         out,
         "{n} episodes written to {} ({ok} successful)",
@@ -338,6 +355,16 @@ pub struct ShowConfig {
 /// (JPEG, PNG), the force-trace plot and a schematic of the airway with the
 /// tube at six instants.
 pub fn show_scripted_episodes(config: &ShowConfig, out: &mut dyn Write) -> Result<(), Error> {
+    show_scripted_episodes_observed(config, out, &mut NoObserver)
+}
+
+/// [`show_scripted_episodes`] with an observer told of every episode (the
+/// Rerun recorder of `sim_demo --rerun`), finished at the end.
+pub fn show_scripted_episodes_observed(
+    config: &ShowConfig,
+    out: &mut dyn Write,
+    observer: &mut dyn RunObserver,
+) -> Result<(), Error> {
     let phantom_config = PhantomConfig::default();
     let options = EpisodeOptions {
         render: true,
@@ -352,6 +379,9 @@ pub fn show_scripted_episodes(config: &ShowConfig, out: &mut dyn Write) -> Resul
         let seed = config.seed + k;
         let mut op = ScriptedOperator::new(config.operator, seed);
         let rec = run_episode(&phantom_config, seed, &mut op, &options)?;
+        observer.begin(k as usize, seed, name);
+        observer.episode(&rec);
+        observer.end(&outcome_words(&rec.outcome));
         let o = &rec.outcome;
         sim_s += o.duration_s;
         if o.success {
@@ -398,6 +428,7 @@ pub fn show_scripted_episodes(config: &ShowConfig, out: &mut dyn Write) -> Resul
             save_episode_pictures(&dir, &rec, &phantom_config, name)?;
         }
     }
+    observer.finish()?;
     let wall_s = wall.elapsed().as_secs_f64();
     let mean = |v: &[f64]| {
         if v.is_empty() {
@@ -475,4 +506,44 @@ fn stdout_error(source: std::io::Error) -> Error {
         path: "stdout".into(),
         source,
     }
+}
+
+/// A copy of `dataset` at `out` whose frames are what nti's policy sees:
+/// every Camera-1 frame through `perception` (the same path as the control
+/// loop and [`crate::system::training_episode`]), its one-channel model image
+/// written as a grey `W × H` RGB frame (coverage 0..1 as 0..255). Values,
+/// operators, seeds and outcomes are kept. Exported with
+/// [`nti_data::export_lerobot`], a LeRobot policy trained on it takes the
+/// images `autonomous_nti --lerobot` gives it (`export_lerobot --perceived`).
+pub fn perceived_dataset<S: nti_seg::CoarseSegmenter>(
+    dataset: &nti_data::Dataset,
+    out: &Path,
+    perception: &crate::perception::Perception<S>,
+) -> Result<nti_data::Dataset, Error> {
+    let [_, h, w] = perception.image_shape();
+    let info = DatasetInfo::new(
+        dataset.info().fps,
+        w as u32,
+        h as u32,
+        &format!(
+            "{} (frames as nti's perception sees them)",
+            dataset.info().description
+        ),
+    );
+    let mut writer = DatasetWriter::create(out, info)?;
+    for (i, entry) in dataset.episodes().iter().enumerate() {
+        let mut episode = writer.begin_episode(entry.meta.source.clone())?;
+        for (k, values) in entry.values.iter().enumerate() {
+            let frame = dataset.read_frame(i, k)?;
+            let perceived = perception.perceive(&frame);
+            let image = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+                let v = perceived.image[y as usize * w + x as usize];
+                let g = (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+                image::Rgb([g, g, g])
+            });
+            episode.push(*values, &image)?;
+        }
+        episode.finish(entry.meta.outcome.clone())?;
+    }
+    Ok(nti_data::Dataset::open(out)?)
 }

@@ -639,7 +639,9 @@ pub fn collect_takeovers(
         let log = {
             let taken_hook = taken.clone();
             let hook_phantom = shared.clone();
-            let mut hook = |log: &crate::system::StepLog, frame: &image::RgbImage, _: &_| {
+            let mut hook = |log: &crate::system::StepLog,
+                            frame: &image::RgbImage,
+                            _: &crate::system::StepDetail<'_>| {
                 if !taken_hook.get() || failed.is_some() {
                     return;
                 }

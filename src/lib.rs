@@ -34,8 +34,11 @@ pub mod dry_run;
 pub mod experiment;
 pub mod hardware;
 pub mod main_job;
+pub mod observe;
 pub mod perception;
 pub mod report;
+#[cfg(feature = "rerun")]
+pub mod rerun_log;
 pub mod safety_layer;
 pub mod system;
 

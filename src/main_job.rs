@@ -9,16 +9,17 @@
 //! clock.
 
 use crate::hardware::HardwareDevices;
-use crate::perception::{Perceived, Perception, PerceptionConfig};
+use crate::observe::{NoObserver, RunObserver};
+use crate::perception::{Perception, PerceptionConfig};
 use crate::report::{save_overlay, save_trial_trace, table_beside_paper};
 use crate::system::{
-    quantile, run_autonomous_trial, run_phantom_trial, shipped_checkpoint, trial_metrics, StepLog,
-    TrialConfig, TrialLog,
+    quantile, run_autonomous_trial, run_phantom_trial, shipped_checkpoint, trial_metrics,
+    StepDetail, StepHook, StepLog, TrialConfig, TrialLog,
 };
 use crate::Error;
 use nti_core::Channel;
 use nti_forces::Trial;
-use nti_policy::{load_policy, Policy};
+use nti_policy::{load_lerobot, load_policy, Policy};
 use nti_seg::SegmenterSpec;
 use nti_sim::{CameraConfig, PhantomConfig};
 use serde_json::json;
@@ -59,6 +60,9 @@ pub struct MainJobConfig {
     /// The coarse segmenter of perception (`hsv`, the default, or
     /// `repvit-sam:PATH`; see [`Perception::open`]).
     pub segmenter: SegmenterSpec,
+    /// `checkpoint` is a LeRobot ACT `pretrained_model/` directory
+    /// ([`nti_policy::load_lerobot`]), not an nti one.
+    pub lerobot: bool,
 }
 
 impl MainJobConfig {
@@ -89,12 +93,29 @@ impl MainJobConfig {
 /// Run the main job, writing the trial lines (or JSON objects) and the
 /// summary to `out` and the report directory to `config.report`.
 pub fn run_main_job(config: &MainJobConfig, out: &mut dyn Write) -> Result<(), Error> {
+    run_main_job_observed(config, out, &mut NoObserver)
+}
+
+/// [`run_main_job`] with an observer told of every trial and control step
+/// (the Rerun recorder of `autonomous_nti --rerun`), finished at the end.
+pub fn run_main_job_observed(
+    config: &MainJobConfig,
+    out: &mut dyn Write,
+    observer: &mut dyn RunObserver,
+) -> Result<(), Error> {
     let checkpoint = config.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
-    let mut policy = load_policy(&checkpoint).map_err(|e| {
-        Error::Config(format!(
-            "{}: {e} (regenerate the shipped model with scripts/make_shipped_model.sh)",
-            checkpoint.display()
-        ))
+    let loaded = if config.lerobot {
+        load_lerobot(&checkpoint)
+    } else {
+        load_policy(&checkpoint)
+    };
+    let mut policy = loaded.map_err(|e| {
+        let hint = if config.lerobot {
+            "a LeRobot ACT checkpoint is its pretrained_model/ directory"
+        } else {
+            "regenerate the shipped model with scripts/make_shipped_model.sh"
+        };
+        Error::Config(format!("{}: {e} ({hint})", checkpoint.display()))
     })?;
     let perception = Perception::open(
         PerceptionConfig::for_model(policy.config()),
@@ -112,14 +133,16 @@ pub fn run_main_job(config: &MainJobConfig, out: &mut dyn Write) -> Result<(), E
     for i in 0..trials {
         let seed = config.seed + i as u64;
         let progress = Progress::new(i, trials, config.json);
-        let mut on_step = |log: &StepLog, frame: &image::RgbImage, p: &Perceived| {
+        observer.begin(i, seed, &checkpoint.display().to_string());
+        let mut on_step = |log: &StepLog, frame: &image::RgbImage, d: &StepDetail<'_>| {
             progress.step(log);
+            observer.step(log, frame, d);
             let k = (log.time_s / trial_config.control_period_s).round() as usize;
             if i < 2 && k.is_multiple_of(10) {
                 save_overlay(
                     &overlays.join(format!("trial{i:02}_step{k:03}.png")),
                     frame,
-                    p,
+                    d.perceived,
                 );
             }
         };
@@ -144,6 +167,7 @@ pub fn run_main_job(config: &MainJobConfig, out: &mut dyn Write) -> Result<(), E
             .map_err(|e| Error::Config(format!("trial {} (seed {seed}): {e}", i + 1)))?
         };
         progress.bar.finish_and_clear();
+        observer.end(&log.end.to_string());
         let title = format!("trial {} (seed {seed}): {}", i + 1, log.end);
         save_trial_trace(&log, &title, &traces.join(format!("trial{i:02}.png")))?;
         let line = if config.json {
@@ -154,6 +178,7 @@ pub fn run_main_job(config: &MainJobConfig, out: &mut dyn Write) -> Result<(), E
         writeln!(out, "{line}").map_err(|e| io_error(Path::new("stdout"), e))?;
         logs.push((seed, log));
     }
+    observer.finish()?;
     summarise(config, &logs, out)
 }
 
@@ -164,7 +189,7 @@ fn run_hardware_trial(
     policy: &mut dyn Policy,
     perception: &Perception,
     trial_config: &TrialConfig,
-    on_step: &mut dyn FnMut(&StepLog, &image::RgbImage, &Perceived),
+    on_step: &mut StepHook<'_>,
 ) -> Result<TrialLog, Error> {
     let (Some(arm), Some(camera)) = (&config.arm, &config.camera) else {
         return Err(Error::Config(

@@ -383,9 +383,28 @@ pub struct TrialLog {
 /// `nti_sim::termination`; on hardware, the operator's verdict.
 pub type Judge<'a> = dyn FnMut() -> Option<Result<(), String>> + 'a;
 
-/// Called once per step with the log entry, the frame and what perception
-/// made of it (for live progress and overlay pictures).
-pub type StepHook<'a> = dyn FnMut(&StepLog, &RgbImage, &Perceived) + 'a;
+/// Called once per step with the log entry, the frame and the step's
+/// [`StepDetail`] (for live progress, overlay pictures and recordings).
+pub type StepHook<'a> = dyn FnMut(&StepLog, &RgbImage, &StepDetail<'_>) + 'a;
+
+/// What a control step saw and decided beyond its [`StepLog`], for the
+/// [`StepHook`]: perception's result, the safety layer's verdict, the chunk
+/// behind the action and the latest prosthesis sample.
+#[derive(Debug, Clone, Copy)]
+pub struct StepDetail<'a> {
+    /// What perception made of the frame.
+    pub perceived: &'a Perceived,
+    /// `[C, H, W]` of the policy's image ([`Perception::image_shape`]);
+    /// `perceived.image` is its one `H × W` channel.
+    pub image_shape: [usize; 3],
+    /// The safety layer's verdict on the step.
+    pub verdict: &'a Decision,
+    /// The chunk the policy predicted at this step ([`Policy::last_chunk`]).
+    pub chunk: Option<&'a nti_policy::ChunkPrediction>,
+    /// The newest prosthesis sample read before the step (never a policy
+    /// input).
+    pub prosthesis: Option<&'a Stamped<ProsthesisSample>>,
+}
 
 /// The three devices of an autonomous trial behind their traits: the
 /// phantom's ([`run_phantom_trial`]) or the hardware's
@@ -599,7 +618,14 @@ pub fn run_autonomous_trial(
                 tube_found: step.perceived.tube_found(),
                 decide_s: step.timing.decide_s,
             };
-            on_step(&log, &frame.value, &step.perceived);
+            let detail = StepDetail {
+                perceived: &step.perceived,
+                image_shape: perception.image_shape(),
+                verdict: &step.verdict,
+                chunk: policy.last_chunk(),
+                prosthesis: samples.last(),
+            };
+            on_step(&log, &frame.value, &detail);
             steps.push(log);
             if let Decision::Halt(r) = step.verdict {
                 break 'trial Some(r);

@@ -40,6 +40,12 @@ pub trait Policy {
     fn reset(&mut self);
     /// The action for this step.
     fn act(&mut self, observation: &Observation) -> Result<PolicyAction, PolicyError>;
+    /// The chunk predicted at the last [`Policy::act`] (batch 1, unnormalised, before
+    /// the ensemble), for logging and inspection; `None` before the first step, after
+    /// [`Policy::reset`], and for policies that predict no chunks (the default).
+    fn last_chunk(&self) -> Option<&ChunkPrediction> {
+        None
+    }
 }
 
 /// Predicted chunks of a batch (unnormalised).
@@ -60,6 +66,7 @@ pub struct ChunkingPolicy {
     stats: NormStats,
     ensemble: OnlineEnsemble,
     previous: Option<Tensor>,
+    last_chunk: Option<ChunkPrediction>,
 }
 
 impl ChunkingPolicy {
@@ -78,6 +85,7 @@ impl ChunkingPolicy {
             stats,
             ensemble,
             previous: None,
+            last_chunk: None,
         })
     }
 
@@ -317,6 +325,7 @@ impl ChunkingPolicy {
 impl Policy for ChunkingPolicy {
     fn reset(&mut self) {
         self.previous = None;
+        self.last_chunk = None;
         self.ensemble.reset();
     }
 
@@ -346,9 +355,18 @@ impl Policy for ChunkingPolicy {
         };
         crate::validate::finite_chunk(self.config(), &actions, confidence.as_deref())?;
         let e = self.ensemble.push(&actions, confidence.as_deref())?;
+        self.last_chunk = Some(ChunkPrediction {
+            batch: 1,
+            actions,
+            confidence,
+        });
         Ok(PolicyAction {
             action: e.action,
             confidence: e.confidence,
         })
+    }
+
+    fn last_chunk(&self) -> Option<&ChunkPrediction> {
+        self.last_chunk.as_ref()
     }
 }

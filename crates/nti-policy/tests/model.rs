@@ -246,3 +246,25 @@ fn malformed_training_data_is_rejected_with_the_step() {
         "{err}"
     );
 }
+
+/// The chunk behind an action: after a reset the ensemble holds one chunk, so
+/// the first action is that chunk's first row, and the confidence the chunk's
+/// first (RACCT); a reset forgets the chunk.
+#[test]
+fn last_chunk_is_the_prediction_behind_the_first_action() {
+    let (dir, cfg) = trained_policy_dir(Variant::Racct);
+    let mut policy = load_policy(dir.path()).unwrap();
+    assert!(policy.last_chunk().is_none());
+    let act = policy.act(&obs(&cfg)).unwrap();
+    let chunk = policy.last_chunk().unwrap();
+    assert_eq!(chunk.batch, 1);
+    assert_eq!(chunk.actions.len(), cfg.chunk_size * cfg.action_dim);
+    for (c, a) in chunk.actions[..cfg.action_dim].iter().zip(&act.action) {
+        assert!((c - a).abs() <= 1e-6 * c.abs().max(1.0), "{c} vs {a}");
+    }
+    let confidence = chunk.confidence.as_ref().unwrap();
+    assert_eq!(confidence.len(), cfg.chunk_size);
+    assert!((confidence[0] - act.confidence).abs() < 1e-6);
+    policy.reset();
+    assert!(policy.last_chunk().is_none());
+}
