@@ -7,7 +7,9 @@
 use nti::demos::{check_perception, collect_scripted, CollectConfig};
 use nti::perception::{Perceived, Perception, PerceptionConfig};
 use nti::seg::{PixelBox, Segmenter, SegmenterSpec};
-use nti::system::{record_episode, run_phantom_trial, shipped_checkpoint, StepLog, TrialConfig};
+use nti::system::{
+    record_episode, run_phantom_trial, shipped_checkpoint, StepDetail, StepLog, TrialConfig,
+};
 use nti_policy::load_policy;
 use nti_sim::{CameraConfig, OperatorKind, PhantomConfig, ScriptedOperator};
 use std::path::{Path, PathBuf};
@@ -58,7 +60,8 @@ fn closed_loop_steps_with_repvit_sam_prompt_each_frame_with_the_tracked_box() {
     };
     // Per control step: the tube found (its box), the prompt for the next frame.
     let mut seen: Vec<Seen> = Vec::new();
-    let mut on_step = |_: &StepLog, frame: &image::RgbImage, p: &Perceived| {
+    let mut on_step = |_: &StepLog, frame: &image::RgbImage, d: &StepDetail<'_>| {
+        let p: &Perceived = d.perceived;
         assert_eq!(
             p.image.len(),
             perception.image_shape().iter().product::<usize>()
