@@ -543,7 +543,7 @@ pub fn perceived_dataset<S: nti_seg::CoarseSegmenter>(
             });
             episode.push(*values, &image)?;
         }
-        episode.finish(entry.meta.outcome.clone())?;
+        episode.finish(entry.meta.outcome)?;
     }
     Ok(nti_data::Dataset::open(out)?)
 }
