@@ -78,7 +78,7 @@ impl RerunTarget {
 }
 
 /// The observer of a run: [`NoObserver`] without a target, the Rerun
-/// recorder ([`crate::rerun_log::RerunLog`], application id `app`) with one.
+/// recorder (`nti::rerun_log::RerunLog`, built with the `rerun` feature; application id `app`) with one.
 /// Built without the `rerun` feature, a target is an error that says how to
 /// build with it.
 pub fn open_rerun(target: Option<&RerunTarget>, app: &str) -> Result<Box<dyn RunObserver>, Error> {
