@@ -19,16 +19,15 @@
 //! recipe was made on the validation set. A run resumes where it stopped: finished
 //! trainings (`models/`) and finished groups of trials (`trials/`) are kept and reused.
 //! `--quick` uses fewer demonstrations, training steps, takeover rollouts and trials.
+//!
+//! The evaluation itself is [`nti::evaluation::run_evaluation`].
 
 use clap::Parser;
-use nti::experiment::{Group, Recipe, SeedSet, Selection, Study};
-use nti::report::{evaluation_report, seed_summary};
-use nti_forces::Trial;
-use nti_policy::{TrainConfig, Variant};
-use nti_sim::OperatorKind;
+use nti::evaluation::{run_evaluation, EvaluationConfig};
+use nti::experiment::{Recipe, SeedSet};
+use nti_policy::Variant;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Instant;
 
 #[derive(Parser)]
 #[command(about = "The paper's evaluation on the phantom: operators and ACT/ACCT/RACT/RACCT")]
@@ -75,119 +74,30 @@ struct Args {
     quick: bool,
 }
 
-fn run(args: Args) -> Result<(), String> {
-    let started = Instant::now();
-    let mut recipe = if args.recipe == "paper" {
-        Recipe::paper()
-    } else {
-        Recipe::nti()
-    };
-    let trials = args.trials.unwrap_or(if args.quick { 5 } else { 20 });
-    recipe.demonstrations = args.demos.unwrap_or(if args.quick {
-        12
-    } else {
-        recipe.demonstrations
-    });
-    recipe.train = TrainConfig {
-        steps: args
-            .steps
-            .unwrap_or(if args.quick { 400 } else { recipe.train.steps }),
-        ..recipe.train
-    };
-    if let Some(plan) = recipe.takeover.as_mut() {
-        if args.quick {
-            plan.rounds = 1;
-            plan.rollouts = 10;
-        }
-        plan.rounds = args.takeover_rounds.unwrap_or(plan.rounds);
-    }
-    if let (true, Selection::BestOnValidation { trials }) = (args.quick, &mut recipe.selection) {
-        *trials = 5;
-    }
-    let set = if args.set == "validation" {
-        SeedSet::Validation
-    } else {
-        SeedSet::Test
-    };
-    let seeds = set.seeds(trials);
-    eprintln!(
-        "evaluate: recipe {}, trials on the {} seeds {}..{}, demonstrations on seeds {}..",
-        recipe.name,
-        set.name(),
-        seeds.start,
-        seeds.end,
-        SeedSet::Demonstration.first()
-    );
-    let mut study =
-        Study::open(&args.out, &recipe, args.filter_fraction).map_err(|e| e.to_string())?;
-    let mut all: Vec<Trial> = Vec::new();
-    for kind in [
-        OperatorKind::Doctor,
-        OperatorKind::Experienced,
-        OperatorKind::Novice,
-    ] {
-        all.extend(
-            study
-                .trials(Group::Operator(kind), seeds.clone())
-                .map_err(|e| e.to_string())?,
-        );
-    }
-    let mut per_seed = Vec::new();
-    let mut chosen = Vec::new();
-    let first_seed = args.train_seeds.first().copied().unwrap_or(0);
-    for variant in Variant::ALL
-        .into_iter()
-        .filter(|v| args.variants.contains(v))
-    {
-        let train_seeds = if args.seeded_variants.contains(&variant) {
-            args.train_seeds.clone()
-        } else {
-            vec![first_seed]
-        };
-        for train_seed in train_seeds {
-            let group = Group::Policy {
-                variant,
-                train_seed,
-            };
-            let done = study
-                .trials(group, seeds.clone())
-                .map_err(|e| e.to_string())?;
-            // Trials without a force trace count as failures of the seed's rate.
-            let ok = done.iter().filter(|t| t.success).count();
-            per_seed.push((variant, train_seed, ok, trials));
-            let (round, val) = study
-                .chosen_round(variant, train_seed)
-                .map_err(|e| e.to_string())?;
-            if !val.is_empty() {
-                chosen.push(format!(
-                    "{variant} seed {train_seed}: round {round} (validation successes per round {val:?})"
-                ));
-            }
-            all.extend(done);
-        }
-        eprintln!("[{:5.0} s] {variant} done", started.elapsed().as_secs_f64());
-    }
-    let seeded: Vec<String> = args.seeded_variants.iter().map(|v| v.to_string()).collect();
-    let seeded = seeded.join(", ");
-    let md = evaluation_report(&args.out, &all, &format!(
-        "{trials} trials per group on the {} seeds {}..{}; recipe `{}`; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant, {} expert-takeover rounds; training seeds {:?} for {} (the others: the first).{}\n\n{}",
-        set.name(), seeds.start, seeds.end, recipe.name, recipe.demonstrations, SeedSet::Demonstration.first(),
-        study.kept(), args.filter_fraction, recipe.train.steps, recipe.takeover.map_or(0, |p| p.rounds), args.train_seeds, seeded,
-        if chosen.is_empty() { String::new() } else { format!(" Models chosen on the validation seeds: {}.", chosen.join("; ")) },
-        seed_summary(&per_seed)
-    ))
-    .map_err(|e| e.to_string())?;
-    println!("{md}");
-    println!(
-        "written to {} in {:.0} s",
-        args.out.display(),
-        started.elapsed().as_secs_f64()
-    );
-    Ok(())
-}
-
 fn main() -> ExitCode {
-    match run(Args::parse()) {
+    let args = Args::parse();
+    let result = Recipe::by_name(&args.recipe).and_then(|recipe| {
+        let config = EvaluationConfig {
+            out: args.out,
+            trials: args.trials,
+            demos: args.demos,
+            steps: args.steps,
+            filter_fraction: args.filter_fraction,
+            set: if args.set == "validation" {
+                SeedSet::Validation
+            } else {
+                SeedSet::Test
+            },
+            recipe,
+            train_seeds: args.train_seeds,
+            variants: args.variants,
+            seeded_variants: args.seeded_variants,
+            takeover_rounds: args.takeover_rounds,
+            quick: args.quick,
+        };
+        run_evaluation(&config, &mut std::io::stdout())
+    });
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("evaluate: {e}");

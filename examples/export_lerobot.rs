@@ -9,15 +9,15 @@
 //! `LeRobotDataset(NAME, root=OUT)`. Atomic: a failed or killed export leaves nothing
 //! at OUT. `--float64` keeps every number exactly (LeRobot's policies expect the default
 //! float32). `--reference-json FILE` also writes what nti's reader reads (every value,
-//! and pixel checksums of every frame) for `scripts/check_lerobot_export.py`. `--perceived`
-//! exports the frames as nti's perception sees them (docs/data-format.md, the cross-stack
-//! loop).
+//! and pixel checksums of every frame; `nti_data::lerobot::reference_reading`) for
+//! `scripts/check_lerobot_export.py`. `--perceived` exports the frames as nti's
+//! perception sees them (docs/data-format.md, the cross-stack loop).
 
 use clap::Parser;
 use nti::demos::perceived_dataset;
 use nti::perception::{Perception, PerceptionConfig};
+use nti_data::lerobot::reference_reading;
 use nti_data::{export_lerobot, Dataset, LeRobotExportConfig, LeRobotFloat};
-use serde_json::json;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -49,55 +49,6 @@ struct Args {
     /// `autonomous_nti --lerobot` (nti::demos::perceived_dataset).
     #[arg(long)]
     perceived: bool,
-}
-
-/// Per-channel sums and a position-weighted sum of a frame's RGB bytes (row-major,
-/// channel last): what the check script recomputes from LeRobot's image.
-fn pixel_checksums(frame: &image::RgbImage) -> serde_json::Value {
-    let mut sums = [0u64; 3];
-    let mut weighted = 0u64;
-    for (i, &p) in frame.as_raw().iter().enumerate() {
-        sums[i % 3] += u64::from(p);
-        weighted = weighted.wrapping_add((i as u64 % 251 + 1) * u64::from(p));
-    }
-    json!({"channel_sums": sums, "weighted_sum": weighted})
-}
-
-fn reference(dataset: &Dataset, float: LeRobotFloat) -> Result<serde_json::Value, String> {
-    let stored = |x: f64| match float {
-        LeRobotFloat::Float32 => f64::from(x as f32),
-        LeRobotFloat::Float64 => x,
-    };
-    let mut episodes = Vec::new();
-    for (i, e) in dataset.episodes().iter().enumerate() {
-        let mut steps = Vec::new();
-        for (k, v) in e.values.iter().enumerate() {
-            let frame = dataset.read_frame(i, k).map_err(|e| e.to_string())?;
-            let mut state = v.pose.to_array().to_vec();
-            state.extend(v.ee_force.to_array());
-            steps.push(json!({
-                "timestamp": stored(v.time_s),
-                "state": state.into_iter().map(stored).collect::<Vec<_>>(),
-                "action": v.action.to_array().map(stored),
-                "prosthesis": v.prosthesis.forces_n.map(stored),
-                "frame_path": e.frame_path(k),
-                "frame": pixel_checksums(&frame),
-            }));
-        }
-        episodes.push(json!({
-            "operator": e.meta.source.operator,
-            "seed": e.meta.source.seed,
-            "outcome": e.meta.outcome,
-            "steps": steps,
-        }));
-    }
-    let (w, h) = dataset.info().frame_size().map_err(|e| e.to_string())?;
-    Ok(json!({
-        "fps": dataset.info().fps,
-        "width_px": w,
-        "height_px": h,
-        "episodes": episodes,
-    }))
 }
 
 fn run(args: Args) -> Result<(), String> {
@@ -133,7 +84,7 @@ fn run(args: Args) -> Result<(), String> {
         export.root.display().to_string()
     );
     if let Some(path) = args.reference_json {
-        let value = reference(&dataset, config.float)?;
+        let value = reference_reading(&dataset, config.float).map_err(|e| e.to_string())?;
         let text = serde_json::to_string(&value).map_err(|e| e.to_string())?;
         std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
         println!("nti's reading written to {}", path.display());

@@ -31,16 +31,19 @@ pub mod benchmark;
 pub mod console;
 pub mod demos;
 pub mod dry_run;
+pub mod evaluation;
 pub mod experiment;
 pub mod hardware;
 pub mod main_job;
 pub mod observe;
 pub mod perception;
+pub mod policy_study;
 pub mod report;
 #[cfg(feature = "rerun")]
 pub mod rerun_log;
 pub mod safety_layer;
 pub mod system;
+pub mod training;
 
 /// Errors of the composed system: whichever crate failed, with its message.
 #[derive(Debug, thiserror::Error)]

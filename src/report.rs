@@ -1,16 +1,16 @@
 //! Reports of trials and evaluations: the table beside the paper's Table I
 //! (Markdown and CSV), the radar chart, success per training seed, a trial's
-//! force trace and overlay frames.
+//! force trace and overlay frames, a training's loss curve.
 
 use crate::perception::Perceived;
 use crate::system::TrialLog;
 use crate::Error;
 use image::RgbImage;
 use nti_forces::{
-    plot_force_trace, plot_radar, read_reference_csv, EvaluationTable, ForceTrace, RadarSeries,
-    SafetyThresholds, Trial,
+    plot_force_trace, plot_lines, plot_radar, read_reference_csv, EvaluationTable, ForceTrace,
+    NamedSeries, RadarSeries, SafetyThresholds, Trial,
 };
-use nti_policy::Variant;
+use nti_policy::{TrainReport, Variant};
 use nti_seg::{render_overlay, OverlayStyle};
 use std::path::Path;
 
@@ -96,6 +96,30 @@ pub fn save_overlay(path: &Path, frame: &RgbImage, perceived: &Perceived) {
     ) {
         let _ = img.save(path);
     }
+}
+
+/// Plots a training's loss per step, and its validation loss where it has any, to
+/// `path` (PNG), titled `title`.
+pub fn save_loss_curve(report: &TrainReport, title: &str, path: &Path) -> Result<(), Error> {
+    let mut series = vec![NamedSeries {
+        name: "training loss".into(),
+        points: report
+            .history
+            .iter()
+            .map(|r| (r.step as f64, f64::from(r.loss)))
+            .collect(),
+    }];
+    if !report.validation.is_empty() {
+        series.push(NamedSeries {
+            name: "validation loss".into(),
+            points: report
+                .validation
+                .iter()
+                .map(|(s, l)| (*s as f64, f64::from(*l)))
+                .collect(),
+        });
+    }
+    Ok(plot_lines(&series, title, "step", "loss", false, path)?)
 }
 
 /// Writes `text` to `dir/name`.

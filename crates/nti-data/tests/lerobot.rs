@@ -568,3 +568,46 @@ mod bad_input {
         assert!(!dir.path().join("x").exists());
     }
 }
+
+#[test]
+fn the_reference_reading_holds_every_value_as_the_export_stores_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = nti_dataset(&dir.path().join("nti"), false);
+    for float in [LeRobotFloat::Float32, LeRobotFloat::Float64] {
+        let r = lerobot::reference_reading(&dataset, float).unwrap();
+        assert_eq!(
+            (r["fps"].as_f64(), r["width_px"].as_u64()),
+            (Some(10.0), Some(32))
+        );
+        assert_eq!(r["height_px"], 24);
+        let episodes = r["episodes"].as_array().unwrap();
+        assert_eq!(episodes.len(), 3);
+        assert_eq!(episodes[1]["seed"], serde_json::Value::Null);
+        assert_eq!(episodes[2]["operator"], "op2");
+        // Episode 2, step 3: the values of `values(2, 3)`, rounded as stored.
+        let step = &episodes[2]["steps"][3];
+        let v = values(2, 3, false);
+        let stored = |x: f64| match float {
+            LeRobotFloat::Float32 => f64::from(x as f32),
+            LeRobotFloat::Float64 => x,
+        };
+        assert_eq!(step["timestamp"].as_f64(), Some(stored(0.1 * 3.0)));
+        let state: Vec<f64> = step["state"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let mut expected = v.pose.to_array().to_vec();
+        expected.extend(v.ee_force.to_array());
+        assert_eq!(state, expected.into_iter().map(stored).collect::<Vec<_>>());
+        assert_eq!(step["prosthesis"][1].as_f64(), Some(stored(2.0 / 3.0)));
+        assert_eq!(step["frame"], lerobot::pixel_checksums(&frame(2, 3)));
+    }
+    // The f32 rounding shows: 0.3 s is no f32.
+    let r = lerobot::reference_reading(&dataset, LeRobotFloat::Float32).unwrap();
+    assert_ne!(
+        r["episodes"][0]["steps"][3]["timestamp"].as_f64(),
+        Some(0.1 * 3.0)
+    );
+}

@@ -304,18 +304,8 @@ pub struct ReferenceRow {
 /// columns ignored, so both the paper's `table1.csv` and
 /// [`EvaluationTable::to_csv`] output can be read. Empty cells read as NaN.
 pub fn read_reference_csv(reader: impl Read) -> Result<Vec<ReferenceRow>, ForceError> {
-    let mut rdr = csv::ReaderBuilder::new()
-        .trim(csv::Trim::All)
-        .from_reader(reader);
-    let header: Vec<String> = rdr
-        .headers()
-        .map_err(|e| ForceError::Csv {
-            line: 1,
-            message: e.to_string(),
-        })?
-        .iter()
-        .map(|h| h.to_ascii_lowercase())
-        .collect();
+    let (mut rdr, header) = crate::trace::csv_with_header(reader)?;
+    let header: Vec<String> = header.iter().map(|h| h.to_ascii_lowercase()).collect();
     let col = |name: &str| {
         header
             .iter()

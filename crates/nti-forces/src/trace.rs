@@ -120,19 +120,7 @@ impl ForceTrace {
     /// channels in newtons: `t,Fx,Fy,Fz,F1,F2[,extra...]`. Errors name the
     /// line (1 = the header) and the column.
     pub fn from_csv_reader(reader: impl Read) -> Result<Self, ForceError> {
-        let mut rdr = csv::ReaderBuilder::new()
-            .has_headers(true)
-            .trim(csv::Trim::All)
-            .from_reader(reader);
-        let header: Vec<String> = rdr
-            .headers()
-            .map_err(|e| ForceError::Csv {
-                line: 1,
-                message: e.to_string(),
-            })?
-            .iter()
-            .map(str::to_string)
-            .collect();
+        let (mut rdr, header) = csv_with_header(reader)?;
         if header.is_empty() || header.iter().all(|h| h.is_empty()) {
             return Err(ForceError::Csv {
                 line: 1,
@@ -267,6 +255,27 @@ impl ForceTrace {
         }
         Ok(())
     }
+}
+
+/// A CSV reader of `reader` (fields trimmed) and its header row; a header that cannot
+/// be read is an error on line 1.
+pub(crate) fn csv_with_header<R: Read>(
+    reader: R,
+) -> Result<(csv::Reader<R>, Vec<String>), ForceError> {
+    let mut rdr = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .trim(csv::Trim::All)
+        .from_reader(reader);
+    let header = rdr
+        .headers()
+        .map_err(|e| ForceError::Csv {
+            line: 1,
+            message: e.to_string(),
+        })?
+        .iter()
+        .map(str::to_string)
+        .collect();
+    Ok((rdr, header))
 }
 
 fn validate_times(times_s: &[f64]) -> Result<(), ForceError> {

@@ -216,6 +216,23 @@ impl ChunkingPolicy {
         ))
     }
 
+    /// The model's chunk output as raw values: the actions denormalised, the
+    /// confidences as they are, both checked finite.
+    fn chunk_values(
+        &self,
+        actions: &Tensor,
+        confidence: Option<&Tensor>,
+    ) -> Result<(Vec<f32>, Option<Vec<f32>>), PolicyError> {
+        let mut actions = actions.flatten_all()?.to_vec1::<f32>()?;
+        self.stats.action.denormalise(&mut actions);
+        let confidence = match confidence {
+            Some(c) => Some(c.flatten_all()?.to_vec1::<f32>()?),
+            None => None,
+        };
+        crate::validate::finite_chunk(self.config(), &actions, confidence.as_deref())?;
+        Ok((actions, confidence))
+    }
+
     /// Predicts one chunk per batch element from zero decoder queries (no recurrent
     /// history, no ensemble). `images` (B, C, H, W), `states` (B, state_dim).
     pub fn predict_chunks(
@@ -234,13 +251,7 @@ impl ChunkingPolicy {
             },
             None,
         )?;
-        let mut actions = out.actions.flatten_all()?.to_vec1::<f32>()?;
-        self.stats.action.denormalise(&mut actions);
-        let confidence = match out.confidence {
-            Some(c) => Some(c.flatten_all()?.to_vec1::<f32>()?),
-            None => None,
-        };
-        crate::validate::finite_chunk(self.config(), &actions, confidence.as_deref())?;
+        let (actions, confidence) = self.chunk_values(&out.actions, out.confidence.as_ref())?;
         Ok(ChunkPrediction {
             batch,
             actions,
@@ -347,13 +358,7 @@ impl Policy for ChunkingPolicy {
         if self.model.config().recurrent_decoder {
             self.previous = Some(out.decoder_out);
         }
-        let mut actions = out.actions.flatten_all()?.to_vec1::<f32>()?;
-        self.stats.action.denormalise(&mut actions);
-        let confidence = match out.confidence {
-            Some(c) => Some(c.flatten_all()?.to_vec1::<f32>()?),
-            None => None,
-        };
-        crate::validate::finite_chunk(self.config(), &actions, confidence.as_deref())?;
+        let (actions, confidence) = self.chunk_values(&out.actions, out.confidence.as_ref())?;
         let e = self.ensemble.push(&actions, confidence.as_deref())?;
         self.last_chunk = Some(ChunkPrediction {
             batch: 1,

@@ -66,10 +66,12 @@
 
 mod export;
 mod import;
+mod reference;
 mod stats;
 
 pub use export::export_lerobot;
 pub use import::import_lerobot;
+pub use reference::{pixel_checksums, reference_reading};
 
 use crate::DataError;
 use parquet::arrow::arrow_reader::{ParquetRecordBatchReader, ParquetRecordBatchReaderBuilder};

@@ -1,0 +1,579 @@
+//! One run of the policy study (`policy_study`): demonstrations (cached per count and
+//! DART noise), the force filter, training with one recipe, then closed-loop trials on
+//! the validation seeds for each run-time ensemble asked for, one JSON line each in
+//! `OUT/study.jsonl`, so runs compare side by side.
+//!
+//! With takeover rounds the first training is followed by expert-takeover rounds
+//! ([`train_with_takeovers`]), each scored as `<tag>-r<k>`. Choices are made on the
+//! validation seeds; [`PolicyStudyConfig::test`] runs the test seeds instead (once, for
+//! the final table). Where [`crate::evaluation`] runs the fixed protocol over every
+//! variant, this scores one recipe given setting by setting.
+//!
+//! ```
+//! use nti::policy_study::{parse_ensemble, takeover_rule};
+//! use nti_policy::{IndexOrder, Variant, Weighting};
+//! let e = parse_ensemble("oldest:0.95", Variant::Racct).unwrap();
+//! assert_eq!((e.order, e.decay, e.weighting), (IndexOrder::OldestFirst, 0.95, Weighting::Confidence));
+//! assert_eq!(takeover_rule(&[5.0, 2.5, 150.0]).unwrap(), Default::default());
+//! ```
+
+use crate::experiment::{
+    collect_demonstrations, finished_steps, fresh_dataset, oracle_training_episodes,
+    run_oracle_trials, run_trials, train_with_takeovers, SeedSet, TakeoverPlan, TakeoverReport,
+    TakeoverRule, ORACLE_EXTRA_STATE,
+};
+use crate::perception::{Perception, PerceptionConfig};
+use crate::system::{training_episodes, trial_metrics, TrialConfig};
+use crate::Error;
+use nti_data::{filter_dataset, Dataset, ForceFilterConfig};
+use nti_policy::{
+    ChunkingPolicy, EnsembleConfig, IndexOrder, LossForm, LrSchedule, PolicyConfig, TrainConfig,
+    Trainer, TrainingEpisode, Variant, Weighting,
+};
+use nti_sim::{CameraConfig, OperatorKind, PhantomConfig};
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What one run of the study trains and scores (the flags of `policy_study`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyStudyConfig {
+    /// The study directory (demonstrations, models, `study.jsonl`).
+    pub out: PathBuf,
+    /// Name of this run in `study.jsonl`.
+    pub tag: String,
+    /// The policy variant (small preset).
+    pub variant: Variant,
+    /// Demonstrations recorded on the demonstration seeds.
+    pub demos: usize,
+    /// DART noise while demonstrating, as a fraction of the increment limits (0: none).
+    pub dart: f64,
+    /// Fraction of the safety thresholds the demonstrations must stay under.
+    pub filter_fraction: f64,
+    /// Training steps.
+    pub steps: usize,
+    /// Batch size.
+    pub batch: usize,
+    /// Learning rate (the backbone's too).
+    pub lr: f64,
+    /// The confidence variants' loss.
+    pub loss: LossForm,
+    /// Cosine learning-rate schedule instead of a constant one.
+    pub cosine: bool,
+    /// Warm-up steps.
+    pub warmup: usize,
+    /// Train without the CVAE (z = 0 in training as at run time).
+    pub no_vae: bool,
+    /// Recurrent window (recurrent variants only); `None`: the preset's.
+    pub window: Option<usize>,
+    /// Seed of initialisation and shuffling.
+    pub seed: u64,
+    /// Run-time ensembles to score, each `order:decay` ([`parse_ensemble`]).
+    pub ensembles: Vec<String>,
+    /// Trials per ensemble.
+    pub trials: usize,
+    /// Score on the test seeds instead of the validation seeds.
+    pub test: bool,
+    /// Also score every periodic checkpoint of the first training (first ensemble only).
+    pub score_checkpoints: bool,
+    /// Diagnostic: a policy that also sees the five prosthesis channels (privileged
+    /// information; never shipped).
+    pub oracle: bool,
+    /// Score this checkpoint instead of training one.
+    pub checkpoint: Option<PathBuf>,
+    /// Expert-takeover rounds after the first training (none: behaviour cloning only).
+    pub takeover: Option<TakeoverPlan>,
+}
+
+impl PolicyStudyConfig {
+    /// The model's configuration: the small preset with the loss, CVAE switch, oracle
+    /// state and recurrent window of this run.
+    pub fn policy_config(&self) -> PolicyConfig {
+        let mut cfg = PolicyConfig::small(self.variant);
+        cfg.use_vae = !self.no_vae;
+        if self.oracle {
+            cfg.state_dim += ORACLE_EXTRA_STATE;
+        }
+        cfg.loss.form = self.loss;
+        if let Some(w) = self.window.filter(|_| cfg.recurrent_decoder) {
+            cfg.recurrent_window = w;
+        }
+        cfg
+    }
+
+    /// The training settings: the small preset's with this run's steps, batch, learning
+    /// rate, seed, warm-up and schedule, without a progress bar.
+    pub fn train_config(&self) -> TrainConfig {
+        TrainConfig {
+            steps: self.steps,
+            batch_size: self.batch,
+            lr: self.lr,
+            lr_backbone: self.lr,
+            seed: self.seed,
+            progress: false,
+            warmup_steps: self.warmup,
+            schedule: if self.cosine {
+                LrSchedule::Cosine
+            } else {
+                LrSchedule::Constant
+            },
+            ..TrainConfig::small()
+        }
+    }
+
+    /// The seed set scored: validation, or test with [`PolicyStudyConfig::test`].
+    pub fn seed_set(&self) -> SeedSet {
+        if self.test {
+            SeedSet::Test
+        } else {
+            SeedSet::Validation
+        }
+    }
+
+    /// The takeover rounds to run, if any.
+    pub fn takeover_plan(&self) -> Option<&TakeoverPlan> {
+        self.takeover.as_ref().filter(|p| p.rounds > 0)
+    }
+
+    /// The demonstrations' directory: one per count and DART noise.
+    pub fn demonstrations_dir(&self) -> PathBuf {
+        self.out
+            .join(format!("demos-{}-dart{}", self.demos, self.dart))
+    }
+}
+
+/// The loss of a name: `paper` (Eq. 2 as written) or `detached` (L1 on the actions,
+/// Eq. 2 on the confidence only).
+pub fn loss_form(name: &str) -> Result<LossForm, Error> {
+    match name {
+        "paper" => Ok(LossForm::Paper),
+        "detached" => Ok(LossForm::DetachedConfidence),
+        l => Err(Error::Config(format!(
+            "--loss {l}: expected paper or detached"
+        ))),
+    }
+}
+
+/// The name [`loss_form`] reads for `form`.
+pub fn loss_name(form: LossForm) -> &'static str {
+    match form {
+        LossForm::Paper => "paper",
+        LossForm::DetachedConfidence => "detached",
+    }
+}
+
+/// The run-time ensemble of `spec`, `order:decay` with order `oldest` or `newest`:
+/// confidence-weighted for the variants with a confidence head, exponential otherwise.
+pub fn parse_ensemble(spec: &str, variant: Variant) -> Result<EnsembleConfig, Error> {
+    let (order, decay) = spec
+        .split_once(':')
+        .ok_or_else(|| Error::Config(format!("ensemble `{spec}`: expected order:decay")))?;
+    let order = match order {
+        "oldest" => IndexOrder::OldestFirst,
+        "newest" => IndexOrder::NewestFirst,
+        o => {
+            return Err(Error::Config(format!(
+                "ensemble order `{o}`: expected oldest or newest"
+            )))
+        }
+    };
+    let decay: f64 = decay
+        .parse()
+        .map_err(|e| Error::Config(format!("ensemble decay `{decay}`: {e}")))?;
+    let weighting = if variant.has_confidence_head() {
+        Weighting::Confidence
+    } else {
+        Weighting::Exponential
+    };
+    Ok(EnsembleConfig {
+        decay,
+        order,
+        weighting,
+    })
+}
+
+/// The takeover rule of `[ee_force_n, prosthesis_n, latest_step]` (newtons, newtons,
+/// steps; the step is truncated to a whole number).
+pub fn takeover_rule(values: &[f64]) -> Result<TakeoverRule, Error> {
+    let [ee_force_n, prosthesis_n, latest] = values[..] else {
+        return Err(Error::Config(
+            "--takeover-rule: expected EE_N,PROSTHESIS_N,LATEST_STEP".into(),
+        ));
+    };
+    Ok(TakeoverRule {
+        ee_force_n,
+        prosthesis_n,
+        latest_step: latest as usize,
+    })
+}
+
+/// Runs the study of `config`: records the demonstrations unless kept, trains (or
+/// loads [`PolicyStudyConfig::checkpoint`]) and scores each ensemble, then the takeover
+/// rounds. Appends to `OUT/study.jsonl`; one line per score to `out`, progress to stderr.
+pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Result<(), Error> {
+    if config.checkpoint.is_some() && config.takeover_plan().is_some() {
+        return Err(Error::Config(
+            "--takeover-rounds trains its own first policy: drop --checkpoint".into(),
+        ));
+    }
+    for spec in &config.ensembles {
+        parse_ensemble(spec, config.variant)?;
+    }
+    let started = Instant::now();
+    let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
+    let data_dir = config.demonstrations_dir();
+    if !data_dir.join("info.json").exists() || Dataset::open(&data_dir)?.len() != config.demos {
+        let mut w = fresh_dataset(&data_dir, &phantom, &camera, "policy_study")?;
+        collect_demonstrations(
+            &mut w,
+            &phantom,
+            &camera,
+            OperatorKind::Experienced,
+            SeedSet::Demonstration.seeds(config.demos),
+            config.dart,
+        )?;
+    }
+    let dataset = Dataset::open(&data_dir)?;
+    let mut filter = ForceFilterConfig::default();
+    filter.thresholds.filter_fraction = config.filter_fraction;
+    let kept = filter_dataset(&dataset, &filter).kept_positions();
+    let cfg = config.policy_config();
+    let perception = Perception::new(PerceptionConfig {
+        image_width: cfg.image_width,
+        image_height: cfg.image_height,
+        ..Default::default()
+    });
+    let mut run = Run {
+        config,
+        perception: &perception,
+        kept: kept.len(),
+        window: cfg.recurrent_window,
+        started,
+        out,
+    };
+    if let Some(dir) = &config.checkpoint {
+        let mut policy = ChunkingPolicy::load(dir)?;
+        return run.score(&config.tag, &mut policy, json!(null), &config.ensembles);
+    }
+    let episodes = if config.oracle {
+        oracle_training_episodes(&dataset, &kept, &perception)
+    } else {
+        training_episodes(&dataset, &kept, &perception)
+    }?;
+    eprintln!(
+        "[{:4.0} s] {} of {} demonstrations kept",
+        started.elapsed().as_secs_f64(),
+        kept.len(),
+        config.demos
+    );
+    let ckpt = config.out.join("models").join(&config.tag);
+    if config.takeover_plan().is_some() && finished_steps(&ckpt) == Some(config.steps) {
+        // A stopped run resumes at its rounds: the first training was scored already.
+        eprintln!(
+            "{}: first training finished before; resuming the rounds",
+            ckpt.display()
+        );
+    } else {
+        run.first_training(&cfg, &ckpt, episodes.clone())?;
+    }
+    if let Some(plan) = config.takeover_plan() {
+        run.rounds(plan, &cfg, episodes, &filter, &ckpt)?;
+    }
+    Ok(())
+}
+
+/// What the steps of one run share.
+struct Run<'a> {
+    config: &'a PolicyStudyConfig,
+    perception: &'a Perception,
+    /// Demonstrations kept by the filter.
+    kept: usize,
+    /// The model's recurrent window, as written to `study.jsonl`.
+    window: usize,
+    started: Instant,
+    out: &'a mut dyn Write,
+}
+
+impl Run<'_> {
+    /// The first training of a run and its scoring (every periodic checkpoint too with
+    /// [`PolicyStudyConfig::score_checkpoints`]).
+    fn first_training(
+        &mut self,
+        cfg: &PolicyConfig,
+        ckpt: &Path,
+        episodes: Vec<TrainingEpisode>,
+    ) -> Result<(), Error> {
+        let config = self.config;
+        let mut trainer = Trainer::new(cfg, &config.train_config(), episodes)?;
+        let report = trainer.run(Some(ckpt))?;
+        let val_loss = report.validation.last().map(|v| v.1);
+        eprintln!(
+            "[{:4.0} s] trained {} steps, validation loss {val_loss:?}",
+            self.started.elapsed().as_secs_f64(),
+            config.steps
+        );
+        let diagnostics = trainer.chunk_diagnostics()?;
+        let mut policy = trainer.into_policy()?;
+        if config.score_checkpoints {
+            let checkpoints = ckpt.join("checkpoints");
+            let mut steps: Vec<PathBuf> = std::fs::read_dir(&checkpoints)
+                .map_err(|source| Error::Io {
+                    path: checkpoints.display().to_string(),
+                    source,
+                })?
+                .flatten()
+                .map(|e| e.path())
+                .collect();
+            steps.sort();
+            let first = config.ensembles.first().cloned();
+            let first = [first.unwrap_or_else(|| "newest:0.3".into())];
+            for dir in steps {
+                let mut p = ChunkingPolicy::load(&dir)?;
+                let step = json!({ "checkpoint_step": dir.file_name().map(|n| n.to_string_lossy().to_string()) });
+                self.score(&config.tag, &mut p, step, &first)?;
+            }
+        }
+        let fit = json!({ "val_loss": val_loss, "chunk": diagnostics });
+        self.score(&config.tag, &mut policy, fit, &config.ensembles)
+    }
+
+    /// The expert-takeover rounds after the first training (kept in `base`): each
+    /// collects the latest policy's recoveries, retrains on the demonstrations plus every
+    /// round's recoveries so far, and is scored as `<tag>-r<k>`.
+    fn rounds(
+        &mut self,
+        plan: &TakeoverPlan,
+        cfg: &PolicyConfig,
+        episodes: Vec<TrainingEpisode>,
+        filter: &ForceFilterConfig,
+        base: &Path,
+    ) -> Result<(), Error> {
+        let (config, perception) = (self.config, self.perception);
+        let mut on_round =
+            |k: usize, report: &TakeoverReport, policy: &mut ChunkingPolicy| -> Result<(), Error> {
+                eprintln!(
+                    "[{:4.0} s] round {k}: {report:?}",
+                    self.started.elapsed().as_secs_f64()
+                );
+                let fit = json!({ "takeover": report });
+                let tag = format!("{}-r{k}", config.tag);
+                // Scoring switches the ensemble; the next round's rollouts run with the
+                // configured one.
+                let configured = policy.config().ensemble;
+                self.score(&tag, policy, fit, &config.ensembles)?;
+                Ok(policy.set_ensemble(configured)?)
+            };
+        train_with_takeovers(
+            cfg,
+            &config.train_config(),
+            episodes,
+            Some(plan),
+            perception,
+            filter,
+            base,
+            &mut on_round,
+        )?;
+        Ok(())
+    }
+
+    /// Closed-loop trials for each ensemble of `ensembles`, one line each in study.jsonl.
+    fn score(
+        &mut self,
+        tag: &str,
+        policy: &mut ChunkingPolicy,
+        fit: serde_json::Value,
+        ensembles: &[String],
+    ) -> Result<(), Error> {
+        let a = self.config;
+        let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
+        let set = a.seed_set();
+        let path = a.out.join("study.jsonl");
+        let io = |source| Error::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io)?;
+        for spec in ensembles {
+            policy.set_ensemble(parse_ensemble(spec, a.variant)?)?;
+            let run = if a.oracle {
+                run_oracle_trials
+            } else {
+                run_trials
+            };
+            let logs = run(
+                policy,
+                self.perception,
+                &phantom,
+                &camera,
+                set.seeds(a.trials),
+                &TrialConfig::default(),
+            )?;
+            let ok = logs.iter().filter(|(_, l)| l.end.is_success()).count();
+            let peaks: Vec<serde_json::Value> = logs
+                .iter()
+                .filter(|(_, l)| l.end.is_success())
+                .filter_map(|(_, l)| trial_metrics(l))
+                .map(|m| json!(m.per_channel(|c| c.peak_n)))
+                .collect();
+            let ends: Vec<String> = logs
+                .iter()
+                .map(|(s, l)| format!("{s}: {}", l.end))
+                .collect();
+            let elapsed_s = self.started.elapsed().as_secs_f64();
+            let line = json!({
+                "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
+                "demos": a.demos, "kept": self.kept, "dart": a.dart, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
+                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "window": self.window, "checkpoint": a.checkpoint, "seed": a.seed,
+                "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
+            });
+            writeln!(file, "{line}").map_err(io)?;
+            writeln!(
+                self.out,
+                "{tag} {spec}: {ok}/{} on {} seeds [{:.0} s]",
+                logs.len(),
+                set.name(),
+                self.started.elapsed().as_secs_f64()
+            )
+            .map_err(|source| Error::Io {
+                path: "stdout".into(),
+                source,
+            })?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> PolicyStudyConfig {
+        PolicyStudyConfig {
+            out: PathBuf::from("target/nti-study"),
+            tag: "t".into(),
+            variant: Variant::Racct,
+            demos: 40,
+            dart: 0.3,
+            filter_fraction: 0.7,
+            steps: 123,
+            batch: 4,
+            lr: 2e-4,
+            loss: LossForm::DetachedConfidence,
+            cosine: true,
+            warmup: 10,
+            no_vae: true,
+            window: Some(5),
+            seed: 9,
+            ensembles: vec!["newest:0.3".into()],
+            trials: 10,
+            test: false,
+            score_checkpoints: false,
+            oracle: true,
+            checkpoint: None,
+            takeover: None,
+        }
+    }
+
+    #[test]
+    fn the_run_settings_reach_the_model_and_the_training() {
+        let c = config();
+        let cfg = c.policy_config();
+        let small = PolicyConfig::small(Variant::Racct);
+        assert!(!cfg.use_vae);
+        assert_eq!(cfg.state_dim, small.state_dim + ORACLE_EXTRA_STATE);
+        assert_eq!(cfg.loss.form, LossForm::DetachedConfidence);
+        assert_eq!(cfg.recurrent_window, 5);
+        let train = c.train_config();
+        assert_eq!((train.steps, train.batch_size, train.seed), (123, 4, 9));
+        assert_eq!((train.lr, train.lr_backbone), (2e-4, 2e-4));
+        assert_eq!(
+            (train.warmup_steps, train.schedule),
+            (10, LrSchedule::Cosine)
+        );
+        assert!(!train.progress);
+        assert_eq!(c.seed_set(), SeedSet::Validation);
+        assert_eq!(
+            c.demonstrations_dir(),
+            PathBuf::from("target/nti-study/demos-40-dart0.3")
+        );
+    }
+
+    #[test]
+    fn a_window_is_ignored_by_a_variant_without_a_recurrent_decoder() {
+        let c = PolicyStudyConfig {
+            variant: Variant::Acct,
+            oracle: false,
+            ..config()
+        };
+        let small = PolicyConfig::small(Variant::Acct);
+        assert_eq!(c.policy_config().recurrent_window, small.recurrent_window);
+        assert_eq!(c.policy_config().state_dim, small.state_dim);
+    }
+
+    #[test]
+    fn ensembles_weigh_by_confidence_only_with_a_confidence_head() {
+        let e = parse_ensemble("newest:0.3", Variant::Act).unwrap();
+        assert_eq!(
+            (e.order, e.decay, e.weighting),
+            (IndexOrder::NewestFirst, 0.3, Weighting::Exponential)
+        );
+        let e = parse_ensemble("oldest:0.01", Variant::Acct).unwrap();
+        assert_eq!(e.weighting, Weighting::Confidence);
+        for bad in ["newest", "middle:0.3", "newest:fast", ""] {
+            let e = parse_ensemble(bad, Variant::Racct).unwrap_err().to_string();
+            assert!(e.contains("ensemble"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn loss_names_round_trip_and_others_are_refused() {
+        for form in [LossForm::Paper, LossForm::DetachedConfidence] {
+            assert_eq!(loss_form(loss_name(form)).unwrap(), form);
+        }
+        assert!(loss_form("l2")
+            .unwrap_err()
+            .to_string()
+            .contains("--loss l2"));
+    }
+
+    #[test]
+    fn a_takeover_rule_needs_three_numbers() {
+        let rule = takeover_rule(&[4.0, 1.5, 99.9]).unwrap();
+        assert_eq!(
+            (rule.ee_force_n, rule.prosthesis_n, rule.latest_step),
+            (4.0, 1.5, 99)
+        );
+        assert!(takeover_rule(&[4.0, 1.5]).is_err());
+    }
+
+    #[test]
+    fn a_checkpoint_with_takeover_rounds_or_a_bad_ensemble_is_refused_before_any_work() {
+        let dir = tempfile::tempdir().unwrap();
+        let plan = TakeoverPlan {
+            rounds: 1,
+            rollouts: 2,
+            rule: TakeoverRule::default(),
+        };
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            checkpoint: Some(dir.path().join("model")),
+            takeover: Some(plan),
+            ..config()
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("drop --checkpoint"), "{e}");
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            ensembles: vec!["newest:0.3".into(), "sideways:1".into()],
+            ..config()
+        };
+        assert!(run_policy_study(&c, &mut Vec::new()).is_err());
+        // Nothing was recorded.
+        assert!(!dir.path().join("study").exists());
+    }
+}
