@@ -212,7 +212,10 @@ impl ChunkingModel {
         input: &StepInput,
         previous: Option<&Tensor>,
     ) -> Result<StepOutput, PolicyError> {
-        Ok(self.forward_impl(input, previous, &mut Ctx::eval())?)
+        // On a rayon worker: the kernels' parallel loops then split without a hand-off.
+        Ok(fast::in_pool(|| {
+            self.forward_impl(input, previous, &mut Ctx::eval())
+        })?)
     }
 
     pub(crate) fn forward_impl(

@@ -2,10 +2,12 @@
 //! built from a [`VarBuilder`](candle_nn::VarBuilder) whose `vb.pp(..)` paths are the
 //! checkpoint's tensor names (LeRobot's ACT names).
 //!
-//! Everything here is written with ops that Candle can differentiate: a plain layer norm
-//! (the fused one has no backward), [`candle_nn::ops::softmax`] in attention, and a
-//! max-pool built from strided views (Candle's max-pool backward needs kernel == stride).
-//! [`fast`] holds the CPU kernels (fused convolution, max-pool) with their backward.
+//! Everything here is written with ops that Candle can differentiate. On the CPU in f32
+//! the layers call [`fast`], Candle custom ops with their backward (fused convolution,
+//! max-pool, linear, layer norm, softmax, multi-head attention, add, AdamW); elsewhere
+//! Candle's stock ops: a layer norm from primitives, [`candle_nn::ops::softmax`] in
+//! attention, a max-pool from strided views (Candle's max-pool backward needs kernel ==
+//! stride).
 //!
 //! - [`context`], the forward pass's mode and seeded generator ([`Ctx`]);
 //! - [`init`], seeded initialisation ([`SeededInit`]);

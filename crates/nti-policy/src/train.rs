@@ -445,24 +445,22 @@ impl Trainer {
 
     /// One optimiser step; returns its record.
     pub fn step(&mut self) -> Result<StepRecord, PolicyError> {
+        // On a rayon worker: the kernels' parallel loops then split without a hand-off.
+        crate::nn::fast::in_pool(|| self.step_in_pool())
+    }
+
+    fn step_in_pool(&mut self) -> Result<StepRecord, PolicyError> {
         let (loss, grads) = self.gradients()?;
         let mut sq = 0f64;
         for g in &grads {
-            sq += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
+            sq += crate::nn::fast::sum_of_squares(g)?;
         }
         let norm = sq.sqrt();
         let clip = self.train.grad_clip_norm;
-        let grads = if clip > 0.0 && norm > clip {
-            let s = clip / (norm + 1e-6);
-            grads
-                .iter()
-                .map(|g| g * s)
-                .collect::<candle_core::Result<Vec<_>>>()?
-        } else {
-            grads
-        };
+        // The clipping factor is applied inside the update (no scaled copies).
+        let scale = (clip > 0.0 && norm > clip).then(|| clip / (norm + 1e-6));
         let factor = self.train.lr_factor(self.optimizer.step + 1);
-        self.optimizer.update(&grads, factor)?;
+        self.optimizer.update(&grads, factor, scale)?;
         let record = StepRecord {
             step: self.optimizer.step,
             loss,

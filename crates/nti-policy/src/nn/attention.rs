@@ -68,6 +68,26 @@ impl MultiheadAttention {
                 .transpose(1, 2)?
                 .contiguous()
         };
+        if fast::applies(query) {
+            // One fused op: the heads read in place, no (B, H, L, d_h) copies.
+            let w = |i: usize| self.in_proj_weight.narrow(0, i * d, d);
+            let b = |i: usize| self.in_proj_bias.narrow(0, i * d, d);
+            let q = affine(query, &w(0)?, Some(&b(0)?))?;
+            let k = affine(key, &w(1)?, Some(&b(1)?))?;
+            let v = affine(value, &w(2)?, Some(&b(2)?))?;
+            let (bsz, lq, _) = q.dims3()?;
+            let lk = k.dim(1)?;
+            let key_bias = match key_bias {
+                Some(bias) => Some(bias.flatten_all()?.to_vec1::<f32>()?),
+                None => None,
+            };
+            if key_bias.as_ref().is_some_and(|kb| kb.len() != bsz * lk) {
+                candle_core::bail!("attention: the key bias is not (B, 1, 1, L_k)");
+            }
+            let mask = ctx.dropout_mask(bsz * h * lq * lk, self.dropout);
+            let out = fast::multihead_attention(&q, &k, &v, h, key_bias, mask)?;
+            return self.out_proj.forward(&out);
+        }
         let q = project(query, 0)?;
         let k = project(key, 1)?;
         let v = project(value, 2)?;

@@ -29,18 +29,26 @@ impl Ctx {
         self.rng.is_some()
     }
 
-    /// Inverted dropout with a seeded mask (Candle's CPU generator cannot be seeded).
-    pub(crate) fn dropout(&mut self, x: &Tensor, p: f32) -> candle_core::Result<Tensor> {
-        let Some(rng) = self.rng.as_mut() else {
-            return Ok(x.clone());
-        };
+    /// The multipliers of an inverted dropout of `n` values (0, or 1 / (1 − p) for the
+    /// kept ones), drawn from the seeded generator; `None` at inference or for `p ≤ 0`.
+    pub(crate) fn dropout_mask(&mut self, n: usize, p: f32) -> Option<Vec<f32>> {
+        let rng = self.rng.as_mut()?;
         if p <= 0.0 {
-            return Ok(x.clone());
+            return None;
         }
         let keep = 1.0 / (1.0 - p);
-        let mask: Vec<f32> = (0..x.elem_count())
-            .map(|_| if rng.random::<f32>() >= p { keep } else { 0.0 })
-            .collect();
+        Some(
+            (0..n)
+                .map(|_| if rng.random::<f32>() >= p { keep } else { 0.0 })
+                .collect(),
+        )
+    }
+
+    /// Inverted dropout with a seeded mask (Candle's CPU generator cannot be seeded).
+    pub(crate) fn dropout(&mut self, x: &Tensor, p: f32) -> candle_core::Result<Tensor> {
+        let Some(mask) = self.dropout_mask(x.elem_count(), p) else {
+            return Ok(x.clone());
+        };
         let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
         x.mul(&mask)
     }

@@ -20,6 +20,10 @@ use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Sh
 use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 
+mod attention;
+
+pub(crate) use attention::multihead_attention;
+
 /// Geometry of one convolution (square kernel, symmetric padding, no dilation).
 #[derive(Clone, Copy, Debug)]
 struct Geom {
@@ -123,6 +127,30 @@ fn zip_map(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32>
     out
 }
 
+/// How many rows of `n` values one rayon task takes: enough for about 16 k values, so
+/// that small maps run on the calling thread instead of waking the pool per row.
+fn rows_per_task(n: usize) -> usize {
+    (SEQUENTIAL_BELOW / n.max(1)).max(1)
+}
+
+/// Below this many values a pass runs on one thread (a rayon hand-off costs more).
+const SEQUENTIAL_BELOW: usize = 1 << 14;
+
+/// Below this many multiply-adds a gemm runs on one thread (a few tens of µs of work;
+/// waking the other thread costs about as much).
+const SEQUENTIAL_GEMM_BELOW: usize = 1 << 21;
+
+/// Runs `f` on one of rayon's worker threads, so that the parallel loops inside it
+/// split their work with the other workers directly; called from outside the pool,
+/// every parallel loop would otherwise hand its work to the pool and wait (one
+/// cross-thread wake-up per op, which dominates a small model's step).
+pub(crate) fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() || rayon::current_num_threads() <= 1 {
+        return f();
+    }
+    rayon::scope(|_| f())
+}
+
 /// A contiguous f32 slice of a storage, or an error.
 fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
     let CpuStorage::F32(v) = s else {
@@ -171,7 +199,11 @@ fn matmul(
             false,
             false,
             false,
-            threads(),
+            if m * n * k < SEQUENTIAL_GEMM_BELOW {
+                Parallelism::None
+            } else {
+                threads()
+            },
         )
     }
 }
@@ -195,43 +227,46 @@ fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
 /// The im2col matrix (C·k·k, Ho·Wo) of one image (C, H, W), zeros at the padding.
 fn im2col(g: &Geom, img: &[f32], col: &mut [f32]) {
     let n = g.n();
-    col.par_chunks_mut(n).enumerate().for_each(|(r, row)| {
-        let (c, ky, kx) = (r / (g.k * g.k), (r / g.k) % g.k, r % g.k);
-        let plane = &img[c * g.h * g.w..(c + 1) * g.h * g.w];
-        for oy in 0..g.ho {
-            let out = &mut row[oy * g.wo..(oy + 1) * g.wo];
-            let iy = (oy * g.stride + ky) as isize - g.pad as isize;
-            if iy < 0 || iy >= g.h as isize {
-                out.fill(0.0);
-                continue;
-            }
-            let src = &plane[iy as usize * g.w..(iy as usize + 1) * g.w];
-            // Output columns whose input column ix = ox·s + kx − p lies in [0, W).
-            let lo = (g.pad.saturating_sub(kx)).div_ceil(g.stride).min(g.wo);
-            let hi = if g.w + g.pad > kx {
-                ((g.w + g.pad - kx - 1) / g.stride + 1).min(g.wo)
-            } else {
-                0
-            }
-            .max(lo);
-            out[..lo].fill(0.0);
-            out[hi..].fill(0.0);
-            if lo == hi {
-                continue;
-            }
-            let first = lo * g.stride + kx - g.pad;
-            if g.stride == 1 {
-                out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
-            } else {
-                for (o, s) in out[lo..hi]
-                    .iter_mut()
-                    .zip(src[first..].iter().step_by(g.stride))
-                {
-                    *o = *s;
+    col.par_chunks_mut(n)
+        .enumerate()
+        .with_min_len(rows_per_task(n))
+        .for_each(|(r, row)| {
+            let (c, ky, kx) = (r / (g.k * g.k), (r / g.k) % g.k, r % g.k);
+            let plane = &img[c * g.h * g.w..(c + 1) * g.h * g.w];
+            for oy in 0..g.ho {
+                let out = &mut row[oy * g.wo..(oy + 1) * g.wo];
+                let iy = (oy * g.stride + ky) as isize - g.pad as isize;
+                if iy < 0 || iy >= g.h as isize {
+                    out.fill(0.0);
+                    continue;
+                }
+                let src = &plane[iy as usize * g.w..(iy as usize + 1) * g.w];
+                // Output columns whose input column ix = ox·s + kx − p lies in [0, W).
+                let lo = (g.pad.saturating_sub(kx)).div_ceil(g.stride).min(g.wo);
+                let hi = if g.w + g.pad > kx {
+                    ((g.w + g.pad - kx - 1) / g.stride + 1).min(g.wo)
+                } else {
+                    0
+                }
+                .max(lo);
+                out[..lo].fill(0.0);
+                out[hi..].fill(0.0);
+                if lo == hi {
+                    continue;
+                }
+                let first = lo * g.stride + kx - g.pad;
+                if g.stride == 1 {
+                    out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
+                } else {
+                    for (o, s) in out[lo..hi]
+                        .iter_mut()
+                        .zip(src[first..].iter().step_by(g.stride))
+                    {
+                        *o = *s;
+                    }
                 }
             }
-        }
-    });
+        });
 }
 
 /// Adds the im2col-shaped gradient `col` (C·k·k, Ho·Wo) back onto the image gradient
@@ -241,6 +276,7 @@ fn col2im(g: &Geom, col: &[f32], img: &mut [f32]) {
     let kk = g.k * g.k;
     img.par_chunks_mut(g.h * g.w)
         .enumerate()
+        .with_min_len(rows_per_task(kk * n))
         .for_each(|(c, plane)| {
             plane.fill(0.0);
             for kr in 0..kk {
@@ -266,8 +302,8 @@ fn col2im(g: &Geom, col: &[f32], img: &mut [f32]) {
 
 /// `relu(conv2d(x, w) + b)` (or without the ReLU): the forward op. With `scaled`, the
 /// third argument is `(2, C_out)`, a frozen batch norm's `[scale; shift]`, and the
-/// op is `relu(conv2d(x, w · scale) + shift)` (the scale applied to the kernel's
-/// output channels, neither row differentiated).
+/// op is `relu(conv2d(x, w) · scale + shift)` (per output channel; neither row
+/// differentiated).
 struct ConvBiasAct {
     stride: usize,
     pad: usize,
@@ -300,17 +336,13 @@ impl CustomOp3 for ConvBiasAct {
             );
         }
         let (n, kd) = (g.n(), g.kdim());
-        let scaled_w: Vec<f32>;
-        let (w, bias) = if self.scaled {
+        // With a folded batch norm the scale multiplies each output channel's row in the
+        // bias pass (the kernel itself is not copied): `relu(s · (w ⋆ x) + shift)`.
+        let (scale, bias) = if self.scaled {
             let (scale, shift) = bias.split_at(g.co);
-            scaled_w = w
-                .chunks(kd)
-                .zip(scale)
-                .flat_map(|(row, &s)| row.iter().map(move |v| v * s))
-                .collect();
-            (&scaled_w[..], shift)
+            (Some(scale), shift)
         } else {
-            (w, bias)
+            (None, bias)
         };
         let mut out = vec![0f32; g.b * g.co * n];
         for (img, dst) in x.chunks(g.in_len()).zip(out.chunks_mut(g.co * n)) {
@@ -323,13 +355,24 @@ impl CustomOp3 for ConvBiasAct {
                 });
             }
             let relu = self.relu;
-            dst.par_chunks_mut(n).zip(bias).for_each(|(row, &b)| {
-                if relu {
-                    row.iter_mut().for_each(|v| *v = (*v + b).max(0.0));
-                } else {
-                    row.iter_mut().for_each(|v| *v += b);
-                }
-            });
+            dst.par_chunks_mut(n)
+                .enumerate()
+                .with_min_len(rows_per_task(n))
+                .for_each(|(c, row)| {
+                    let b = bias[c];
+                    match (scale, relu) {
+                        (Some(s), true) => {
+                            let s = s[c];
+                            row.iter_mut().for_each(|v| *v = (*v * s + b).max(0.0));
+                        }
+                        (Some(s), false) => {
+                            let s = s[c];
+                            row.iter_mut().for_each(|v| *v = *v * s + b);
+                        }
+                        (None, true) => row.iter_mut().for_each(|v| *v = (*v + b).max(0.0)),
+                        (None, false) => row.iter_mut().for_each(|v| *v += b),
+                    }
+                });
         }
         Ok((CpuStorage::F32(out), (g.b, g.co, g.ho, g.wo).into()))
     }
@@ -342,29 +385,34 @@ impl CustomOp3 for ConvBiasAct {
         res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let grad = if self.relu {
-            grad.contiguous()?
-                .apply_op2_no_bwd(&res.contiguous()?, &ReluGrad)?
-        } else {
-            grad.contiguous()?
-        };
-        // With a folded batch norm: the kernel the forward used, and its scale.
+        // With a folded batch norm: the gradient of `w ⋆ x` is the output gradient
+        // times each channel's scale (after the ReLU's mask), in one pass.
         let scale = if self.scaled {
             if b.track_op() {
                 candle_core::bail!("a frozen batch norm's scale and shift take no gradient");
             }
-            let co = w.dim(0)?;
-            Some(b.narrow(0, 0, 1)?.reshape((co, 1, 1, 1))?)
+            let scale = b.narrow(0, 0, 1)?.flatten_all()?.to_vec1::<f32>()?;
+            if scale.len() != w.dim(0)? {
+                candle_core::bail!("batch-norm scale of {} values", scale.len());
+            }
+            Some(scale)
         } else {
             None
         };
-        let w_eff = match &scale {
-            Some(s) => w.detach().broadcast_mul(s)?,
-            None => w.clone(),
+        let grad = if self.relu || scale.is_some() {
+            grad.contiguous()?.apply_op2_no_bwd(
+                &res.contiguous()?,
+                &ChannelGrad {
+                    relu: self.relu,
+                    scale,
+                },
+            )?
+        } else {
+            grad.contiguous()?
         };
         let gx = if x.track_op() {
             Some(grad.apply_op2_no_bwd(
-                &w_eff,
+                w,
                 &ConvGradInput {
                     stride: self.stride,
                     pad: self.pad,
@@ -384,10 +432,7 @@ impl CustomOp3 for ConvBiasAct {
                     k: w.dim(2)?,
                 },
             )?;
-            Some(match &scale {
-                Some(s) => gw.broadcast_mul(s)?,
-                None => gw,
-            })
+            Some(gw)
         } else {
             None
         };
@@ -420,6 +465,53 @@ impl CustomOp2 for ReluGrad {
             candle_core::bail!("relu gradient of {} values for {}", g.len(), r.len());
         }
         let out = zip_map(g, r, |g, r| if r > 0.0 { g } else { 0.0 });
+        Ok((CpuStorage::F32(out), gl.shape().clone()))
+    }
+}
+
+/// The gradient of `w ⋆ x` from that of `relu(s · (w ⋆ x) + shift)` (or without the
+/// ReLU or the scale): `grad · (res > 0) · s_c` on each (B, C, H, W) channel c; args
+/// (grad, res).
+struct ChannelGrad {
+    relu: bool,
+    scale: Option<Vec<f32>>,
+}
+
+impl CustomOp2 for ChannelGrad {
+    fn name(&self) -> &'static str {
+        "nti-channel-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        gs: &CpuStorage,
+        gl: &Layout,
+        rs: &CpuStorage,
+        rl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (g, r) = (slice(gs, gl)?, slice(rs, rl)?);
+        let &[_, c, h, w] = gl.dims() else {
+            candle_core::bail!("channel gradient wants a 4-D tensor, got {:?}", gl.dims());
+        };
+        if g.len() != r.len() || self.scale.as_ref().is_some_and(|s| s.len() != c) {
+            candle_core::bail!("channel gradient of {:?} for {:?}", gl.dims(), rl.dims());
+        }
+        let n = h * w;
+        let mut out = vec![0f32; g.len()];
+        if n == 0 {
+            return Ok((CpuStorage::F32(out), gl.shape().clone()));
+        }
+        let relu = self.relu;
+        out.par_chunks_mut(n)
+            .zip(g.par_chunks(n).zip(r.par_chunks(n)))
+            .enumerate()
+            .with_min_len(rows_per_task(n))
+            .for_each(|(i, (o, (g, r)))| {
+                let s = self.scale.as_ref().map_or(1.0, |s| s[i % c]);
+                for ((o, &g), &r) in o.iter_mut().zip(g).zip(r) {
+                    *o = if relu && r <= 0.0 { 0.0 } else { g * s };
+                }
+            });
         Ok((CpuStorage::F32(out), gl.shape().clone()))
     }
 }
@@ -550,10 +642,10 @@ pub(crate) fn conv2d_bias_act(
     )
 }
 
-/// `relu(conv2d(x, w · scale) + shift)`, a convolution followed by a frozen batch norm
+/// `relu(conv2d(x, w) · scale + shift)`, a convolution followed by a frozen batch norm
 /// folded into it (`scale`, `shift` (C_out), detached; the kernel's gradient flows
-/// through the fold); the same values as `conv2d_bias_act` of the folded kernel
-/// without materialising it in the graph. CPU f32 only (callers check [`applies`]).
+/// through the fold): the scale multiplies each output channel in the pass that adds
+/// the shift, so no scaled kernel is made. CPU f32 only (callers check [`applies`]).
 pub(crate) fn conv2d_bn_act(
     x: &Tensor,
     w: &Tensor,
@@ -621,6 +713,75 @@ pub(crate) fn add_relu(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     a.contiguous()?.apply_op2(&b.contiguous()?, AddRelu)
 }
 
+/// `a + b` with `b` the shape of `a` or of its trailing dimensions (repeated over the
+/// leading ones): the residual joins and the position embeddings.
+struct Add;
+
+impl CustomOp2 for Add {
+    fn name(&self) -> &'static str {
+        "nti-add"
+    }
+
+    fn cpu_fwd(
+        &self,
+        as_: &CpuStorage,
+        al: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (a, b) = (slice(as_, al)?, slice(bs, bl)?);
+        if b.is_empty() || a.len() % b.len() != 0 || !al.dims().ends_with(bl.dims()) {
+            candle_core::bail!("add of {:?} and {:?}", al.dims(), bl.dims());
+        }
+        let n = b.len();
+        if n == a.len() {
+            let out = zip_map(a, b, |a, b| a + b);
+            return Ok((CpuStorage::F32(out), al.shape().clone()));
+        }
+        let mut out = vec![0f32; a.len()];
+        out.par_chunks_mut(n)
+            .zip(a.par_chunks(n))
+            .with_min_len(rows_per_task(n))
+            .for_each(|(o, a)| {
+                for ((o, a), b) in o.iter_mut().zip(a).zip(b) {
+                    *o = a + b;
+                }
+            });
+        Ok((CpuStorage::F32(out), al.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let gb = if !b.track_op() {
+            None
+        } else if b.dims() == a.dims() {
+            Some(grad.clone())
+        } else {
+            let n = b.elem_count();
+            Some(
+                grad.reshape((grad.elem_count() / n, n))?
+                    .sum(0)?
+                    .reshape(b.shape())?,
+            )
+        };
+        Ok((a.track_op().then(|| grad.clone()), gb))
+    }
+}
+
+/// `a + b`, `b` of `a`'s shape or of its trailing dimensions (broadcast over the
+/// leading ones); on rayon's threads (Candle's element-wise pool spins), one node.
+pub(crate) fn add(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    if !applies(a) || !a.dims().ends_with(b.dims()) || b.elem_count() == 0 {
+        return a.broadcast_add(b);
+    }
+    a.contiguous()?.apply_op2(&b.contiguous()?, Add)
+}
+
 /// `x Wᵀ + b` over rows, then a ReLU when `relu`: `x` (rows, in), `W` (out, in),
 /// `b` (out).
 struct LinearAct {
@@ -650,9 +811,9 @@ impl CustomOp3 for LinearAct {
         }
         let mut out = vec![0f32; rows * d_out];
         if d_out > 0 {
-            for row in out.chunks_mut(d_out) {
-                row.copy_from_slice(b);
-            }
+            out.par_chunks_mut(d_out)
+                .with_min_len(rows_per_task(d_out))
+                .for_each(|row| row.copy_from_slice(b));
         }
         // Wᵀ (in, out) reads W (out, in) with swapped strides.
         matmul(
@@ -664,8 +825,10 @@ impl CustomOp3 for LinearAct {
             w,
             (1, d_in),
         );
-        if self.relu {
-            out.iter_mut().for_each(|v| *v = v.max(0.0));
+        if self.relu && d_out > 0 {
+            out.par_chunks_mut(d_out)
+                .with_min_len(rows_per_task(d_out))
+                .for_each(|row| row.iter_mut().for_each(|v| *v = v.max(0.0)));
         }
         Ok((CpuStorage::F32(out), (rows, d_out).into()))
     }
@@ -812,7 +975,7 @@ impl CustomOp3 for LayerNormOp {
         let mut out = vec![0f32; x.len()];
         out.par_chunks_mut(d)
             .zip(x.par_chunks(d))
-            .with_min_len(64)
+            .with_min_len(rows_per_task(d).max(64))
             .for_each(|(o, r)| {
                 let (mean, inv) = row_stats(r, self.eps);
                 for (((o, v), w), b) in o.iter_mut().zip(r).zip(w).zip(b) {
@@ -947,7 +1110,7 @@ impl CustomOp1 for Softmax {
         let mut out = vec![0f32; x.len()];
         out.par_chunks_mut(d)
             .zip(x.par_chunks(d))
-            .with_min_len(64)
+            .with_min_len(rows_per_task(d).max(64))
             .for_each(|(o, r)| {
                 let m = r.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b));
                 let mut sum = 0f32;
@@ -996,7 +1159,7 @@ impl CustomOp2 for SoftmaxGrad {
         let mut out = vec![0f32; y.len()];
         out.par_chunks_mut(d)
             .zip(y.par_chunks(d).zip(g.par_chunks(d)))
-            .with_min_len(64)
+            .with_min_len(rows_per_task(d).max(64))
             .for_each(|(o, (y, g))| {
                 let dot: f32 = y.iter().zip(g).map(|(a, b)| a * b).sum();
                 for ((o, y), g) in o.iter_mut().zip(y).zip(g) {
@@ -1043,6 +1206,7 @@ impl CustomOp1 for MaxPool3s2 {
         let mut out = vec![0f32; b * c * ho * wo];
         out.par_chunks_mut(ho * wo)
             .zip(x.par_chunks(h * w))
+            .with_min_len(rows_per_task(h * w))
             .for_each(|(dst, src)| {
                 for oy in 0..ho {
                     let rows = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h);
@@ -1102,6 +1266,7 @@ impl CustomOp2 for MaxPoolGrad {
         let mut out = vec![0f32; b * c * h * w];
         out.par_chunks_mut(h * w)
             .zip(x.par_chunks(h * w).zip(grad.par_chunks(ho * wo)))
+            .with_min_len(rows_per_task(h * w))
             .for_each(|(dst, (src, gr))| {
                 for oy in 0..ho {
                     let rows = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h);
@@ -1152,6 +1317,9 @@ pub(crate) struct AdamW {
     pub lr: f64,
     /// Decoupled weight decay.
     pub weight_decay: f64,
+    /// Factor of the gradient (gradient-norm clipping), `None` for 1; applied as
+    /// Candle's `g * s` would be.
+    pub grad_scale: Option<f64>,
 }
 
 /// The update's scalars as Candle's scalar ops convert them (`x * s` is `x · f32(s) +
@@ -1168,6 +1336,7 @@ struct AdamWF32 {
     eps: f32,
     decay: f32,
     lr: f32,
+    grad_scale: Option<f32>,
 }
 
 impl AdamW {
@@ -1182,6 +1351,7 @@ impl AdamW {
             eps: self.eps as f32,
             decay: (1.0 - self.lr * self.weight_decay) as f32,
             lr: self.lr as f32,
+            grad_scale: self.grad_scale.map(|s| s as f32),
         }
     }
 }
@@ -1226,6 +1396,11 @@ impl candle_core::InplaceOp2 for AdamWMoment {
             .zip(g.par_chunks(UPDATE_CHUNK))
             .for_each(|(m, g)| {
                 for (m, &g) in m.iter_mut().zip(g) {
+                    // The clipped gradient as Candle's `g * s` gives it: g · s + 0.
+                    let g = match s.grad_scale {
+                        Some(f) => g * f + 0.0,
+                        None => g,
+                    };
                     // Candle's order: (m · b + 0) + (g · c + 0), g² as g · g.
                     *m = if second {
                         (*m * s.b2 + 0.0) + ((g * g) * s.c2 + 0.0)
@@ -1281,6 +1456,24 @@ impl candle_core::InplaceOp3 for AdamWWeights {
     }
 }
 
+/// `Σ x²` over every element of `x`, accumulated in f64: on contiguous f32 CPU tensors
+/// in blocks of 32 k values summed in order (deterministic, no temporary tensor);
+/// elsewhere Candle's `sqr` and `sum_all`.
+pub(crate) fn sum_of_squares(x: &Tensor) -> candle_core::Result<f64> {
+    if applies(x) && x.is_contiguous() {
+        let (st, l) = x.storage_and_layout();
+        if let candle_core::Storage::Cpu(cpu) = &*st {
+            let v = slice(cpu, l)?;
+            let parts: Vec<f64> = v
+                .par_chunks(UPDATE_CHUNK)
+                .map(|c| c.iter().map(|&a| f64::from(a) * f64::from(a)).sum::<f64>())
+                .collect();
+            return Ok(parts.iter().sum());
+        }
+    }
+    Ok(f64::from(x.sqr()?.sum_all()?.to_scalar::<f32>()?))
+}
+
 /// One AdamW update of `w` with moments `m`, `v` and gradient `g`: in place, three
 /// passes, on contiguous f32 CPU tensors (moments it owns alone); elsewhere Candle's
 /// composed ops, which give the same bits.
@@ -1305,6 +1498,14 @@ pub(crate) fn adamw_update(
         return w.as_tensor().inplace_op3(m, v, &AdamWWeights { s });
     }
     let (bc1, bc2) = opt.bias_correction;
+    let scaled;
+    let g = match opt.grad_scale {
+        Some(f) => {
+            scaled = (g * f)?;
+            &scaled
+        }
+        None => g,
+    };
     *m = ((&*m * opt.beta1)? + (g * (1.0 - opt.beta1))?)?;
     *v = ((&*v * opt.beta2)? + (g.sqr()? * (1.0 - opt.beta2))?)?;
     let m_hat = (&*m / bc1)?;
@@ -1553,6 +1754,7 @@ mod tests {
             eps: 1e-8,
             lr: 1e-4,
             weight_decay: 1e-4,
+            grad_scale: Some(0.37),
         };
         let bits = |t: &Tensor| -> Vec<u32> {
             t.flatten_all()
@@ -1582,44 +1784,108 @@ mod tests {
         );
     }
 
-    /// The batch-norm-folded convolution gives the bits of the convolution of the
-    /// folded kernel, in the output and in the input and kernel gradients.
+    /// The batch-norm-folded convolution (scale applied to each output channel in the
+    /// bias pass) equals the convolution followed by the batch norm and the ReLU, built
+    /// from Candle's stock ops, in the output and in the input and kernel gradients.
     #[test]
-    fn folded_batch_norm_convolution_equals_the_convolution_of_the_folded_kernel() {
-        let x = Var::from_tensor(&seeded(&[2, 3, 9, 8], 1)).unwrap();
-        let w = Var::from_tensor(&seeded(&[5, 3, 3, 3], 2)).unwrap();
-        let scale = (seeded(&[5], 3).abs().unwrap() + 0.5).unwrap();
-        let shift = seeded(&[5], 4);
-        let up = seeded(&[2, 5, 5, 4], 5);
-        let bits = |t: &Tensor| -> Vec<u32> {
-            t.flatten_all()
+    fn folded_batch_norm_convolution_matches_convolution_then_batch_norm() {
+        for (s, p, k, relu) in [(2, 1, 3, true), (1, 1, 3, false), (2, 0, 1, false)] {
+            let x = Var::from_tensor(&seeded(&[2, 3, 9, 8], 1)).unwrap();
+            let w = Var::from_tensor(&seeded(&[5, 3, k, k], 2)).unwrap();
+            let scale = (seeded(&[5], 3).abs().unwrap() + 0.5).unwrap();
+            let shift = seeded(&[5], 4);
+            let folded = conv2d_bn_act(&x, &w, &scale, &shift, s, p, relu).unwrap();
+            let stock = reference_conv(&x, &w, s, p)
+                .broadcast_mul(&scale.reshape((1, 5, 1, 1)).unwrap())
                 .unwrap()
-                .to_vec1::<f32>()
+                .broadcast_add(&shift.reshape((1, 5, 1, 1)).unwrap())
+                .unwrap();
+            let stock = if relu { stock.relu().unwrap() } else { stock };
+            assert!(max_diff(&folded, &stock) < 1e-5, "forward ({s}, {p}, {k})");
+            let up = seeded(folded.dims(), 5);
+            let ga = (&folded * &up)
                 .unwrap()
-                .iter()
-                .map(|v| v.to_bits())
-                .collect()
-        };
-        let folded = conv2d_bn_act(&x, &w, &scale, &shift, 2, 1, true).unwrap();
-        let wf = w
-            .broadcast_mul(&scale.reshape((5, 1, 1, 1)).unwrap())
-            .unwrap();
-        let plain = conv2d_bias_act(&x, &wf, &shift, 2, 1, true).unwrap();
-        assert_eq!(bits(&folded), bits(&plain));
-        let ga = (&folded * &up)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        let gb = (&plain * &up)
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
-        for v in [&x, &w] {
-            assert_eq!(bits(ga.get(v).unwrap()), bits(gb.get(v).unwrap()));
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let gb = (&stock * &up)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            for (name, v) in [("input", &x), ("kernel", &w)] {
+                let (fa, fb) = (ga.get(v).unwrap(), gb.get(v).unwrap());
+                assert!(max_diff(fa, fb) < 1e-4, "{name} gradient ({s}, {p}, {k})");
+            }
         }
+    }
+
+    /// The add (same shape and broadcast over leading dimensions) gives Candle's
+    /// `broadcast_add` bits, and its gradients (the broadcast one summed) match.
+    #[test]
+    fn add_matches_candle_broadcast_add_and_its_gradients() {
+        for (a_shape, b_shape) in [
+            (vec![2, 5, 7], vec![2, 5, 7]),
+            (vec![3, 5, 7], vec![5, 7]),
+            (vec![1, 300, 70], vec![300, 70]),
+        ] {
+            let a = Var::from_tensor(&seeded(&a_shape, 1)).unwrap();
+            let b = Var::from_tensor(&seeded(&b_shape, 2)).unwrap();
+            let fast = add(&a, &b).unwrap();
+            let stock = a.broadcast_add(&b).unwrap();
+            assert_eq!(max_diff(&fast, &stock), 0.0, "{a_shape:?} + {b_shape:?}");
+            let up = seeded(&a_shape, 3);
+            let gf = (&fast * &up)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            let gs = (&stock * &up)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            for v in [&a, &b] {
+                assert!(max_diff(gf.get(v).unwrap(), gs.get(v).unwrap()) < 1e-5);
+            }
+        }
+        // A shape that is not a trailing part falls back to Candle's broadcasting.
+        let a = seeded(&[2, 3], 4);
+        let col = seeded(&[2, 1], 5);
+        assert_eq!(
+            max_diff(&add(&a, &col).unwrap(), &a.broadcast_add(&col).unwrap()),
+            0.0
+        );
+    }
+
+    /// The sum of squares equals Candle's `sqr().sum_all()` (to f32 rounding).
+    #[test]
+    fn sum_of_squares_matches_candle() {
+        let x = seeded(&[100_003], 6);
+        let want = x
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        let got = sum_of_squares(&x).unwrap();
+        assert!(
+            (got - f64::from(want)).abs() < 1e-5 * got,
+            "{got} vs {want}"
+        );
+        let strided = seeded(&[40, 30], 7).t().unwrap();
+        let want = strided
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!((sum_of_squares(&strided).unwrap() - f64::from(want)).abs() < 1e-3);
     }
 }

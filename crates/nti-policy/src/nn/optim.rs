@@ -37,8 +37,14 @@ pub(crate) struct AdamW {
 }
 
 impl AdamW {
-    /// One update with every learning rate scaled by `lr_factor` (the schedule).
-    pub(crate) fn update(&mut self, grads: &[Tensor], lr_factor: f64) -> candle_core::Result<()> {
+    /// One update with every learning rate scaled by `lr_factor` (the schedule) and
+    /// every gradient by `grad_scale` (clipping; `None` for 1).
+    pub(crate) fn update(
+        &mut self,
+        grads: &[Tensor],
+        lr_factor: f64,
+        grad_scale: Option<f64>,
+    ) -> candle_core::Result<()> {
         self.step += 1;
         let t = self.step as i32;
         let bc1 = 1.0 - BETA1.powi(t);
@@ -52,6 +58,7 @@ impl AdamW {
                 eps: ADAM_EPS,
                 lr: p.lr * lr_factor,
                 weight_decay: self.weight_decay,
+                grad_scale,
             };
             super::fast::adamw_update(&p.var, &mut p.m, &mut p.v, g, &opt)?;
         }

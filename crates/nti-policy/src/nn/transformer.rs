@@ -5,6 +5,7 @@ use candle_nn::VarBuilder;
 
 use super::attention::MultiheadAttention;
 use super::context::Ctx;
+use super::fast;
 use super::layer_norm::LayerNorm;
 use super::linear::Linear;
 
@@ -45,14 +46,15 @@ impl EncoderLayer {
         key_bias: Option<&Tensor>,
         ctx: &mut Ctx,
     ) -> candle_core::Result<Tensor> {
-        let qk = x.broadcast_add(pos)?;
+        let qk = fast::add(x, pos)?;
         let attn = self.self_attn.forward(&qk, &qk, x, key_bias, ctx)?;
         let x = self
             .norm1
-            .forward(&(x + ctx.dropout(&attn, self.dropout)?)?)?;
+            .forward(&fast::add(x, &ctx.dropout(&attn, self.dropout)?)?)?;
         let ff = self.linear1.forward_relu(&x)?;
         let ff = self.linear2.forward(&ctx.dropout(&ff, self.dropout)?)?;
-        self.norm2.forward(&(x + ctx.dropout(&ff, self.dropout)?)?)
+        self.norm2
+            .forward(&fast::add(&x, &ctx.dropout(&ff, self.dropout)?)?)
     }
 }
 
@@ -105,19 +107,20 @@ impl DecoderLayer {
         memory_pos: &Tensor,
         ctx: &mut Ctx,
     ) -> candle_core::Result<Tensor> {
-        let qk = x.broadcast_add(query_pos)?;
+        let qk = fast::add(x, query_pos)?;
         let attn = self.self_attn.forward(&qk, &qk, x, None, ctx)?;
         let x = self
             .norm1
-            .forward(&(x + ctx.dropout(&attn, self.dropout)?)?)?;
-        let q = x.broadcast_add(query_pos)?;
-        let k = memory.broadcast_add(memory_pos)?;
+            .forward(&fast::add(x, &ctx.dropout(&attn, self.dropout)?)?)?;
+        let q = fast::add(&x, query_pos)?;
+        let k = fast::add(memory, memory_pos)?;
         let attn = self.multihead_attn.forward(&q, &k, memory, None, ctx)?;
         let x = self
             .norm2
-            .forward(&(x + ctx.dropout(&attn, self.dropout)?)?)?;
+            .forward(&fast::add(&x, &ctx.dropout(&attn, self.dropout)?)?)?;
         let ff = self.linear1.forward_relu(&x)?;
         let ff = self.linear2.forward(&ctx.dropout(&ff, self.dropout)?)?;
-        self.norm3.forward(&(x + ctx.dropout(&ff, self.dropout)?)?)
+        self.norm3
+            .forward(&fast::add(&x, &ctx.dropout(&ff, self.dropout)?)?)
     }
 }
