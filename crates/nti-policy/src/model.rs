@@ -341,6 +341,7 @@ mod tests {
 
     use super::*;
     use crate::config::BackboneConfig;
+    use crate::nn::fast::testing::max_diff;
     use crate::nn::fast::with_stock_ops;
     use crate::Variant;
 
@@ -350,19 +351,6 @@ mod tests {
             .map(|i| (i as f32 * 0.37 + seed).sin() * 0.8)
             .collect();
         Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-    }
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
     }
 
     /// Forward outputs of the fast kernels and of Candle's stock ops, and the gradient

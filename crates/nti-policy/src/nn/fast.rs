@@ -14,13 +14,16 @@
 //! The module depends only on `candle-core`, `gemm` and `rayon`, and falls back to
 //! Candle's stock ops on any device but the CPU or any dtype but f32.
 
-use std::cell::RefCell;
+use std::cell::Cell;
+use std::thread::LocalKey;
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor};
 use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 
 mod attention;
+#[cfg(test)]
+pub(crate) mod testing;
 
 pub(crate) use attention::multihead_attention;
 
@@ -83,23 +86,34 @@ impl Geom {
 
 #[cfg(test)]
 thread_local! {
-    /// Test switch: route this thread's calls through Candle's stock ops.
-    static STOCK: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    /// Test switch: route this thread's calls (and the steps it hands to the pool with
+    /// [`in_pool`]) through Candle's stock ops.
+    static STOCK: Cell<bool> = const { Cell::new(false) };
 }
 
 /// Runs `f` with Candle's stock ops in place of these kernels (tests compare the two).
 #[cfg(test)]
 pub(crate) fn with_stock_ops<R>(f: impl FnOnce() -> R) -> R {
-    STOCK.with(|s| s.set(true));
-    let r = f();
-    STOCK.with(|s| s.set(false));
-    r
+    with_stock(true, f)
+}
+
+/// Runs `f` with the test switch at `on`, restoring it after (a panic included).
+#[cfg(test)]
+fn with_stock<R>(on: bool, f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            STOCK.set(self.0);
+        }
+    }
+    let _restore = Restore(STOCK.replace(on));
+    f()
 }
 
 /// Whether the fast kernels serve this tensor (f32 on the CPU).
 pub(crate) fn applies(x: &Tensor) -> bool {
     #[cfg(test)]
-    if STOCK.with(|s| s.get()) {
+    if STOCK.get() {
         return false;
     }
     x.device().is_cpu() && x.dtype() == DType::F32
@@ -148,7 +162,22 @@ pub(crate) fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     if rayon::current_thread_index().is_some() || rayon::current_num_threads() <= 1 {
         return f();
     }
+    let f = carry_stock(f);
     rayon::scope(|_| f())
+}
+
+/// `f`, run under the caller's test switch wherever it runs (and the worker's own
+/// restored after it: the worker may be in the middle of another caller's step).
+#[cfg(test)]
+fn carry_stock<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
+    let on = STOCK.get();
+    move || with_stock(on, f)
+}
+
+/// Without tests there is no switch to carry.
+#[cfg(not(test))]
+fn carry_stock<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
+    f
 }
 
 /// A contiguous f32 slice of a storage, or an error.
@@ -208,20 +237,44 @@ fn matmul(
     }
 }
 
+/// A per-thread scratch buffer, kept across calls.
+type Scratch = Cell<Vec<f32>>;
+
+/// Runs `f` on `len` values of this thread's scratch `slot` (stale values from an
+/// earlier call: `f` must write before it reads).
+///
+/// The buffer is moved out of the slot for the call, never borrowed across it. `f` may
+/// run rayon loops or a parallel gemm, and a worker that waits for a stolen part of such
+/// a loop runs other queued work meanwhile, on this same thread: another kernel call,
+/// another model's whole step. Such a nested call finds the slot empty and works in a
+/// buffer of its own; afterwards the slot keeps the larger of the two. (A `RefCell`
+/// borrowed across `f` made the nested call panic, "already borrowed": issue 15's race
+/// between two models in one process.)
+fn with_buffer<R>(
+    slot: &'static LocalKey<Scratch>,
+    len: usize,
+    f: impl FnOnce(&mut [f32]) -> R,
+) -> R {
+    let mut buf = slot.take();
+    if buf.len() < len {
+        buf.resize(len, 0.0);
+    }
+    let r = f(&mut buf[..len]);
+    // What a nested call left in the slot meanwhile (nothing, unless one ran).
+    let left = slot.take();
+    slot.set(if left.len() > buf.len() { left } else { buf });
+    r
+}
+
 thread_local! {
     /// im2col scratch kept across calls (the large matrices would otherwise be fresh
     /// pages, zeroed by the kernel, at every layer of every step).
-    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static SCRATCH: Scratch = const { Cell::new(Vec::new()) };
 }
 
+/// [`with_buffer`] on the im2col scratch.
 fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
-    SCRATCH.with(|s| {
-        let mut s = s.borrow_mut();
-        if s.len() < len {
-            s.resize(len, 0.0);
-        }
-        f(&mut s[..len])
-    })
+    with_buffer(&SCRATCH, len, f)
 }
 
 /// The im2col matrix (C·k·k, Ho·Wo) of one image (C, H, W), zeros at the padding.
@@ -1520,31 +1573,102 @@ pub(crate) fn adamw_update(
 mod tests {
     use candle_core::{Device, Tensor, Var};
 
+    use super::testing::{max_diff, seeded};
     use super::*;
 
-    fn seeded(shape: &[usize], seed: u64) -> Tensor {
-        let n: usize = shape.iter().product();
-        let v: Vec<f32> = (0..n)
-            .map(|i| {
-                let h = (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seed;
-                ((h >> 40) % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect();
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    /// The stock-ops switch of a test travels with a step handed to the pool (else the
+    /// comparisons of stock and fast steps would compare the fast kernels with
+    /// themselves), and leaves the worker as it was.
+    #[test]
+    fn the_stock_switch_follows_a_step_into_the_pool() {
+        let t = seeded(&[4], 1);
+        assert!(in_pool(|| applies(&t)));
+        assert!(!with_stock_ops(|| in_pool(|| applies(&t))));
+        assert!(in_pool(|| applies(&t)));
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let restored = pool.install(|| {
+            let inner = with_stock_ops(|| applies(&t));
+            (inner, applies(&t))
+        });
+        assert_eq!(restored, (false, true));
     }
 
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        assert_eq!(a.dims(), b.dims());
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
+    /// A kernel's scratch survives another kernel call nested on its own thread (issue
+    /// 15's race): a rayon worker waiting inside a parallel loop runs queued work
+    /// meanwhile. Forced here: the other worker steals the loop's second half, which
+    /// waits for a call queued on this worker; this worker then runs that call inside
+    /// the loop, while its own scratch is lent out.
+    #[test]
+    fn scratch_survives_a_call_nested_on_its_thread_by_work_stealing() {
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+        use std::time::{Duration, Instant};
+
+        fn wait_for(flag: &AtomicBool) {
+            let start = Instant::now();
+            while !flag.load(Ordering::Acquire) {
+                assert!(
+                    start.elapsed() < Duration::from_secs(60),
+                    "rayon never ran it"
+                );
+                std::thread::yield_now();
+            }
+        }
+        /// Sets its flag when dropped (a panic included).
+        struct Raise<'a>(&'a AtomicBool);
+        impl Drop for Raise<'_> {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::Release);
+            }
+        }
+
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let (stolen, nested_done) = (AtomicBool::new(false), AtomicBool::new(false));
+        let (outer_on, nested_on) = (AtomicUsize::new(usize::MAX), AtomicUsize::new(0));
+        let (outer_intact, kept) = pool.install(|| {
+            rayon::scope(|s| {
+                outer_on.store(rayon::current_thread_index().unwrap(), Ordering::Release);
+                let intact = with_scratch(4096, |outer| {
+                    outer.fill(1.0);
+                    rayon::join(
+                        || {
+                            wait_for(&stolen);
+                            s.spawn(|_| {
+                                let _done = Raise(&nested_done);
+                                let on = rayon::current_thread_index().unwrap();
+                                nested_on.store(on, Ordering::Release);
+                                with_scratch(8192, |inner| inner.fill(2.0));
+                            });
+                        },
+                        || {
+                            stolen.store(true, Ordering::Release);
+                            wait_for(&nested_done);
+                        },
+                    );
+                    outer.iter().all(|&v| v == 1.0)
+                });
+                let kept = SCRATCH.take();
+                let len = kept.len();
+                SCRATCH.set(kept);
+                (intact, len)
+            })
+        });
+        assert_eq!(
+            outer_on.load(Ordering::Acquire),
+            nested_on.load(Ordering::Acquire),
+            "the nested call ran on another thread: the test did not nest"
+        );
+        assert!(
+            outer_intact,
+            "the nested call wrote into the outer call's scratch"
+        );
+        // The thread keeps the larger of the two buffers for later calls.
+        assert_eq!(kept, 8192);
     }
 
     fn stock_relu(y: &Tensor, b: &Tensor, relu: bool) -> Tensor {

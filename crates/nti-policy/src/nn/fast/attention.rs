@@ -12,13 +12,13 @@
 //! Every output element is written by one task, in a fixed order: results do not
 //! depend on the thread count or the scheduling.
 
-use std::cell::RefCell;
+use std::cell::Cell;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 use gemm::{gemm, Parallelism};
 use rayon::prelude::*;
 
-use super::{applies, slice};
+use super::{applies, slice, with_buffer, Scratch};
 
 /// Dimensions of one attention call.
 #[derive(Clone, Copy, Debug)]
@@ -98,17 +98,13 @@ unsafe fn small_gemm(
 
 thread_local! {
     /// Two (L_q, L_k) score matrices per thread, kept across calls.
-    static SCORES: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static SCORES: Scratch = const { Cell::new(Vec::new()) };
 }
 
+/// [`with_buffer`] on the score scratch (lent by value like the im2col's, although a
+/// task's gemms here run on its own thread).
 fn with_scores<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
-    SCORES.with(|s| {
-        let mut s = s.borrow_mut();
-        if s.len() < len {
-            s.resize(len, 0.0);
-        }
-        f(&mut s[..len])
-    })
+    with_buffer(&SCORES, len, f)
 }
 
 /// `softmax(q kᵀ · scale + key_bias)` (then times the dropout mask), per head, of
@@ -418,32 +414,8 @@ pub(crate) fn multihead_attention(
 mod tests {
     use candle_core::{DType, Device, Tensor, Var, D};
 
+    use super::super::testing::{max_diff, seeded};
     use super::*;
-
-    fn seeded(shape: &[usize], seed: u64) -> Tensor {
-        let n: usize = shape.iter().product();
-        let v: Vec<f32> = (0..n)
-            .map(|i| {
-                let h = (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seed;
-                ((h >> 40) % 2001) as f32 / 1000.0 - 1.0
-            })
-            .collect();
-        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
-    }
-
-    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-        assert_eq!(a.dims(), b.dims());
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
-    }
 
     /// The attention from Candle's stock ops: heads split by reshape + transpose,
     /// batched matmuls, Candle's softmax, the mask as a product.
