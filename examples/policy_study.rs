@@ -35,6 +35,9 @@ struct Args {
     /// DART noise while demonstrating, as a fraction of the increment limits (0: none).
     #[arg(long, default_value_t = 0.0)]
     dart: f64,
+    /// Diagnostic: demonstrations without the operator's random terms (never shipped).
+    #[arg(long)]
+    steady: bool,
     #[arg(long, default_value_t = 0.7)]
     filter_fraction: f64,
     #[arg(long, default_value_t = 2000)]
@@ -110,6 +113,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         variant: a.variant,
         demos: a.demos,
         dart: a.dart,
+        steady: a.steady,
         filter_fraction: a.filter_fraction,
         steps: a.steps,
         batch: a.batch,

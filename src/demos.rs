@@ -8,7 +8,7 @@
 //! existing dataset is appended to.
 
 use crate::console::{ConsoleConfig, HumanOperator};
-use crate::experiment::{demonstration, demonstrator_name};
+use crate::experiment::{demonstration, Demonstrator};
 use crate::hardware::open_teleop;
 use crate::observe::{NoObserver, RunObserver};
 use crate::perception::{Perception, PerceptionConfig};
@@ -178,7 +178,10 @@ pub fn collect_scripted_observed(
     out: &mut dyn Write,
     observer: &mut dyn RunObserver,
 ) -> Result<(), Error> {
-    let operator = config.operator;
+    let demonstrator = Demonstrator {
+        dart_sigma_fraction: config.dart,
+        ..Demonstrator::new(config.operator)
+    };
     let phantom = PhantomConfig::default();
     let camera = CameraConfig::default();
     let perception = checking_perception(config.segmenter.as_ref())?;
@@ -195,13 +198,13 @@ pub fn collect_scripted_observed(
             break;
         }
         let seed = config.seed + i as u64;
-        let (meta, record) = demonstration(&phantom, &camera, operator, seed, config.dart)
+        let (meta, record) = demonstration(&phantom, &camera, &demonstrator, seed)
             .and_then(|record| {
-                let name = demonstrator_name(operator, config.dart);
+                let name = demonstrator.name();
                 Ok((write_episode(&mut writer, &record, &name, seed)?, record))
             })
             .map_err(|e| Error::Config(format!("episode seed {seed}: {e}")))?;
-        observer.begin(i, seed, &demonstrator_name(operator, config.dart));
+        observer.begin(i, seed, &demonstrator.name());
         observer.episode(&record);
         observer.end(&outcome_words(&record.outcome));
         n += 1;

@@ -262,22 +262,77 @@ impl<C: Controller> Controller for NoisyExecution<C> {
     }
 }
 
+/// Who records a demonstration: a scripted operator, with DART noise in what is
+/// executed and, as a diagnostic, without the operator's random terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Demonstrator {
+    /// The scripted operator.
+    pub operator: OperatorKind,
+    /// DART noise while demonstrating, a fraction of the increment limits (0: none).
+    pub dart_sigma_fraction: f64,
+    /// Diagnostic: the operator's profile without its random terms
+    /// ([`nti_sim::OperatorProfile::steady`]); never the project's demonstrations.
+    pub steady: bool,
+}
+
+impl Demonstrator {
+    /// `operator` as it is calibrated, without noise injection.
+    pub fn new(operator: OperatorKind) -> Self {
+        Demonstrator {
+            operator,
+            dart_sigma_fraction: 0.0,
+            steady: false,
+        }
+    }
+
+    /// The name written with a demonstration: the operator's, with `+steady` for the
+    /// diagnostic profile and `+dart<σ>` when noise was injected.
+    ///
+    /// ```
+    /// use nti::experiment::Demonstrator;
+    /// use nti_sim::OperatorKind;
+    /// let d = Demonstrator { dart_sigma_fraction: 0.3, ..Demonstrator::new(OperatorKind::Experienced) };
+    /// assert_eq!(d.name(), "experienced+dart0.3");
+    /// assert_eq!(Demonstrator { steady: true, ..d }.name(), "experienced+steady+dart0.3");
+    /// ```
+    pub fn name(&self) -> String {
+        let mut name = self.operator.name().to_string();
+        if self.steady {
+            name.push_str("+steady");
+        }
+        if self.dart_sigma_fraction > 0.0 {
+            name.push_str(&format!("+dart{}", self.dart_sigma_fraction));
+        }
+        name
+    }
+
+    /// The scripted operator for phantom `seed`.
+    fn scripted(&self, seed: u64) -> ScriptedOperator {
+        let profile = self.operator.profile();
+        let profile = if self.steady {
+            profile.steady()
+        } else {
+            profile
+        };
+        ScriptedOperator::with_profile(self.operator, profile, seed)
+    }
+}
+
 /// Records one scripted demonstration on phantom `seed`, with DART noise when
-/// `dart_sigma_fraction > 0` (the recorded actions are then the operator's clean
-/// increments, clamped to the increment limits as any executed one).
+/// `demonstrator.dart_sigma_fraction > 0` (the recorded actions are then the
+/// operator's clean increments, clamped to the increment limits as any executed one).
 pub fn demonstration(
     phantom: &PhantomConfig,
     camera: &CameraConfig,
-    operator: OperatorKind,
+    demonstrator: &Demonstrator,
     seed: u64,
-    dart_sigma_fraction: f64,
 ) -> Result<EpisodeRecord, Error> {
-    let op = ScriptedOperator::new(operator, seed);
-    if dart_sigma_fraction == 0.0 {
-        let mut op = op;
+    let mut op = demonstrator.scripted(seed);
+    let sigma = demonstrator.dart_sigma_fraction;
+    if sigma == 0.0 {
         return record_episode(phantom, camera, &mut op, seed);
     }
-    let mut noisy = NoisyExecution::new(op, phantom, dart_sigma_fraction, seed)?;
+    let mut noisy = NoisyExecution::new(op, phantom, sigma, seed)?;
     let mut record = record_episode(phantom, camera, &mut noisy, seed)?;
     if noisy.clean.len() != record.steps.len() {
         return Err(Error::Config(format!(
@@ -292,35 +347,19 @@ pub fn demonstration(
     Ok(record)
 }
 
-/// The operator name written with a demonstration: the operator's, with `+dart<σ>`
-/// when noise was injected.
-///
-/// ```
-/// use nti_sim::OperatorKind;
-/// assert_eq!(nti::experiment::demonstrator_name(OperatorKind::Experienced, 0.3), "experienced+dart0.3");
-/// ```
-pub fn demonstrator_name(operator: OperatorKind, dart_sigma_fraction: f64) -> String {
-    if dart_sigma_fraction > 0.0 {
-        format!("{}+dart{dart_sigma_fraction}", operator.name())
-    } else {
-        operator.name().to_string()
-    }
-}
-
-/// Records the demonstrations of `seeds` into `writer` (see [`demonstration`]); the
-/// operator is written as its name, with `+dart<σ>` when noise was injected.
+/// Records the demonstrations of `seeds` into `writer` (see [`demonstration`]), each
+/// under [`Demonstrator::name`].
 pub fn collect_demonstrations(
     writer: &mut DatasetWriter,
     phantom: &PhantomConfig,
     camera: &CameraConfig,
-    operator: OperatorKind,
+    demonstrator: &Demonstrator,
     seeds: Range<u64>,
-    dart_sigma_fraction: f64,
 ) -> Result<Vec<EpisodeMeta>, Error> {
-    let name = demonstrator_name(operator, dart_sigma_fraction);
+    let name = demonstrator.name();
     seeds
         .map(|seed| {
-            let record = demonstration(phantom, camera, operator, seed, dart_sigma_fraction)?;
+            let record = demonstration(phantom, camera, demonstrator, seed)?;
             write_episode(writer, &record, &name, seed)
         })
         .collect()
@@ -1017,9 +1056,11 @@ impl Study {
                 &mut writer,
                 &phantom,
                 &camera,
-                OperatorKind::Experienced,
+                &Demonstrator {
+                    dart_sigma_fraction: recipe.dart_sigma_fraction,
+                    ..Demonstrator::new(OperatorKind::Experienced)
+                },
                 SeedSet::Demonstration.seeds(recipe.demonstrations),
-                recipe.dart_sigma_fraction,
             )?;
         }
         let dataset = Dataset::open(&demos)?;
@@ -1373,8 +1414,13 @@ mod tests {
         let phantom = PhantomConfig::default();
         let camera = CameraConfig::default();
         let seed = 3;
-        let clean = demonstration(&phantom, &camera, OperatorKind::Experienced, seed, 0.0).unwrap();
-        let noisy = demonstration(&phantom, &camera, OperatorKind::Experienced, seed, 0.3).unwrap();
+        let clean_op = Demonstrator::new(OperatorKind::Experienced);
+        let noisy_op = Demonstrator {
+            dart_sigma_fraction: 0.3,
+            ..clean_op
+        };
+        let clean = demonstration(&phantom, &camera, &clean_op, seed).unwrap();
+        let noisy = demonstration(&phantom, &camera, &noisy_op, seed).unwrap();
         // The noise moved the robot: the poses part ways after the first step.
         let drift = clean
             .steps

@@ -19,8 +19,8 @@
 
 use crate::experiment::{
     collect_demonstrations, finished_steps, fresh_dataset, oracle_training_episodes,
-    run_oracle_trials, run_trials, train_with_takeovers, SeedSet, TakeoverPlan, TakeoverReport,
-    TakeoverRule, ORACLE_EXTRA_STATE,
+    run_oracle_trials, run_trials, train_with_takeovers, Demonstrator, SeedSet, TakeoverPlan,
+    TakeoverReport, TakeoverRule, ORACLE_EXTRA_STATE,
 };
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
@@ -49,6 +49,9 @@ pub struct PolicyStudyConfig {
     pub demos: usize,
     /// DART noise while demonstrating, as a fraction of the increment limits (0: none).
     pub dart: f64,
+    /// Diagnostic: demonstrations by the experienced operator without its random terms
+    /// ([`nti_sim::OperatorProfile::steady`]); never shipped.
+    pub steady: bool,
     /// Fraction of the safety thresholds the demonstrations must stay under.
     pub filter_fraction: f64,
     /// Training steps.
@@ -138,8 +141,12 @@ impl PolicyStudyConfig {
 
     /// The demonstrations' directory: one per count and DART noise.
     pub fn demonstrations_dir(&self) -> PathBuf {
-        self.out
-            .join(format!("demos-{}-dart{}", self.demos, self.dart))
+        self.out.join(format!(
+            "demos-{}-dart{}{}",
+            self.demos,
+            self.dart,
+            if self.steady { "-steady" } else { "" }
+        ))
     }
 }
 
@@ -229,9 +236,12 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
             &mut w,
             &phantom,
             &camera,
-            OperatorKind::Experienced,
+            &Demonstrator {
+                dart_sigma_fraction: config.dart,
+                steady: config.steady,
+                ..Demonstrator::new(OperatorKind::Experienced)
+            },
             SeedSet::Demonstration.seeds(config.demos),
-            config.dart,
         )?;
     }
     let dataset = Dataset::open(&data_dir)?;
@@ -427,7 +437,7 @@ impl Run<'_> {
             let elapsed_s = self.started.elapsed().as_secs_f64();
             let line = json!({
                 "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
-                "demos": a.demos, "kept": self.kept, "dart": a.dart, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
+                "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
                 "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "window": self.window, "checkpoint": a.checkpoint, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
             });
@@ -459,6 +469,7 @@ mod tests {
             variant: Variant::Racct,
             demos: 40,
             dart: 0.3,
+            steady: false,
             filter_fraction: 0.7,
             steps: 123,
             batch: 4,
@@ -500,6 +511,14 @@ mod tests {
         assert_eq!(
             c.demonstrations_dir(),
             PathBuf::from("target/nti-study/demos-40-dart0.3")
+        );
+        let steady = PolicyStudyConfig {
+            steady: true,
+            ..config()
+        };
+        assert_eq!(
+            steady.demonstrations_dir(),
+            PathBuf::from("target/nti-study/demos-40-dart0.3-steady")
         );
     }
 

@@ -164,6 +164,33 @@ pub struct OperatorProfile {
     pub centring_rad_per_n_s: f64,
 }
 
+impl OperatorProfile {
+    /// This profile without its random terms: no speed noise, no hesitations, no
+    /// wrist or height drift. Everything the operator does is then a function of
+    /// the phantom's state (its reactions to the monitors, the flex, the centring,
+    /// the wiggle of a stuck tube stay), so the seed no longer matters. A
+    /// diagnostic for learning from demonstrations: it separates what a policy
+    /// cannot learn because the operator is random from what it cannot learn
+    /// because it does not see what the operator reacts to.
+    ///
+    /// ```
+    /// use nti_sim::OperatorKind;
+    /// let steady = OperatorKind::Experienced.profile().steady();
+    /// assert_eq!(steady.speed_noise_frac, 0.0);
+    /// assert_eq!(steady.hesitation_per_s, 0.0);
+    /// assert_eq!(steady.comfort_force_n, OperatorKind::Experienced.profile().comfort_force_n);
+    /// ```
+    pub fn steady(self) -> Self {
+        Self {
+            speed_noise_frac: 0.0,
+            hesitation_per_s: 0.0,
+            wrist_drift_rad: 0.0,
+            height_drift_m: 0.0,
+            ..self
+        }
+    }
+}
+
 /// Anything that chooses the next increment from the phantom's state: the
 /// scripted operators, or a policy wrapper written by a user.
 pub trait Controller {

@@ -405,3 +405,27 @@ fn a_wall_riding_tip_goes_down_an_oesophagus_that_opens_behind_it() {
         );
     }
 }
+
+#[test]
+fn a_steady_operator_does_not_depend_on_its_seed() {
+    let config = PhantomConfig::default();
+    let kind = OperatorKind::Experienced;
+    let actions = |profile, operator_seed| {
+        let mut op = ScriptedOperator::with_profile(kind, profile, operator_seed);
+        let record = run_episode(&config, 7, &mut op, &no_render()).unwrap();
+        record.steps.iter().map(|s| s.action).collect::<Vec<_>>()
+    };
+    // The same phantom (seed 7): the operator's own randomness is what differs.
+    let (random_a, random_b) = (actions(kind.profile(), 1), actions(kind.profile(), 2));
+    assert_ne!(
+        random_a, random_b,
+        "the seeded operator varies with its seed"
+    );
+    let steady = kind.profile().steady();
+    let (steady_a, steady_b) = (actions(steady, 1), actions(steady, 2));
+    assert!(steady_a.len() > 20, "the episode ran");
+    assert_eq!(
+        steady_a, steady_b,
+        "without random terms the seed does not matter"
+    );
+}
