@@ -1,21 +1,9 @@
-//! One run of the policy study: demonstrations (cached per count and DART noise), the
-//! force filter, training with the recipe given by the flags, then closed-loop trials on
-//! the validation seeds for each run-time ensemble asked for. Appends one JSON line per
-//! ensemble to `OUT/study.jsonl`, so runs compare side by side.
-//!
-//! `cargo run --release --example policy_study -- --tag NAME [--variant racct]
-//! [--demos 40] [--dart 0.3] [--steps 2000] [--loss paper|detached] [--cosine]
-//! [--warmup 100] [--no-vae] [--window 3] [--ensembles newest:0.3,oldest:0.95]
-//! [--trials 10] [--test] [--takeover-rounds 3 --takeover-rollouts 40
-//! --takeover-rule 5,2.5,150]`
-//!
-//! `--takeover-rounds K` adds K expert-takeover rounds, each scored as `<tag>-r<k>`;
-//! `--test` scores the test seeds (once, for the final table). The study itself is
-//! [`nti::policy_study::run_policy_study`].
+//! One run of the policy study: demonstrations, the force filter, one recipe's training
+//! and its closed-loop scores on the validation seeds, appended to `OUT/study.jsonl`
+//! (`--help` lists the flags). The study is [`nti::policy_study::run_policy_study`].
 
 use clap::Parser;
-use nti::experiment::TakeoverPlan;
-use nti::policy_study::{loss_form, run_policy_study, takeover_rule, PolicyStudyConfig};
+use nti::policy_study::{loss_form, run_policy_study, takeover_plan, PolicyStudyConfig};
 use nti_policy::Variant;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -77,14 +65,12 @@ struct Args {
     /// (privileged information; never shipped).
     #[arg(long)]
     oracle: bool,
-    /// Score this checkpoint instead of training one (the recipe flags are then ignored,
-    /// except by the takeover rounds, which train with them).
+    /// Score this checkpoint instead of training one (the recipe flags are then ignored;
+    /// not with --takeover-rounds, which trains its own first policy).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// Expert-takeover (DAgger) rounds after the first training: each runs the latest
-    /// policy on fresh demonstration-set phantoms, lets the experienced operator finish
-    /// from wherever it hands over, adds those recoveries to the training data, retrains
-    /// from scratch and scores the result (tag `<tag>-r<k>`).
+    /// Expert-takeover (DAgger) rounds after the first training, each retrained from
+    /// scratch and scored as `<tag>-r<k>` (nti::experiment::train_with_takeovers).
     #[arg(long, default_value_t = 0)]
     takeover_rounds: usize,
     /// Rollouts per takeover round.
@@ -97,14 +83,6 @@ struct Args {
 }
 
 fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
-    let plan = |rule| TakeoverPlan {
-        rounds: a.takeover_rounds,
-        rollouts: a.takeover_rollouts,
-        rule,
-    };
-    let takeover = (a.takeover_rounds > 0)
-        .then(|| takeover_rule(&a.takeover_rule).map(plan))
-        .transpose()?;
     Ok(PolicyStudyConfig {
         loss: loss_form(&a.loss)?,
         ensembles: a.ensembles.split(',').map(String::from).collect(),
@@ -128,7 +106,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         score_checkpoints: a.score_checkpoints,
         oracle: a.oracle,
         checkpoint: a.checkpoint,
-        takeover,
+        takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?,
     })
 }
 

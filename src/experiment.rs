@@ -1048,31 +1048,22 @@ impl Study {
         }
         let phantom = PhantomConfig::default();
         let camera = CameraConfig::default();
-        let demos = dir.join("demos");
-        let complete = Dataset::open(&demos).is_ok_and(|d| d.len() == recipe.demonstrations);
-        if !complete {
-            let mut writer = fresh_dataset(&demos, &phantom, &camera, "nti study: experienced")?;
-            collect_demonstrations(
-                &mut writer,
-                &phantom,
-                &camera,
-                &Demonstrator {
-                    dart_sigma_fraction: recipe.dart_sigma_fraction,
-                    ..Demonstrator::new(OperatorKind::Experienced)
-                },
-                SeedSet::Demonstration.seeds(recipe.demonstrations),
-            )?;
-        }
-        let dataset = Dataset::open(&demos)?;
-        let mut filter = ForceFilterConfig::default();
-        filter.thresholds.filter_fraction = filter_fraction;
-        let kept = filter_dataset(&dataset, &filter).kept_positions();
-        if kept.len() < 2 {
-            return Err(Error::Config(format!(
-                "only {} demonstration(s) passed the filter at {filter_fraction} of the thresholds: record more or loosen the filter",
-                kept.len()
-            )));
-        }
+        let demonstrator = Demonstrator {
+            dart_sigma_fraction: recipe.dart_sigma_fraction,
+            ..Demonstrator::new(OperatorKind::Experienced)
+        };
+        let KeptDemonstrations {
+            dataset,
+            filter,
+            kept,
+        } = kept_demonstrations(
+            &dir.join("demos"),
+            &phantom,
+            &camera,
+            &demonstrator,
+            recipe.demonstrations,
+            filter_fraction,
+        )?;
         let base = PolicyConfig::small(Variant::Racct);
         let perception = Perception::new(PerceptionConfig {
             image_width: base.image_width,
@@ -1330,6 +1321,51 @@ fn round_model_dir(dir: &Path, k: usize) -> PathBuf {
         0 => dir.to_path_buf(),
         k => dir.join(format!("r{k}")),
     }
+}
+
+/// A study's demonstrations after the force filter (see [`kept_demonstrations`]).
+pub struct KeptDemonstrations {
+    /// Every recorded demonstration.
+    pub dataset: Dataset,
+    /// The force filter applied.
+    pub filter: ForceFilterConfig,
+    /// Positions in `dataset` of the demonstrations the filter kept.
+    pub kept: Vec<usize>,
+}
+
+/// The demonstrations of a study in `dir`: `count` episodes by `demonstrator` on the
+/// demonstration seeds, recorded unless `dir` already holds exactly that many (an
+/// unfinished or unreadable set is recorded again), then force-filtered at
+/// `filter_fraction` of the safety thresholds. An error when fewer than two pass.
+pub fn kept_demonstrations(
+    dir: &Path,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    demonstrator: &Demonstrator,
+    count: usize,
+    filter_fraction: f64,
+) -> Result<KeptDemonstrations, Error> {
+    if !Dataset::open(dir).is_ok_and(|d| d.len() == count) {
+        let description = format!("nti study: {}", demonstrator.name());
+        let mut writer = fresh_dataset(dir, phantom, camera, &description)?;
+        let seeds = SeedSet::Demonstration.seeds(count);
+        collect_demonstrations(&mut writer, phantom, camera, demonstrator, seeds)?;
+    }
+    let dataset = Dataset::open(dir)?;
+    let mut filter = ForceFilterConfig::default();
+    filter.thresholds.filter_fraction = filter_fraction;
+    let kept = filter_dataset(&dataset, &filter).kept_positions();
+    if kept.len() < 2 {
+        return Err(Error::Config(format!(
+            "only {} demonstration(s) passed the filter at {filter_fraction} of the thresholds: record more or loosen the filter",
+            kept.len()
+        )));
+    }
+    Ok(KeptDemonstrations {
+        dataset,
+        filter,
+        kept,
+    })
 }
 
 /// A new, empty dataset of phantom recordings in `dir`, replacing whatever an

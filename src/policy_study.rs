@@ -18,14 +18,14 @@
 //! ```
 
 use crate::experiment::{
-    collect_demonstrations, finished_steps, fresh_dataset, oracle_training_episodes,
-    run_oracle_trials, run_trials, train_with_takeovers, Demonstrator, SeedSet, TakeoverPlan,
-    TakeoverReport, TakeoverRule, ORACLE_EXTRA_STATE,
+    finished_steps, kept_demonstrations, oracle_training_episodes, run_oracle_trials, run_trials,
+    train_with_takeovers, Demonstrator, KeptDemonstrations, SeedSet, TakeoverPlan, TakeoverReport,
+    TakeoverRule, ORACLE_EXTRA_STATE,
 };
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
 use crate::Error;
-use nti_data::{filter_dataset, Dataset, ForceFilterConfig};
+use nti_data::ForceFilterConfig;
 use nti_policy::{
     ChunkingPolicy, EnsembleConfig, IndexOrder, LossForm, LrSchedule, PolicyConfig, TrainConfig,
     Trainer, TrainingEpisode, Variant, Weighting,
@@ -215,6 +215,30 @@ pub fn takeover_rule(values: &[f64]) -> Result<TakeoverRule, Error> {
     })
 }
 
+/// The takeover plan of `rounds` rounds of `rollouts` rollouts under the rule of
+/// `rule` (see [`takeover_rule`]); `None` for no rounds.
+///
+/// ```
+/// use nti::policy_study::takeover_plan;
+/// assert_eq!(takeover_plan(0, 40, &[5.0, 2.5, 150.0]).unwrap(), None);
+/// assert_eq!(takeover_plan(3, 40, &[5.0, 2.5, 150.0]).unwrap().unwrap().rounds, 3);
+/// assert!(takeover_plan(3, 40, &[5.0]).is_err());
+/// ```
+pub fn takeover_plan(
+    rounds: usize,
+    rollouts: usize,
+    rule: &[f64],
+) -> Result<Option<TakeoverPlan>, Error> {
+    if rounds == 0 {
+        return Ok(None);
+    }
+    Ok(Some(TakeoverPlan {
+        rounds,
+        rollouts,
+        rule: takeover_rule(rule)?,
+    }))
+}
+
 /// Runs the study of `config`: records the demonstrations unless kept, trains (or
 /// loads [`PolicyStudyConfig::checkpoint`]) and scores each ensemble, then the takeover
 /// rounds. Appends to `OUT/study.jsonl`; one line per score to `out`, progress to stderr.
@@ -229,25 +253,23 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     }
     let started = Instant::now();
     let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
-    let data_dir = config.demonstrations_dir();
-    if !data_dir.join("info.json").exists() || Dataset::open(&data_dir)?.len() != config.demos {
-        let mut w = fresh_dataset(&data_dir, &phantom, &camera, "policy_study")?;
-        collect_demonstrations(
-            &mut w,
-            &phantom,
-            &camera,
-            &Demonstrator {
-                dart_sigma_fraction: config.dart,
-                steady: config.steady,
-                ..Demonstrator::new(OperatorKind::Experienced)
-            },
-            SeedSet::Demonstration.seeds(config.demos),
-        )?;
-    }
-    let dataset = Dataset::open(&data_dir)?;
-    let mut filter = ForceFilterConfig::default();
-    filter.thresholds.filter_fraction = config.filter_fraction;
-    let kept = filter_dataset(&dataset, &filter).kept_positions();
+    let demonstrator = Demonstrator {
+        dart_sigma_fraction: config.dart,
+        steady: config.steady,
+        ..Demonstrator::new(OperatorKind::Experienced)
+    };
+    let KeptDemonstrations {
+        dataset,
+        filter,
+        kept,
+    } = kept_demonstrations(
+        &config.demonstrations_dir(),
+        &phantom,
+        &camera,
+        &demonstrator,
+        config.demos,
+        config.filter_fraction,
+    )?;
     let cfg = config.policy_config();
     let perception = Perception::new(PerceptionConfig {
         image_width: cfg.image_width,
