@@ -2,6 +2,7 @@
 //! forces on the five prosthesis channels (plus any extra named channels).
 
 use crate::ForceError;
+use ndarray::Array2;
 use nti_core::{Channel, ProsthesisSample, Stamped};
 use std::io::Read;
 use std::path::Path;
@@ -227,6 +228,32 @@ impl ForceTrace {
             .iter()
             .map(String::as_str)
             .zip(self.columns.iter().map(Vec::as_slice))
+    }
+
+    /// The forces as one array, a row per sample and a column per channel in
+    /// [`ForceTrace::channel_names`] order (the five prosthesis channels first),
+    /// newtons: the form NumPy-minded users and `ndarray`'s statistics expect.
+    ///
+    /// ```
+    /// use nti_core::Channel;
+    /// use nti_forces::ForceTrace;
+    /// let cols = ["Fx", "Fy", "Fz", "F1", "F2"]
+    ///     .iter()
+    ///     .enumerate()
+    ///     .map(|(i, n)| (n.to_string(), vec![i as f64, 10.0 + i as f64]))
+    ///     .collect();
+    /// let trace = ForceTrace::new(vec![0.0, 0.1], cols).unwrap();
+    /// let forces = trace.to_array();
+    /// assert_eq!(forces.dim(), (2, 5));
+    /// assert_eq!(forces[[1, Channel::F1.index()]], 13.0);
+    /// // The peak of every channel in one expression.
+    /// let peaks = forces.fold_axis(ndarray::Axis(0), 0.0_f64, |m, v| m.max(v.abs()));
+    /// assert_eq!(peaks.to_vec(), vec![10.0, 11.0, 12.0, 13.0, 14.0]);
+    /// ```
+    pub fn to_array(&self) -> Array2<f64> {
+        Array2::from_shape_fn((self.len(), self.columns.len()), |(row, col)| {
+            self.columns[col][row]
+        })
     }
 
     /// The five prosthesis channels at sample `row`.

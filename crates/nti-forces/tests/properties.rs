@@ -7,7 +7,9 @@
 //!   (the integrand is the same piecewise-linear function mirrored; equal up to the
 //!   rounding of the reversed sums);
 //! - a Table-I row does not depend on the order of its trials (the success rate bit
-//!   for bit, means and deviations up to rounding).
+//!   for bit, means and deviations up to rounding);
+//! - the trace as an `ndarray` array holds the channels in the standard order whatever
+//!   the order of the input columns, and its column-wise |max| is each channel's peak.
 
 use nti_core::Channel;
 use nti_forces::{EvaluationTable, ForceTrace, MetricsConfig, Trial};
@@ -48,6 +50,23 @@ fn rel_close(x: f64, y: f64) -> bool {
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(200))]
+
+    #[test]
+    fn the_array_holds_the_channels_in_standard_order_and_their_peaks(
+        (times, cols) in trace_parts(),
+        order in Just(vec![0usize, 1, 2, 3, 4]).prop_shuffle(),
+    ) {
+        let trace = build(times, &cols, &order);
+        let forces = trace.to_array();
+        prop_assert_eq!(forces.dim(), (cols[0].len(), 5));
+        let metrics = trace.metrics(&MetricsConfig::default());
+        for c in Channel::ALL {
+            let column = forces.column(c.index());
+            prop_assert_eq!(column.to_vec(), cols[c.index()].clone());
+            let peak = column.fold(0.0_f64, |m, v| m.max(v.abs()));
+            prop_assert_eq!(peak, metrics.channel(c).peak_n);
+        }
+    }
 
     #[test]
     fn channel_metrics_do_not_depend_on_column_order(

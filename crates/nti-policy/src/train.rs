@@ -24,7 +24,8 @@ use crate::normalise::NormStats;
 use crate::policy::ChunkingPolicy;
 use crate::PolicyError;
 
-/// Optimiser moments file of a training checkpoint.
+/// Optimiser moments file of a training checkpoint. The code spells "optimiser"; the
+/// file keeps the name every existing checkpoint was written with.
 pub const OPTIMISER_FILE: &str = "optimizer.safetensors";
 /// Step counter and loss history file of a training checkpoint.
 pub const TRAIN_STATE_FILE: &str = "train_state.json";
@@ -77,7 +78,7 @@ pub struct Trainer {
     varmap: VarMap,
     model: ChunkingModel,
     stats: NormStats,
-    optimizer: AdamW,
+    optimiser: AdamW,
     train_episodes: Vec<TrainingEpisode>,
     val_episodes: Vec<TrainingEpisode>,
     windows: Vec<(usize, usize)>,
@@ -176,7 +177,7 @@ impl Trainer {
                             .cloned()
                             .ok_or_else(|| PolicyError::Checkpoint {
                                 path: path.to_path_buf(),
-                                reason: format!("optimizer moment `{key}` is missing"),
+                                reason: format!("optimiser moment `{key}` is missing"),
                             })
                     };
                     let m = get(format!("m.{name}"))?;
@@ -184,7 +185,7 @@ impl Trainer {
                     if m.dims() != var.dims() || v.dims() != var.dims() {
                         return Err(PolicyError::Checkpoint {
                             path: path.to_path_buf(),
-                            reason: format!("optimizer moments of `{name}` have the wrong shape"),
+                            reason: format!("optimiser moments of `{name}` have the wrong shape"),
                         });
                     }
                     (m, v)
@@ -206,7 +207,7 @@ impl Trainer {
             varmap,
             model,
             stats,
-            optimizer: AdamW {
+            optimiser: AdamW {
                 params,
                 weight_decay: train.weight_decay,
                 step: 0,
@@ -251,7 +252,7 @@ impl Trainer {
             val_eps,
             Some((&moments, &opath)),
         )?;
-        trainer.optimizer.step = state.step;
+        trainer.optimiser.step = state.step;
         trainer.history = state.history;
         trainer.validation = state.validation;
         Ok(trainer)
@@ -259,7 +260,7 @@ impl Trainer {
 
     /// Steps done so far.
     pub fn step_count(&self) -> usize {
-        self.optimizer.step
+        self.optimiser.step
     }
 
     /// Loss history so far.
@@ -280,7 +281,7 @@ impl Trainer {
     /// Names of the trained tensors (frozen batch norm and unused decoder layers
     /// excluded), sorted.
     pub fn trainable_names(&self) -> Vec<String> {
-        self.optimizer
+        self.optimiser
             .params
             .iter()
             .map(|p| p.name.clone())
@@ -395,7 +396,7 @@ impl Trainer {
 
     fn next_batch(&mut self) -> Vec<(usize, usize)> {
         let b = self.train.batch_size;
-        let start = self.optimizer.step * b;
+        let start = self.optimiser.step * b;
         (start..start + b).map(|g| self.sample(g)).collect()
     }
 
@@ -405,19 +406,19 @@ impl Trainer {
             .train
             .seed
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            .wrapping_add(self.optimizer.step as u64 + 1);
+            .wrapping_add(self.optimiser.step as u64 + 1);
         let mut ctx = Ctx::train(seed);
         let loss = self.batch_loss(&self.train_episodes, &batch, &mut ctx)?;
         let value = loss.to_scalar::<f32>()?;
         if !value.is_finite() {
             return Err(PolicyError::Data(format!(
                 "training loss became {value} at step {}",
-                self.optimizer.step + 1
+                self.optimiser.step + 1
             )));
         }
         let store = loss.backward()?;
         let mut grads = Vec::new();
-        for p in &self.optimizer.params {
+        for p in &self.optimiser.params {
             grads.push(match store.get(p.var.as_tensor()) {
                 // Candle's gradients of variables still record how they were
                 // computed (they reference this step's forward graph); the
@@ -436,7 +437,7 @@ impl Trainer {
     pub fn gradient_norms(&mut self) -> Result<Vec<(String, f64)>, PolicyError> {
         let (_, grads) = self.gradients()?;
         let mut out = Vec::new();
-        for (p, g) in self.optimizer.params.iter().zip(&grads) {
+        for (p, g) in self.optimiser.params.iter().zip(&grads) {
             let n = g.sqr()?.sum_all()?.to_scalar::<f32>()?;
             out.push((p.name.clone(), f64::from(n).sqrt()));
         }
@@ -459,10 +460,10 @@ impl Trainer {
         let clip = self.train.grad_clip_norm;
         // The clipping factor is applied inside the update (no scaled copies).
         let scale = (clip > 0.0 && norm > clip).then(|| clip / (norm + 1e-6));
-        let factor = self.train.lr_factor(self.optimizer.step + 1);
-        self.optimizer.update(&grads, factor, scale)?;
+        let factor = self.train.lr_factor(self.optimiser.step + 1);
+        self.optimiser.update(&grads, factor, scale)?;
         let record = StepRecord {
-            step: self.optimizer.step,
+            step: self.optimiser.step,
             loss,
             grad_norm: norm as f32,
         };
@@ -574,8 +575,8 @@ impl Trainer {
         } else {
             indicatif::ProgressBar::hidden()
         };
-        bar.set_position(self.optimizer.step as u64);
-        while self.optimizer.step < self.train.steps {
+        bar.set_position(self.optimiser.step as u64);
+        while self.optimiser.step < self.train.steps {
             let rec = self.step()?;
             bar.set_message(format!("loss {:.4}", rec.loss));
             bar.inc(1);
@@ -603,7 +604,7 @@ impl Trainer {
             self.save(dir)?;
         }
         Ok(TrainReport {
-            steps: self.optimizer.step,
+            steps: self.optimiser.step,
             history: self.history.clone(),
             validation: self.validation.clone(),
             elapsed_s: start.elapsed().as_secs_f64(),
@@ -615,7 +616,7 @@ impl Trainer {
     pub fn save(&self, dir: &Path) -> Result<(), PolicyError> {
         checkpoint::save(dir, &self.cfg, &self.stats, &self.varmap)?;
         let mut moments = HashMap::new();
-        for p in &self.optimizer.params {
+        for p in &self.optimiser.params {
             moments.insert(format!("m.{}", p.name), p.m.clone());
             moments.insert(format!("v.{}", p.name), p.v.clone());
         }
@@ -623,7 +624,7 @@ impl Trainer {
         checkpoint::write_json(
             &dir.join(TRAIN_STATE_FILE),
             &TrainState {
-                step: self.optimizer.step,
+                step: self.optimiser.step,
                 train: self.train.clone(),
                 history: self.history.clone(),
                 validation: self.validation.clone(),
@@ -723,7 +724,7 @@ mod tests {
             let mut trainer = Trainer::new(&cfg, &train, vec![episode]).unwrap();
             trainer.step().unwrap();
             trainer.step().unwrap();
-            for p in &trainer.optimizer.params {
+            for p in &trainer.optimiser.params {
                 assert!(
                     !p.m.track_op(),
                     "{variant:?} {}: first moment tracks a graph",
