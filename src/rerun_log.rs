@@ -217,11 +217,9 @@ impl RerunLog {
     fn chunk(&mut self, chunk: &nti_policy::ChunkPrediction) {
         let dims = ["dx_m", "dz_m", "dtheta_rad"];
         let k = chunk.confidence.as_ref().map_or(0, Vec::len);
-        let action_dim = if k > 0 {
-            chunk.actions.len() / k
-        } else {
-            dims.len()
-        };
+        // (B·k·action_dim) actions over (B·k) confidences; the planar
+        // increment's three for a variant without confidence.
+        let action_dim = chunk.actions.len().checked_div(k).unwrap_or(dims.len());
         for (d, name) in dims.iter().enumerate().take(action_dim) {
             let values: Vec<f32> = chunk
                 .actions

@@ -100,6 +100,15 @@ fn an_autonomous_trial_is_recorded_step_by_step_and_reads_back() {
     }
     // The start and the outcome.
     assert_eq!(summary.rows.get("run").copied(), Some(2));
+    // Nothing else was logged (the recording's own properties aside).
+    let known = per_step_entities();
+    for entity in summary.rows.keys() {
+        assert!(
+            known.contains(entity) || entity == "run" || entity.starts_with("__properties"),
+            "unexpected entity {entity}: {:?}",
+            summary.rows
+        );
+    }
 }
 
 #[test]
