@@ -15,6 +15,7 @@
 //! Candle's stock ops on any device but the CPU or any dtype but f32.
 
 use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::LocalKey;
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor};
@@ -158,12 +159,102 @@ const SEQUENTIAL_GEMM_BELOW: usize = 1 << 21;
 /// split their work with the other workers directly; called from outside the pool,
 /// every parallel loop would otherwise hand its work to the pool and wait (one
 /// cross-thread wake-up per op, which dominates a small model's step).
+///
+/// While the step runs, the other workers are kept awake ([`keep_warm`]): between two
+/// parallel loops a worker that finds no work sleeps within about 50 µs, and waking a
+/// sleeping vCPU costs 50 to 350 µs on the development machine (a KVM guest), several
+/// hundred times per paper-preset step, during which the step's thread works alone.
 pub(crate) fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
-    if rayon::current_thread_index().is_some() || rayon::current_num_threads() <= 1 {
+    let threads = rayon::current_num_threads();
+    if rayon::current_thread_index().is_some() || threads <= 1 {
         return f();
     }
     let f = carry_stock(f);
-    rayon::scope(|_| f())
+    let done = AtomicBool::new(false);
+    rayon::scope(|s| {
+        let Some(step_thread) = rayon::current_thread_index() else {
+            return f();
+        };
+        let warm = Warm {
+            done: &done,
+            step_thread,
+        };
+        for _ in 1..threads {
+            s.spawn(move |s| keep_warm(s, warm));
+        }
+        // The helpers stop when the step ends, a panic included.
+        struct Done<'a>(&'a AtomicBool);
+        impl Drop for Done<'_> {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::Release);
+            }
+        }
+        let _done = Done(&done);
+        in_step(f)
+    })
+}
+
+/// What a [`keep_warm`] helper needs: when its step is over, and which thread runs it.
+#[derive(Clone, Copy)]
+struct Warm<'a> {
+    done: &'a AtomicBool,
+    step_thread: usize,
+}
+
+/// A helper leaves after this long without finding work (a bound on what it can cost
+/// in a case where it was picked up by a thread that others wait for).
+const WARM_IDLE_LIMIT: std::time::Duration = std::time::Duration::from_millis(20);
+
+thread_local! {
+    /// Whether this thread is running a step ([`in_pool`]) or a [`keep_warm`] helper.
+    static BUSY: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with this thread marked busy (restored after, a panic included).
+fn in_step<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            BUSY.set(self.0);
+        }
+    }
+    let _restore = Restore(BUSY.replace(true));
+    f()
+}
+
+/// Keeps a worker running the step's stolen work as soon as it is queued, instead of
+/// sleeping between the step's parallel loops: it executes queued jobs
+/// (`rayon::yield_now`) and, when there are none, yields its core to other processes
+/// (`std::thread::yield_now`: on an idle core it returns at once), until the step is
+/// done or no work has come for [`WARM_IDLE_LIMIT`].
+///
+/// Picked up by the step's own thread (while it waits inside a parallel loop), the
+/// helper queues itself again for another worker to take and returns; picked up by a
+/// thread that runs another step or helper, it returns at once. Which thread runs which
+/// part of a loop never changes a result (every kernel splits its work in a fixed way).
+fn keep_warm<'s>(s: &rayon::Scope<'s>, warm: Warm<'s>) {
+    if warm.done.load(Ordering::Acquire) {
+        return;
+    }
+    if rayon::current_thread_index() == Some(warm.step_thread) {
+        s.spawn(move |s| keep_warm(s, warm));
+        return;
+    }
+    if BUSY.get() {
+        return;
+    }
+    in_step(|| {
+        let mut last_work = std::time::Instant::now();
+        while !warm.done.load(Ordering::Acquire) {
+            match rayon::yield_now() {
+                Some(rayon::Yield::Executed) => last_work = std::time::Instant::now(),
+                Some(rayon::Yield::Idle) if last_work.elapsed() < WARM_IDLE_LIMIT => {
+                    std::thread::yield_now()
+                }
+                _ => break,
+            }
+        }
+    })
 }
 
 /// `f`, run under the caller's test switch wherever it runs (and the worker's own
@@ -1594,6 +1685,67 @@ mod tests {
             (inner, applies(&t))
         });
         assert_eq!(restored, (false, true));
+    }
+
+    /// A step handed to the pool with its warm helpers: parallel work inside it gives
+    /// the sequential result, a panic inside it reaches the caller and leaves the pool
+    /// usable (the helpers stop with the step), and steps handed over from several
+    /// threads at once (each one's helper may land on a thread busy with another's
+    /// step, or on the step's own thread while it waits) all finish with their own
+    /// results.
+    #[test]
+    fn steps_in_the_pool_with_warm_helpers_finish_with_their_results() {
+        use std::time::{Duration, Instant};
+        let sum = |seed: u64| -> u64 {
+            in_pool(|| {
+                let mut total = 0;
+                for round in 0..20u64 {
+                    // A serial stretch (the helper waits for work) ...
+                    let start = Instant::now();
+                    while start.elapsed() < Duration::from_micros(200) {
+                        std::hint::spin_loop();
+                    }
+                    // ... then a parallel loop and a join it can take parts of.
+                    let v: u64 = (0..4096usize)
+                        .into_par_iter()
+                        .with_min_len(64)
+                        .map(|i| (i as u64 * 31 + seed + round) % 1009)
+                        .sum();
+                    let (a, b) = rayon::join(|| v + 1, || v + 2);
+                    total += a + b;
+                }
+                total
+            })
+        };
+        let expected = |seed: u64| -> u64 {
+            (0..20u64)
+                .map(|round| {
+                    let v: u64 = (0..4096u64).map(|i| (i * 31 + seed + round) % 1009).sum();
+                    2 * v + 3
+                })
+                .sum()
+        };
+        assert_eq!(sum(7), expected(7));
+
+        let start = Instant::now();
+        let caught = std::panic::catch_unwind(|| in_pool(|| -> u64 { panic!("inside a step") }));
+        assert!(caught.is_err());
+        assert_eq!(sum(8), expected(8));
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the pool stalled"
+        );
+
+        let results: Vec<u64> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..4u64)
+                .map(|t| s.spawn(move || (0..5u64).map(|k| sum(10 * t + k)).sum::<u64>()))
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        for (t, r) in results.into_iter().enumerate() {
+            let t = t as u64;
+            assert_eq!(r, (0..5u64).map(|k| expected(10 * t + k)).sum::<u64>());
+        }
     }
 
     /// A kernel's scratch survives another kernel call nested on its own thread (issue
