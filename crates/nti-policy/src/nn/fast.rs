@@ -120,13 +120,6 @@ pub(crate) fn applies(x: &Tensor) -> bool {
     x.device().is_cpu() && x.dtype() == DType::F32
 }
 
-fn threads() -> Parallelism {
-    match candle_core::utils::get_num_threads() {
-        0 | 1 => Parallelism::None,
-        n => Parallelism::Rayon(n),
-    }
-}
-
 /// `f` of two equally long slices, element by element, on rayon's threads in blocks of
 /// 16 k values.
 fn zip_map(a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32 + Sync) -> Vec<f32> {
@@ -284,6 +277,17 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
 
 /// Row-major `dst (m, n) [+]= lhs (m, k) · rhs (k, n)`, each operand given by its row
 /// and column strides.
+///
+/// A product of at least [`SEQUENTIAL_GEMM_BELOW`] multiply-adds is cut into
+/// [`GEMM_PARTS`] blocks of whole rows or whole columns of `dst`, one single-threaded
+/// gemm per block on rayon's threads. gemm's own threading forks and joins once per
+/// cache block of the product, and packs the first operand of a linear layer's product
+/// (the weight) on the calling thread before each fork, while the other threads wait;
+/// here each block packs only its own slice. The cut is along the dimension of the
+/// larger operand (rows when `m ≥ n`), so that the slices of that operand are packed
+/// once each and only the smaller one is read by every block. The blocks do not
+/// depend on the number of threads, and each element of `dst` is summed by one gemm
+/// call in a fixed order: results are the same run to run and for any thread count.
 #[allow(clippy::too_many_arguments)]
 fn matmul(
     (m, n, k): (usize, usize, usize),
@@ -297,35 +301,128 @@ fn matmul(
     assert!(dst.len() >= m * n, "gemm destination too short");
     assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
     assert!(k == 0 || n == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
-    // SAFETY: the asserts above keep every index gemm reads or writes inside the slices;
-    // `dst` is borrowed mutably, so nothing else aliases it.
-    unsafe {
-        gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            lhs.as_ptr(),
-            lhs_cs as isize,
-            lhs_rs as isize,
-            rhs.as_ptr(),
-            rhs_cs as isize,
-            rhs_rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            if m * n * k < SEQUENTIAL_GEMM_BELOW {
-                Parallelism::None
-            } else {
-                threads()
-            },
-        )
+    let by_rows = m >= n;
+    // Rows of `dst` are gemm's columns (it transposes a row-major product; its kernel
+    // takes 6 columns at a time) and columns of `dst` its rows (64 at a time).
+    let (len, align) = if by_rows { (m, 48) } else { (n, 64) };
+    let block = len.div_ceil(GEMM_PARTS).next_multiple_of(align);
+    if m * n * k < SEQUENTIAL_GEMM_BELOW || block >= len {
+        // SAFETY: the asserts above keep every index inside the slices; `dst` is
+        // borrowed mutably, so nothing else aliases it.
+        unsafe {
+            gemm_block(
+                (m, n, k),
+                dst.as_mut_ptr(),
+                n,
+                accumulate,
+                lhs.as_ptr(),
+                (lhs_rs, lhs_cs),
+                rhs.as_ptr(),
+                (rhs_rs, rhs_cs),
+            )
+        };
+        return;
     }
+    let (dst, lhs, rhs) = (
+        Shared(dst.as_mut_ptr()),
+        Shared(lhs.as_ptr()),
+        Shared(rhs.as_ptr()),
+    );
+    (0..len.div_ceil(block)).into_par_iter().for_each(|b| {
+        let (lo, hi) = (b * block, ((b + 1) * block).min(len));
+        let (dst, lhs, rhs) = (dst.get(), lhs.get(), rhs.get());
+        // SAFETY: block `b` reads rows `lo..hi` of `lhs` (or columns of `rhs`), which
+        // the asserts keep inside the slices, and writes rows (columns) `lo..hi` of
+        // `dst`, which no other block touches; the slices outlive the loop.
+        unsafe {
+            if by_rows {
+                gemm_block(
+                    (hi - lo, n, k),
+                    dst.add(lo * n),
+                    n,
+                    accumulate,
+                    lhs.add(lo * lhs_rs),
+                    (lhs_rs, lhs_cs),
+                    rhs,
+                    (rhs_rs, rhs_cs),
+                )
+            } else {
+                gemm_block(
+                    (m, hi - lo, k),
+                    dst.add(lo),
+                    n,
+                    accumulate,
+                    lhs,
+                    (lhs_rs, lhs_cs),
+                    rhs.add(lo * rhs_cs),
+                    (rhs_rs, rhs_cs),
+                )
+            }
+        }
+    });
+}
+
+/// Blocks a large product is cut into by [`matmul`] (a fixed number, so that the
+/// results do not depend on the thread count; twice this machine's two cores, so that
+/// a core that starts late or is preempted leaves its second block to the other).
+const GEMM_PARTS: usize = 4;
+
+/// A raw pointer shared by [`matmul`]'s blocks (they read the operands and each
+/// writes its own rows or columns of the destination).
+#[derive(Clone, Copy)]
+struct Shared<P>(P);
+
+// SAFETY: the blocks that share one only read through it, or write disjoint elements
+// (see `matmul`).
+unsafe impl<P> Send for Shared<P> {}
+// SAFETY: as above.
+unsafe impl<P> Sync for Shared<P> {}
+
+impl<P: Copy> Shared<P> {
+    /// The pointer (a method, so that closures capture the whole `Shared`).
+    fn get(self) -> P {
+        self.0
+    }
+}
+
+/// One single-threaded gemm, `dst (m, n)` with row stride `dst_rs` and unit column
+/// stride.
+///
+/// # Safety
+/// Every element the product reads or writes must lie inside live allocations, and no
+/// other thread may access the written elements meanwhile.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_block(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    dst_rs: usize,
+    accumulate: bool,
+    lhs: *const f32,
+    (lhs_rs, lhs_cs): (usize, usize),
+    rhs: *const f32,
+    (rhs_rs, rhs_cs): (usize, usize),
+) {
+    gemm(
+        m,
+        n,
+        k,
+        dst,
+        1,
+        dst_rs as isize,
+        accumulate,
+        lhs,
+        lhs_cs as isize,
+        lhs_rs as isize,
+        rhs,
+        rhs_cs as isize,
+        rhs_rs as isize,
+        1.0,
+        1.0,
+        false,
+        false,
+        false,
+        Parallelism::None,
+    )
 }
 
 /// A per-thread scratch buffer, kept across calls.
@@ -1745,6 +1842,65 @@ mod tests {
         for (t, r) in results.into_iter().enumerate() {
             let t = t as u64;
             assert_eq!(r, (0..5u64).map(|k| expected(10 * t + k)).sum::<u64>());
+        }
+    }
+
+    /// The blocked product (large enough to be cut, cut by rows and by columns, with a
+    /// ragged last block, transposed and strided operands, accumulating or not)
+    /// against a direct f64 sum, and bit for bit the same on a one-thread pool as on
+    /// the global pool (the cut does not depend on the thread count).
+    #[test]
+    fn blocked_matmul_matches_a_direct_product_for_any_thread_count() {
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let value = |i: usize, s: f32| (i as f32 * 0.731 + s).sin() * 1.3;
+        // (m, n, k, lhs stored transposed, accumulate)
+        for (m, n, k, lhs_t, acc) in [
+            (200, 100, 160, false, false),
+            (200, 100, 160, true, true),
+            (60, 300, 128, false, true),
+            (60, 300, 128, true, false),
+        ] {
+            assert!(m * n * k >= SEQUENTIAL_GEMM_BELOW);
+            let lhs: Vec<f32> = (0..m * k).map(|i| value(i, 0.3)).collect();
+            // rhs (k, n) stored with a row stride of n + 3 (padding between rows).
+            let rhs: Vec<f32> = (0..k * (n + 3)).map(|i| value(i, 1.7)).collect();
+            let init: Vec<f32> = (0..m * n).map(|i| value(i, 2.9)).collect();
+            let lhs_strides = if lhs_t { (1, m) } else { (k, 1) };
+            let run = || {
+                let mut dst = init.clone();
+                matmul(
+                    (m, n, k),
+                    &mut dst,
+                    acc,
+                    &lhs,
+                    lhs_strides,
+                    &rhs,
+                    (n + 3, 1),
+                );
+                dst
+            };
+            let here = run();
+            assert_eq!(here, run(), "not deterministic");
+            let alone = one.install(run);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&here), bits(&alone), "depends on the thread count");
+            for i in 0..m {
+                for j in 0..n {
+                    let mut want = if acc { init[i * n + j] as f64 } else { 0.0 };
+                    for p in 0..k {
+                        let a = lhs[i * lhs_strides.0 + p * lhs_strides.1] as f64;
+                        want += a * rhs[p * (n + 3) + j] as f64;
+                    }
+                    let got = here[i * n + j] as f64;
+                    assert!(
+                        (got - want).abs() <= 1e-4 * (1.0 + want.abs()),
+                        "({m}, {n}, {k}) at ({i}, {j}): {got} vs {want}"
+                    );
+                }
+            }
         }
     }
 
