@@ -302,9 +302,11 @@ fn matmul(
     assert!(m == 0 || k == 0 || lhs.len() > (m - 1) * lhs_rs + (k - 1) * lhs_cs);
     assert!(k == 0 || n == 0 || rhs.len() > (k - 1) * rhs_rs + (n - 1) * rhs_cs);
     let by_rows = m >= n;
-    // Rows of `dst` are gemm's columns (it transposes a row-major product; its kernel
-    // takes 6 columns at a time) and columns of `dst` its rows (64 at a time).
-    let (len, align) = if by_rows { (m, 48) } else { (n, 64) };
+    // Rows of `dst` are gemm's columns (it transposes a row-major product; its kernels
+    // take 6 or 4 columns at a time) and columns of `dst` its rows (16 per vector):
+    // blocks of whole kernel tiles, but small enough steps that the blocks come out
+    // nearly equal (an odd count, or a short last block, leaves a core idle).
+    let (len, align) = if by_rows { (m, 12) } else { (n, 16) };
     let block = len.div_ceil(GEMM_PARTS).next_multiple_of(align);
     if m * n * k < SEQUENTIAL_GEMM_BELOW || block >= len {
         // SAFETY: the asserts above keep every index inside the slices; `dst` is
