@@ -26,7 +26,7 @@
 
 use clap::{CommandFactory, Parser};
 use nti::demos::{collect_scripted_observed, collect_with_person, CollectConfig};
-use nti::observe::observer_from_flags;
+use nti::observe::RerunArgs;
 use nti::seg::SegmenterSpec;
 use nti_sim::OperatorKind;
 use std::process::ExitCode;
@@ -66,29 +66,12 @@ struct Args {
     /// was tracked and the mean IoU with the phantom's truth mask.
     #[arg(long, value_parser = |s: &str| s.parse::<SegmenterSpec>())]
     segmenter: Option<SegmenterSpec>,
-    /// Record the run to a Rerun file, FILE.rrd, to open with `rerun FILE.rrd` (needs
-    /// `--features rerun`).
-    #[arg(long, value_name = "FILE.rrd")]
-    rerun: Option<std::path::PathBuf>,
-    /// Stream the run to a live Rerun viewer, the `rerun` executable on PATH (needs
-    /// `--features rerun`).
-    #[arg(long, conflicts_with = "rerun")]
-    rerun_spawn: bool,
+    #[command(flatten)]
+    rerun: RerunArgs,
 }
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    if args.seed.checked_add(args.episodes as u64).is_none() {
-        Args::command()
-            .error(
-                clap::error::ErrorKind::ValueValidation,
-                format!(
-                    "--seed {} with --episodes {}: the episode seeds pass u64::MAX",
-                    args.seed, args.episodes
-                ),
-            )
-            .exit();
-    }
     let config = CollectConfig {
         out: args.out,
         operator: args.operator,
@@ -97,6 +80,11 @@ fn main() -> ExitCode {
         dart: args.dart,
         segmenter: args.segmenter,
     };
+    if let Err(message) = config.check_seeds() {
+        Args::command()
+            .error(clap::error::ErrorKind::ValueValidation, message)
+            .exit();
+    }
     // Ctrl-C stops before the next episode (a person's: at once, unwritten).
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -106,13 +94,16 @@ fn main() -> ExitCode {
     }
     let mut out = std::io::stdout();
     let result = match &args.device {
-        Some(_) if args.rerun.is_some() || args.rerun_spawn => Err(nti::Error::Config(
+        Some(_) if args.rerun.requested() => Err(nti::Error::Config(
             "--rerun and --rerun-spawn record scripted operators, not --device".into(),
         )),
         Some(device) => collect_with_person(&config, device, stop, &mut out),
-        None => observer_from_flags(args.rerun, args.rerun_spawn, "collect_demos").and_then(
-            |mut observer| collect_scripted_observed(&config, &stop, &mut out, observer.as_mut()),
-        ),
+        None => args
+            .rerun
+            .observer("collect_demos")
+            .and_then(|mut observer| {
+                collect_scripted_observed(&config, &stop, &mut out, observer.as_mut())
+            }),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

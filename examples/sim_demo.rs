@@ -12,7 +12,7 @@
 
 use clap::Parser;
 use nti::demos::{show_scripted_episodes_observed, ShowConfig};
-use nti::observe::observer_from_flags;
+use nti::observe::RerunArgs;
 use nti_sim::OperatorKind;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -35,14 +35,8 @@ struct Args {
     /// One JSON object per episode instead of a line.
     #[arg(long)]
     json: bool,
-    /// Record the run to a Rerun file, FILE.rrd, to open with `rerun FILE.rrd` (needs
-    /// `--features rerun`).
-    #[arg(long, value_name = "FILE.rrd")]
-    rerun: Option<PathBuf>,
-    /// Stream the run to a live Rerun viewer, the `rerun` executable on PATH (needs
-    /// `--features rerun`).
-    #[arg(long, conflicts_with = "rerun")]
-    rerun_spawn: bool,
+    #[command(flatten)]
+    rerun: RerunArgs,
 }
 
 fn main() -> ExitCode {
@@ -54,10 +48,9 @@ fn main() -> ExitCode {
         out: args.out,
         json: args.json,
     };
-    let run =
-        observer_from_flags(args.rerun, args.rerun_spawn, "sim_demo").and_then(|mut observer| {
-            show_scripted_episodes_observed(&config, &mut std::io::stdout(), observer.as_mut())
-        });
+    let run = args.rerun.observer("sim_demo").and_then(|mut observer| {
+        show_scripted_episodes_observed(&config, &mut std::io::stdout(), observer.as_mut())
+    });
     match run {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

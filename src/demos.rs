@@ -51,6 +51,15 @@ pub struct CollectConfig {
     pub segmenter: Option<SegmenterSpec>,
 }
 
+impl CollectConfig {
+    /// The episode seeds `seed .. seed + episodes` stay within `u64`
+    /// ([`crate::main_job::check_seed_range`]); the error is the message for
+    /// the command line.
+    pub fn check_seeds(&self) -> Result<(), String> {
+        crate::main_job::check_seed_range(self.seed, self.episodes, "episodes", "episode")
+    }
+}
+
 /// How perception saw a recorded episode.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PerceptionCheck {

@@ -8,10 +8,11 @@
 //! halts: the operator judges the outcome, and the loop is paced to the wall
 //! clock.
 
-use crate::hardware::HardwareDevices;
+use crate::hardware::{DeviceRole, HardwareDevices};
 use crate::observe::{NoObserver, RunObserver};
 use crate::perception::{Perception, PerceptionConfig};
 use crate::report::{save_overlay, save_trial_trace, table_beside_paper};
+use crate::safety_layer::SafetyLayerConfig;
 use crate::system::{
     quantile, run_autonomous_trial, run_phantom_trial, shipped_checkpoint, trial_metrics,
     StepDetail, StepHook, StepLog, TrialConfig, TrialLog,
@@ -32,40 +33,84 @@ pub const GROUP: &str = "racct (nti phantom)";
 /// The paper's rows printed beside the main job's.
 pub const PAPER_GROUPS: [&str; 2] = ["racct", "experienced_teleoperation"];
 
-/// What the main job runs (the flags of `autonomous_nti`).
-#[derive(Debug, Clone, PartialEq)]
+/// The seeds `seed .. seed + count` of a series (`--seed` with `--COUNT_FLAG`)
+/// stay within `u64`; the error is the message for the command line, naming
+/// both flags and what is seeded (`trial`, `episode`).
+pub fn check_seed_range(
+    seed: u64,
+    count: usize,
+    count_flag: &str,
+    what: &str,
+) -> Result<(), String> {
+    match seed.checked_add(count as u64) {
+        Some(_) => Ok(()),
+        None => Err(format!(
+            "--seed {seed} with --{count_flag} {count}: the {what} seeds pass u64::MAX"
+        )),
+    }
+}
+
+/// What the main job runs: the flags of `autonomous_nti` (a clap argument
+/// group, flattened into the example's parser; each field's documentation is
+/// its `--help` line). The Rerun flags are [`crate::observe::RerunArgs`].
+#[derive(Debug, Clone, PartialEq, clap::Args)]
 pub struct MainJobConfig {
-    /// Number of trials on the phantom (a hardware run has one).
+    /// Number of autonomous trials (at least 1).
+    #[arg(long, default_value_t = 5, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=100_000))]
     pub trials: usize,
     /// Phantom seed of the first trial (trial i uses seed + i).
+    #[arg(long, default_value_t = 1000)]
     pub seed: u64,
-    /// Policy checkpoint directory; `None`: [`shipped_checkpoint`].
+    /// Policy checkpoint directory (default: the shipped small RACCT).
+    #[arg(long)]
     pub checkpoint: Option<PathBuf>,
-    /// The report directory.
+    /// Report directory.
+    #[arg(long, default_value = "target/nti-report")]
     pub report: PathBuf,
-    /// One JSON object per trial and a summary object instead of text.
+    /// One JSON object per trial and a summary object on stdout.
+    #[arg(long)]
     pub json: bool,
-    /// The safety layer's confidence floor, when not the default.
+    /// Safety layer: halt when the policy's confidence stays below this, in [0, 1].
+    #[arg(long, value_parser = |s: &str| SafetyLayerConfig::MIN_CONFIDENCE.parse(s))]
     pub min_confidence: Option<f64>,
-    /// The safety layer's end-effector force limit, newtons, when not the
-    /// default.
+    /// Safety layer: halt when |end-effector force| reaches this, newtons, in (0, 100].
+    #[arg(long, value_parser = |s: &str| SafetyLayerConfig::MAX_EE_FORCE_N.parse(s))]
     pub max_ee_force_n: Option<f64>,
-    /// The arm (`fri:HOST:PORT`); with `camera`, the run is on hardware.
+    /// Robot arm: fri:HOST:PORT (default: the phantom; needs --camera).
+    #[arg(long, requires = "camera", value_parser = |s: &str| DeviceRole::Arm.check(s))]
     pub arm: Option<String>,
-    /// Camera 1 (`v4l:/dev/videoN`).
+    /// Camera 1: v4l:/dev/videoN (default: the phantom's renderer; needs --arm).
+    #[arg(long, requires = "arm", value_parser = |s: &str| DeviceRole::Camera.check(s))]
     pub camera: Option<String>,
-    /// The prosthesis force monitor (`serial:/dev/ttyX[:BAUD]`); without it
-    /// a hardware run expects no prosthesis.
+    /// Prosthesis force monitor, `serial:/dev/ttyX[:BAUD]` (default: the phantom's
+    /// sensors; needs `arm` and `camera`; without it a hardware run expects no prosthesis).
+    // The help line is spelled out: the doc comment's brackets need code spans.
+    #[arg(
+        long,
+        requires = "arm",
+        help = "Prosthesis force monitor: serial:/dev/ttyX[:BAUD] (default: the phantom's sensors; \
+                needs --arm and --camera; without it a hardware run expects no prosthesis)",
+        value_parser = |s: &str| DeviceRole::Forces.check(s)
+    )]
     pub forces: Option<String>,
-    /// The coarse segmenter of perception (`hsv`, the default, or
-    /// `repvit-sam:PATH`; see [`Perception::open`]).
+    /// Coarse segmenter: hsv, or repvit-sam:PATH (a converted RepViT-SAM checkpoint, or a
+    /// directory with weights.safetensors and model.json; docs/seg.md).
+    #[arg(long, default_value = "hsv", value_parser = |s: &str| s.parse::<SegmenterSpec>())]
     pub segmenter: SegmenterSpec,
-    /// `checkpoint` is a LeRobot ACT `pretrained_model/` directory
-    /// ([`nti_policy::load_lerobot`]), not an nti one.
+    /// The checkpoint is a LeRobot ACT `pretrained_model/` directory (config.json,
+    /// model.safetensors, the normaliser files), not an nti one.
+    #[arg(long, requires = "checkpoint")]
     pub lerobot: bool,
 }
 
 impl MainJobConfig {
+    /// The flags' combination that no single flag's check sees: the trial
+    /// seeds `seed .. seed + trials` must stay within `u64`. The error is
+    /// the message for the command line.
+    pub fn check_seeds(&self) -> Result<(), String> {
+        check_seed_range(self.seed, self.trials, "trials", "trial")
+    }
+
     /// Whether any hardware device is named.
     pub fn hardware(&self) -> bool {
         self.arm.is_some() || self.camera.is_some() || self.forces.is_some()
@@ -357,5 +402,43 @@ impl Progress {
             if log.tube_found { "" } else { "  (no tube)" }
         ));
         self.bar.tick();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[test]
+    fn seed_ranges_within_u64_pass_and_past_it_name_both_flags() {
+        assert!(check_seed_range(u64::MAX - 2, 2, "trials", "trial").is_ok());
+        assert!(check_seed_range(0, 100_000, "trials", "trial").is_ok());
+        let err = check_seed_range(u64::MAX - 1, 2, "episodes", "episode").unwrap_err();
+        assert_eq!(
+            err,
+            format!(
+                "--seed {} with --episodes 2: the episode seeds pass u64::MAX",
+                u64::MAX - 1
+            )
+        );
+    }
+
+    #[test]
+    fn the_flags_default_to_five_phantom_trials_from_seed_1000() {
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            job: MainJobConfig,
+        }
+        let job = Cli::try_parse_from(["x"]).unwrap().job;
+        assert_eq!((job.trials, job.seed), (5, 1000));
+        assert_eq!(job.report, PathBuf::from("target/nti-report"));
+        assert!(!job.hardware() && !job.json && !job.lerobot);
+        assert!(job.check_seeds().is_ok());
+        let past = Cli::try_parse_from(["x", "--seed", &u64::MAX.to_string()]).unwrap();
+        assert!(past.job.check_seeds().unwrap_err().contains("--trials 5"));
+        assert!(Cli::try_parse_from(["x", "--trials", "0"]).is_err());
+        assert!(Cli::try_parse_from(["x", "--lerobot"]).is_err());
     }
 }

@@ -102,6 +102,33 @@ pub fn open_rerun(target: Option<&RerunTarget>, app: &str) -> Result<Box<dyn Run
     }
 }
 
+/// The examples' Rerun flags, `--rerun FILE.rrd` and `--rerun-spawn` (a clap
+/// argument group, flattened into `autonomous_nti`'s, `collect_demos`' and
+/// `sim_demo`'s parsers; each field's documentation is its `--help` line).
+#[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
+pub struct RerunArgs {
+    /// Record the run to a Rerun file, FILE.rrd, to open with `rerun FILE.rrd` (needs
+    /// `--features rerun`).
+    #[arg(long, value_name = "FILE.rrd")]
+    pub rerun: Option<PathBuf>,
+    /// Stream the run to a live Rerun viewer, the `rerun` executable on PATH (needs
+    /// `--features rerun`).
+    #[arg(long, conflicts_with = "rerun")]
+    pub rerun_spawn: bool,
+}
+
+impl RerunArgs {
+    /// Whether either flag was given.
+    pub fn requested(&self) -> bool {
+        self.rerun.is_some() || self.rerun_spawn
+    }
+
+    /// The run's observer ([`observer_from_flags`]; application id `app`).
+    pub fn observer(self, app: &str) -> Result<Box<dyn RunObserver>, Error> {
+        observer_from_flags(self.rerun, self.rerun_spawn, app)
+    }
+}
+
 /// The observer of the examples' `--rerun FILE.rrd` / `--rerun-spawn` flags
 /// ([`RerunTarget::from_flags`], then [`open_rerun`]).
 pub fn observer_from_flags(
@@ -130,6 +157,29 @@ mod tests {
         );
         assert_eq!(RerunTarget::from_flags(None, false).unwrap(), None);
         assert!(open_rerun(None, "autonomous_nti").is_ok());
+    }
+
+    #[test]
+    fn the_rerun_flags_parse_as_a_group_and_exclude_each_other() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            rerun: RerunArgs,
+        }
+        let none = Cli::try_parse_from(["x"]).unwrap().rerun;
+        assert!(!none.requested());
+        assert_eq!(none, RerunArgs::default());
+        let file = Cli::try_parse_from(["x", "--rerun", "run.rrd"])
+            .unwrap()
+            .rerun;
+        assert!(file.requested());
+        assert_eq!(file.rerun.as_deref(), Some(std::path::Path::new("run.rrd")));
+        let spawn = Cli::try_parse_from(["x", "--rerun-spawn"]).unwrap().rerun;
+        assert!(spawn.requested() && spawn.rerun_spawn);
+        let both = Cli::try_parse_from(["x", "--rerun", "run.rrd", "--rerun-spawn"]);
+        assert!(both.is_err());
+        assert!(none.observer("autonomous_nti").is_ok());
     }
 
     #[cfg(not(feature = "rerun"))]
