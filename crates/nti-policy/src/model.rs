@@ -213,9 +213,16 @@ impl ChunkingModel {
         previous: Option<&Tensor>,
     ) -> Result<StepOutput, PolicyError> {
         // On a rayon worker: the kernels' parallel loops then split without a hand-off.
-        Ok(fast::in_pool(|| {
+        Ok(fast::in_pool(self.keeps_pool_warm(), || {
             self.forward_impl(input, previous, &mut Ctx::eval())
         })?)
+    }
+
+    /// Whether this model's steps keep rayon's other workers awake while they run
+    /// (large input images: see `fast::in_pool`).
+    pub(crate) fn keeps_pool_warm(&self) -> bool {
+        let cfg = self.config();
+        cfg.image_height * cfg.image_width >= fast::WARM_POOL_PIXELS
     }
 
     pub(crate) fn forward_impl(

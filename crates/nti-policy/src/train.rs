@@ -447,7 +447,8 @@ impl Trainer {
     /// One optimiser step; returns its record.
     pub fn step(&mut self) -> Result<StepRecord, PolicyError> {
         // On a rayon worker: the kernels' parallel loops then split without a hand-off.
-        crate::nn::fast::in_pool(|| self.step_in_pool())
+        let warm = self.model.keeps_pool_warm();
+        crate::nn::fast::in_pool(warm, || self.step_in_pool())
     }
 
     fn step_in_pool(&mut self) -> Result<StepRecord, PolicyError> {

@@ -16,6 +16,7 @@
 
 use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::thread::LocalKey;
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Shape, Tensor};
@@ -153,44 +154,52 @@ const SEQUENTIAL_GEMM_BELOW: usize = 1 << 21;
 /// every parallel loop would otherwise hand its work to the pool and wait (one
 /// cross-thread wake-up per op, which dominates a small model's step).
 ///
-/// While the step runs, the other workers are kept awake ([`keep_warm`]): between two
-/// parallel loops a worker that finds no work sleeps within about 50 µs, and waking a
-/// sleeping vCPU costs 50 to 350 µs on the development machine (a KVM guest), several
-/// hundred times per paper-preset step, during which the step's thread works alone.
-pub(crate) fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+/// With `warm`, the other workers are kept awake while the step runs ([`keep_warm`]):
+/// between two parallel loops a worker that finds no work sleeps within about 50 µs,
+/// and waking a sleeping vCPU costs 50 to 350 µs on the development machine (a KVM
+/// guest), several hundred times per paper-preset step, during which the step's thread
+/// works alone. For a step of a few milliseconds of mostly single-threaded ops (the
+/// small preset) a spinning helper only costs CPU time: callers pass `warm` for large
+/// models only ([`WARM_POOL_PIXELS`]).
+pub(crate) fn in_pool<R: Send>(warm: bool, f: impl FnOnce() -> R + Send) -> R {
     let threads = rayon::current_num_threads();
     if rayon::current_thread_index().is_some() || threads <= 1 {
         return f();
     }
     let f = carry_stock(f);
-    let done = AtomicBool::new(false);
-    rayon::scope(|s| {
-        let Some(step_thread) = rayon::current_thread_index() else {
-            return f();
-        };
-        let warm = Warm {
-            done: &done,
-            step_thread,
-        };
-        for _ in 1..threads {
-            s.spawn(move |s| keep_warm(s, warm));
+    rayon::scope(|_| {
+        let step_thread = rayon::current_thread_index();
+        let done = Arc::new(AtomicBool::new(false));
+        if let (true, Some(step_thread)) = (warm, step_thread) {
+            for _ in 1..threads {
+                let warm = Warm {
+                    done: Arc::clone(&done),
+                    step_thread,
+                };
+                rayon::spawn(move || keep_warm(warm));
+            }
         }
-        // The helpers stop when the step ends, a panic included.
-        struct Done<'a>(&'a AtomicBool);
-        impl Drop for Done<'_> {
+        // The helpers stop when the step ends, a panic included; the step does not wait
+        // for them (one that yielded its core may take a while to see it).
+        struct Done(Arc<AtomicBool>);
+        impl Drop for Done {
             fn drop(&mut self) {
                 self.0.store(true, Ordering::Release);
             }
         }
-        let _done = Done(&done);
+        let _done = Done(done);
         in_step(f)
     })
 }
 
+/// Input images of at least this many pixels make a model's steps run with warm
+/// helpers ([`in_pool`]): the paper preset's 480x640 (a backbone of large parallel
+/// loops, hundreds per step); the small preset's 48x64 steps are mostly single-threaded.
+pub(crate) const WARM_POOL_PIXELS: usize = 1 << 16;
+
 /// What a [`keep_warm`] helper needs: when its step is over, and which thread runs it.
-#[derive(Clone, Copy)]
-struct Warm<'a> {
-    done: &'a AtomicBool,
+struct Warm {
+    done: Arc<AtomicBool>,
     step_thread: usize,
 }
 
@@ -225,12 +234,12 @@ fn in_step<R>(f: impl FnOnce() -> R) -> R {
 /// helper queues itself again for another worker to take and returns; picked up by a
 /// thread that runs another step or helper, it returns at once. Which thread runs which
 /// part of a loop never changes a result (every kernel splits its work in a fixed way).
-fn keep_warm<'s>(s: &rayon::Scope<'s>, warm: Warm<'s>) {
+fn keep_warm(warm: Warm) {
     if warm.done.load(Ordering::Acquire) {
         return;
     }
     if rayon::current_thread_index() == Some(warm.step_thread) {
-        s.spawn(move |s| keep_warm(s, warm));
+        rayon::spawn(move || keep_warm(warm));
         return;
     }
     if BUSY.get() {
@@ -278,7 +287,7 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
 /// Row-major `dst (m, n) [+]= lhs (m, k) · rhs (k, n)`, each operand given by its row
 /// and column strides.
 ///
-/// A product of at least [`SEQUENTIAL_GEMM_BELOW`] multiply-adds is cut into
+/// A product of at least [`BLOCKED_GEMM_FROM`] multiply-adds is cut into
 /// [`GEMM_PARTS`] blocks of whole rows or whole columns of `dst`, one single-threaded
 /// gemm per block on rayon's threads. gemm's own threading forks and joins once per
 /// cache block of the product, and packs the first operand of a linear layer's product
@@ -287,7 +296,8 @@ fn slice<'a>(s: &'a CpuStorage, l: &Layout) -> candle_core::Result<&'a [f32]> {
 /// larger operand (rows when `m ≥ n`), so that the slices of that operand are packed
 /// once each and only the smaller one is read by every block. The blocks do not
 /// depend on the number of threads, and each element of `dst` is summed by one gemm
-/// call in a fixed order: results are the same run to run and for any thread count.
+/// call in a fixed order: results are the same run to run and, for the blocked
+/// products, for any thread count.
 #[allow(clippy::too_many_arguments)]
 fn matmul(
     (m, n, k): (usize, usize, usize),
@@ -308,7 +318,13 @@ fn matmul(
     // nearly equal (an odd count, or a short last block, leaves a core idle).
     let (len, align) = if by_rows { (m, 12) } else { (n, 16) };
     let block = len.div_ceil(GEMM_PARTS).next_multiple_of(align);
-    if m * n * k < SEQUENTIAL_GEMM_BELOW || block >= len {
+    let work = m * n * k;
+    if work < BLOCKED_GEMM_FROM || block >= len {
+        let threads = if work < SEQUENTIAL_GEMM_BELOW {
+            Parallelism::None
+        } else {
+            Parallelism::Rayon(rayon::current_num_threads())
+        };
         // SAFETY: the asserts above keep every index inside the slices; `dst` is
         // borrowed mutably, so nothing else aliases it.
         unsafe {
@@ -321,6 +337,7 @@ fn matmul(
                 (lhs_rs, lhs_cs),
                 rhs.as_ptr(),
                 (rhs_rs, rhs_cs),
+                threads,
             )
         };
         return;
@@ -347,6 +364,7 @@ fn matmul(
                     (lhs_rs, lhs_cs),
                     rhs,
                     (rhs_rs, rhs_cs),
+                    Parallelism::None,
                 )
             } else {
                 gemm_block(
@@ -358,11 +376,18 @@ fn matmul(
                     (lhs_rs, lhs_cs),
                     rhs.add(lo * rhs_cs),
                     (rhs_rs, rhs_cs),
+                    Parallelism::None,
                 )
             }
         }
     });
 }
+
+/// From this many multiply-adds on (about 0.2 ms on one core) [`matmul`] cuts a
+/// product into blocks; smaller ones use gemm's own threading, whose single packing
+/// of the shared operand costs less there than four (a small-preset training step
+/// was about 20 % slower with every product of 2 M multiply-adds or more cut).
+const BLOCKED_GEMM_FROM: usize = 1 << 24;
 
 /// Blocks a large product is cut into by [`matmul`] (a fixed number, so that the
 /// results do not depend on the thread count; twice this machine's two cores, so that
@@ -403,6 +428,7 @@ unsafe fn gemm_block(
     (lhs_rs, lhs_cs): (usize, usize),
     rhs: *const f32,
     (rhs_rs, rhs_cs): (usize, usize),
+    threads: Parallelism,
 ) {
     gemm(
         m,
@@ -423,7 +449,7 @@ unsafe fn gemm_block(
         false,
         false,
         false,
-        Parallelism::None,
+        threads,
     )
 }
 
@@ -1772,9 +1798,9 @@ mod tests {
     #[test]
     fn the_stock_switch_follows_a_step_into_the_pool() {
         let t = seeded(&[4], 1);
-        assert!(in_pool(|| applies(&t)));
-        assert!(!with_stock_ops(|| in_pool(|| applies(&t))));
-        assert!(in_pool(|| applies(&t)));
+        assert!(in_pool(true, || applies(&t)));
+        assert!(!with_stock_ops(|| in_pool(true, || applies(&t))));
+        assert!(in_pool(true, || applies(&t)));
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
             .build()
@@ -1796,7 +1822,7 @@ mod tests {
     fn steps_in_the_pool_with_warm_helpers_finish_with_their_results() {
         use std::time::{Duration, Instant};
         let sum = |seed: u64| -> u64 {
-            in_pool(|| {
+            in_pool(true, || {
                 let mut total = 0;
                 for round in 0..20u64 {
                     // A serial stretch (the helper waits for work) ...
@@ -1827,7 +1853,8 @@ mod tests {
         assert_eq!(sum(7), expected(7));
 
         let start = Instant::now();
-        let caught = std::panic::catch_unwind(|| in_pool(|| -> u64 { panic!("inside a step") }));
+        let caught =
+            std::panic::catch_unwind(|| in_pool(true, || -> u64 { panic!("inside a step") }));
         assert!(caught.is_err());
         assert_eq!(sum(8), expected(8));
         assert!(
@@ -1860,12 +1887,12 @@ mod tests {
         let value = |i: usize, s: f32| (i as f32 * 0.731 + s).sin() * 1.3;
         // (m, n, k, lhs stored transposed, accumulate)
         for (m, n, k, lhs_t, acc) in [
-            (200, 100, 160, false, false),
-            (200, 100, 160, true, true),
-            (60, 300, 128, false, true),
-            (60, 300, 128, true, false),
+            (500, 300, 120, false, false),
+            (500, 300, 120, true, true),
+            (120, 900, 160, false, true),
+            (120, 900, 160, true, false),
         ] {
-            assert!(m * n * k >= SEQUENTIAL_GEMM_BELOW);
+            assert!(m * n * k >= BLOCKED_GEMM_FROM);
             let lhs: Vec<f32> = (0..m * k).map(|i| value(i, 0.3)).collect();
             // rhs (k, n) stored with a row stride of n + 3 (padding between rows).
             let rhs: Vec<f32> = (0..k * (n + 3)).map(|i| value(i, 1.7)).collect();
