@@ -122,6 +122,43 @@ fn concurrent_forward_passes_of_several_models_match_each_run_alone() {
     });
 }
 
+/// Models with 256x256 inputs (64 k pixels, from which steps run with warm helpers
+/// that keep rayon's other workers taking the step's work instead of sleeping): two
+/// models' steps at once, each helper possibly landing on a thread that runs the other
+/// model's step, give what each gives alone.
+#[test]
+fn concurrent_forward_passes_with_warm_helpers_match_each_run_alone() {
+    let cfg = PolicyConfig {
+        image_height: 256,
+        image_width: 256,
+        ..resnet()
+    };
+    let cases: Vec<Case> = (0..2).map(|seed| case(&cfg, seed)).collect();
+    let start = Barrier::new(2 * cases.len());
+    std::thread::scope(|s| {
+        let handles: Vec<_> = cases
+            .iter()
+            .chain(&cases)
+            .map(|c| {
+                let start = &start;
+                s.spawn(move || {
+                    start.wait();
+                    (0..4)
+                        .map(|_| step_bits(&c.model, &c.image, &c.state) == c.alone)
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for (i, h) in handles.into_iter().enumerate() {
+            let same = h.join().expect("a concurrent forward pass panicked");
+            assert!(
+                same.iter().all(|&s| s),
+                "thread {i}: outputs differ from the model run alone: {same:?}"
+            );
+        }
+    });
+}
+
 /// Losses, gradient norms and the final outputs of `steps` training steps.
 fn training_bits(trainer: &mut Trainer, steps: usize, image: &Tensor, state: &Tensor) -> Vec<u32> {
     let mut out = Vec::new();
