@@ -25,6 +25,8 @@
 //! * [`operator`] — scripted `experienced`, `doctor` and `novice` operators.
 //! * [`episode`] — [`run_episode`]: operator → phantom → outcome (success,
 //!   [`FailureMode`], nti-forces metrics and assessment) + recorded steps.
+//! * [`calibration`] — per-operator statistics of N episodes (the `sim_stats`
+//!   example) and the JSON overrides of a configuration.
 //! * [`devices`] — `Arm`, `ForceSource`, `FrameSource`, `TeleopDevice` on a
 //!   shared phantom (`Rc<RefCell<Phantom>>`); every `Arm::command` advances
 //!   one control period.
@@ -62,6 +64,7 @@
 //! in the repository.
 
 pub mod airway;
+pub mod calibration;
 pub mod contact;
 pub mod devices;
 pub mod episode;
