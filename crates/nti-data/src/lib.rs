@@ -39,6 +39,7 @@
 //! The on-disk format is described in `docs/data-format.md` and in the
 //! [`format`](mod@format) module.
 
+pub mod bench;
 pub mod cache;
 pub mod episode;
 pub mod filter;
