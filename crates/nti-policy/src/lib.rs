@@ -49,6 +49,7 @@
 use std::path::PathBuf;
 
 mod backbone;
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod data;

@@ -1,0 +1,246 @@
+//! Timing of a preset's control step and training step (what `policy_bench` reports,
+//! and what `scripts/bench_side_by_side.py` compares with the same models in PyTorch).
+//! A reporting benchmark, not a test: the figures depend on the machine and its load.
+//!
+//! ```
+//! use nti_policy::bench::{time_preset, BenchReport};
+//! use nti_policy::{PolicyConfig, Variant};
+//! let mut cfg = PolicyConfig::small(Variant::Racct);
+//! cfg.chunk_size = 5;
+//! let mut lines = Vec::new();
+//! let small = time_preset("small", &cfg, 2, 1, true, &mut |line| lines.push(line))?;
+//! assert!(small.infer_ms > 0.0 && small.train_ms.is_some());
+//! assert_eq!(lines.len(), 3); // built, inference, training
+//! let report = BenchReport { small: Some(small), paper: None, paper_batch: 2, threads: 2, loadavg: None };
+//! assert!(report.to_json().contains("\"paper_infer_ms\": null"));
+//! # Ok::<(), nti_policy::PolicyError>(())
+//! ```
+
+use crate::{
+    parameter_count, ChunkingModel, ChunkingPolicy, NormStats, Observation, Policy, PolicyConfig,
+    PolicyError, TrainConfig, Trainer, TrainingEpisode,
+};
+use candle_core::Device;
+use candle_nn::VarMap;
+use std::time::Instant;
+
+/// A deterministic synthetic episode of `len` steps shaped for `cfg` (pixels in [0, 1),
+/// smooth states and actions): the input of the timings, never of a training that
+/// matters.
+pub fn synthetic_episode(cfg: &PolicyConfig, len: usize) -> Result<TrainingEpisode, PolicyError> {
+    let n = cfg.image_channels * cfg.image_height * cfg.image_width;
+    TrainingEpisode::new(
+        [cfg.image_channels, cfg.image_height, cfg.image_width],
+        (0..len * n)
+            .map(|i| ((i * 2_654_435_761) % 1000) as f32 / 1000.0)
+            .collect(),
+        cfg.state_dim,
+        (0..len * cfg.state_dim)
+            .map(|i| (i as f32 * 0.1).sin())
+            .collect(),
+        cfg.action_dim,
+        (0..len * cfg.action_dim)
+            .map(|i| (i as f32 * 0.2).cos())
+            .collect(),
+    )
+}
+
+/// CPU time of this process so far (user + system, all threads), milliseconds; 0 where
+/// `/proc` is absent.
+pub fn process_cpu_ms() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the command name (which may hold spaces): utime is the 12th.
+    let rest = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|v| v.parse().ok())
+        .collect();
+    // Clock ticks of 10 ms (USER_HZ is 100 on Linux).
+    f.iter().sum::<f64>() * 10.0
+}
+
+/// Milliseconds per control step (batch 1, `act` with its ensemble) and per training
+/// step (`None` when not run), wall clock and CPU time of the process (all cores).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PresetTimings {
+    /// Wall time per control step, ms.
+    pub infer_ms: f64,
+    /// CPU time per control step, ms.
+    pub infer_cpu_ms: f64,
+    /// Wall time per training step, ms.
+    pub train_ms: Option<f64>,
+    /// CPU time per training step, ms.
+    pub train_cpu_ms: Option<f64>,
+}
+
+/// Times preset `cfg` (named `name` in the progress lines): builds the model, one
+/// warm-up control step, then `2 × max(steps, 1)` timed ones; with `train_too` a trainer
+/// on a synthetic episode (recurrent window 1, batch `batch`), one warm-up step and
+/// `steps` timed ones. Each stage's line goes to `say` as it finishes.
+pub fn time_preset(
+    name: &str,
+    cfg: &PolicyConfig,
+    batch: usize,
+    steps: usize,
+    train_too: bool,
+    say: &mut dyn FnMut(String),
+) -> Result<PresetTimings, PolicyError> {
+    let varmap = VarMap::new();
+    let t0 = Instant::now();
+    let model = ChunkingModel::new(cfg, &varmap, 0, &Device::Cpu)?;
+    say(format!(
+        "{name}: {:?}, {} parameters, {} image tokens, built in {:.2} s",
+        cfg.variant(),
+        parameter_count(&varmap),
+        cfg.n_image_tokens(),
+        t0.elapsed().as_secs_f64()
+    ));
+    let stats = NormStats::identity(cfg.image_channels, cfg.state_dim, cfg.action_dim);
+    let mut policy = ChunkingPolicy::new(model, varmap, stats)?;
+    let ep = synthetic_episode(cfg, 1)?;
+    let obs = Observation {
+        image_shape: [cfg.image_channels, cfg.image_height, cfg.image_width],
+        image: ep.image(0).to_vec(),
+        state: ep.state(0).to_vec(),
+    };
+    policy.act(&obs)?; // warm-up
+    let n = steps.max(1) * 2;
+    let (c, t) = (process_cpu_ms(), Instant::now());
+    for _ in 0..n {
+        policy.act(&obs)?;
+    }
+    let infer_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    let infer_cpu_ms = (process_cpu_ms() - c) / n as f64;
+    say(format!(
+        "{name}: inference per control step (batch 1, act + ensemble): {infer_ms:.1} ms"
+    ));
+    let mut timings = PresetTimings {
+        infer_ms,
+        infer_cpu_ms,
+        train_ms: None,
+        train_cpu_ms: None,
+    };
+    if !train_too {
+        return Ok(timings);
+    }
+    let mut tcfg = cfg.clone();
+    tcfg.recurrent_window = 1;
+    let train = TrainConfig {
+        steps: steps + 1,
+        batch_size: batch,
+        validation_episodes: 0,
+        progress: false,
+        ..TrainConfig::small()
+    };
+    let mut trainer = Trainer::new(&tcfg, &train, vec![synthetic_episode(&tcfg, batch + 2)?])?;
+    trainer.step()?; // warm-up
+    let (c, t) = (process_cpu_ms(), Instant::now());
+    for _ in 0..steps {
+        trainer.step()?;
+    }
+    let train_ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
+    timings.train_ms = Some(train_ms);
+    timings.train_cpu_ms = Some((process_cpu_ms() - c) / steps as f64);
+    say(format!(
+        "{name}: training step (batch {batch}, one unrolled step): {train_ms:.1} ms"
+    ));
+    Ok(timings)
+}
+
+/// The figures of one `policy_bench` run, as its `--json` prints them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BenchReport {
+    /// The small preset's timings, if it ran.
+    pub small: Option<PresetTimings>,
+    /// The paper preset's timings, if it ran.
+    pub paper: Option<PresetTimings>,
+    /// Batch of the paper preset's training step.
+    pub paper_batch: usize,
+    /// Threads of Candle's CPU backend.
+    pub threads: usize,
+    /// The 1-minute load average when the run ended, where known.
+    pub loadavg: Option<f64>,
+}
+
+impl BenchReport {
+    /// One JSON object: `small_infer_ms`, `small_train_ms`, `small_infer_cpu_ms`,
+    /// `small_train_cpu_ms`, the same for `paper` (null where not run), `paper_batch`,
+    /// `threads` and `loadavg`.
+    pub fn to_json(&self) -> String {
+        let number = |v: Option<f64>| v.map_or_else(|| "null".to_string(), |v| format!("{v:.3}"));
+        let fields: Vec<String> = [("small", self.small), ("paper", self.paper)]
+            .iter()
+            .map(|(name, t)| {
+                format!(
+                    "\"{name}_infer_ms\": {}, \"{name}_train_ms\": {}, \"{name}_infer_cpu_ms\": {}, \"{name}_train_cpu_ms\": {}",
+                    number(t.map(|t| t.infer_ms)),
+                    number(t.and_then(|t| t.train_ms)),
+                    number(t.map(|t| t.infer_cpu_ms)),
+                    number(t.and_then(|t| t.train_cpu_ms)),
+                )
+            })
+            .collect();
+        format!(
+            "{{{}, \"paper_batch\": {}, \"threads\": {}, \"loadavg\": {}}}",
+            fields.join(", "),
+            self.paper_batch,
+            self.threads,
+            number(self.loadavg),
+        )
+    }
+}
+
+/// The 1-minute load average from `/proc/loadavg`, where there is one.
+pub fn load_average() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| {
+        s.split_whitespace()
+            .next()
+            .and_then(|v| v.parse::<f64>().ok())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_json_is_one_object_with_every_field() {
+        let t = PresetTimings {
+            infer_ms: 1.25,
+            infer_cpu_ms: 2.5,
+            train_ms: Some(30.0),
+            train_cpu_ms: None,
+        };
+        let report = BenchReport {
+            small: Some(t),
+            paper: None,
+            paper_batch: 2,
+            threads: 4,
+            loadavg: Some(0.5),
+        };
+        let v: serde_json::Value = serde_json::from_str(&report.to_json()).unwrap();
+        assert_eq!(v["small_infer_ms"], 1.25);
+        assert_eq!(v["small_train_ms"], 30.0);
+        assert!(v["small_train_cpu_ms"].is_null() && v["paper_infer_ms"].is_null());
+        assert_eq!(
+            (v["paper_batch"].as_u64(), v["threads"].as_u64()),
+            (Some(2), Some(4))
+        );
+        assert_eq!(v["loadavg"], 0.5);
+    }
+
+    #[test]
+    fn the_synthetic_episode_has_the_preset_shapes_and_is_deterministic() {
+        let cfg = PolicyConfig::small(crate::Variant::Act);
+        let a = synthetic_episode(&cfg, 3).unwrap();
+        let b = synthetic_episode(&cfg, 3).unwrap();
+        assert_eq!(a.len(), 3);
+        assert_eq!(a.image(2), b.image(2));
+        assert_eq!(a.state(1).len(), cfg.state_dim);
+        assert!(a.image(0).iter().all(|p| (0.0..1.0).contains(p)));
+    }
+}
