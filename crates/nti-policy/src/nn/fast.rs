@@ -1789,7 +1789,7 @@ pub(crate) fn adamw_update(
 mod tests {
     use candle_core::{Device, Tensor, Var};
 
-    use super::testing::{max_diff, seeded};
+    use super::testing::{max_diff, seeded, weighted_sum_grads};
     use super::*;
 
     /// The stock-ops switch of a test travels with a step handed to the pool (else the
@@ -2099,18 +2099,8 @@ mod tests {
             let stock = if relu { stock.relu().unwrap() } else { stock };
             assert!(max_diff(&fast, &stock) < 1e-5, "case {i} forward");
 
-            let gf = (&fast * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let gs = (&stock * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let gf = weighted_sum_grads(&fast, &up);
+            let gs = weighted_sum_grads(&stock, &up);
             for (name, v) in [("input", &x), ("kernel", &wt), ("bias", &bias)] {
                 let (a, e) = (gf.get(v).unwrap(), gs.get(v).unwrap());
                 assert!(max_diff(a, e) < 1e-4, "case {i} {name} gradient");
@@ -2167,12 +2157,7 @@ mod tests {
             // The gradient of Σ up · pool(x) is `up` scattered to each window's maximum.
             let xv_var = Var::from_tensor(&x).unwrap();
             let up = seeded(&[2, 3, ho, wo], 9);
-            let g = (max_pool_3x3_s2(&xv_var).unwrap() * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let g = weighted_sum_grads(&max_pool_3x3_s2(&xv_var).unwrap(), &up);
             let gx = g.get(&xv_var).unwrap();
             let total = gx.sum_all().unwrap().to_scalar::<f32>().unwrap();
             let want = up.sum_all().unwrap().to_scalar::<f32>().unwrap();
@@ -2264,18 +2249,8 @@ mod tests {
             let stock = if relu { stock.relu().unwrap() } else { stock };
             assert!(max_diff(&folded, &stock) < 1e-5, "forward ({s}, {p}, {k})");
             let up = seeded(folded.dims(), 5);
-            let ga = (&folded * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let gb = (&stock * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let ga = weighted_sum_grads(&folded, &up);
+            let gb = weighted_sum_grads(&stock, &up);
             for (name, v) in [("input", &x), ("kernel", &w)] {
                 let (fa, fb) = (ga.get(v).unwrap(), gb.get(v).unwrap());
                 assert!(max_diff(fa, fb) < 1e-4, "{name} gradient ({s}, {p}, {k})");
@@ -2298,18 +2273,8 @@ mod tests {
             let stock = a.broadcast_add(&b).unwrap();
             assert_eq!(max_diff(&fast, &stock), 0.0, "{a_shape:?} + {b_shape:?}");
             let up = seeded(&a_shape, 3);
-            let gf = (&fast * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let gs = (&stock * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let gf = weighted_sum_grads(&fast, &up);
+            let gs = weighted_sum_grads(&stock, &up);
             for v in [&a, &b] {
                 assert!(max_diff(gf.get(v).unwrap(), gs.get(v).unwrap()) < 1e-5);
             }

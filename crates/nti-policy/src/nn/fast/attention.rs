@@ -414,7 +414,7 @@ pub(crate) fn multihead_attention(
 mod tests {
     use candle_core::{DType, Device, Tensor, Var, D};
 
-    use super::super::testing::{max_diff, seeded};
+    use super::super::testing::{max_diff, seeded, weighted_sum_grads};
     use super::*;
 
     /// The attention from Candle's stock ops: heads split by reshape + transpose,
@@ -510,18 +510,8 @@ mod tests {
             );
             assert!(max_diff(&fast, &reference) < 1e-5, "case {i} forward");
             let up = seeded(&[b, lq, d], s + 4);
-            let gf = (&fast * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            let gs = (&reference * &up)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
+            let gf = weighted_sum_grads(&fast, &up);
+            let gs = weighted_sum_grads(&reference, &up);
             for (name, t) in [("q", &q), ("k", &k), ("v", &v)] {
                 let (a, e) = (gf.get(t).unwrap(), gs.get(t).unwrap());
                 assert!(max_diff(a, e) < 1e-4, "case {i} {name} gradient");

@@ -1,5 +1,6 @@
 //! Helpers shared by the fast kernels' tests (this module and [`super::attention`]).
 
+use candle_core::backprop::GradStore;
 use candle_core::{Device, Tensor};
 
 /// A (shape) tensor of values in [−1, 1] from a hash of each index and `seed`.
@@ -27,4 +28,10 @@ pub(crate) fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         .unwrap()
         .to_scalar::<f32>()
         .unwrap()
+}
+
+/// The gradients of `Σ y ⊙ up` (every element of `y` weighted by `up`): how the tests
+/// push an arbitrary upstream gradient through an op.
+pub(crate) fn weighted_sum_grads(y: &Tensor, up: &Tensor) -> GradStore {
+    (y * up).unwrap().sum_all().unwrap().backward().unwrap()
 }
