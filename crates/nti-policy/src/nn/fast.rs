@@ -102,13 +102,19 @@ pub(crate) fn with_stock_ops<R>(f: impl FnOnce() -> R) -> R {
 /// Runs `f` with the test switch at `on`, restoring it after (a panic included).
 #[cfg(test)]
 fn with_stock<R>(on: bool, f: impl FnOnce() -> R) -> R {
-    struct Restore(bool);
+    with_flag(&STOCK, on, f)
+}
+
+/// Runs `f` with the thread-local `flag` at `value`, restoring its old value after (a
+/// panic included).
+fn with_flag<R>(flag: &'static LocalKey<Cell<bool>>, value: bool, f: impl FnOnce() -> R) -> R {
+    struct Restore(&'static LocalKey<Cell<bool>>, bool);
     impl Drop for Restore {
         fn drop(&mut self) {
-            STOCK.set(self.0);
+            self.0.set(self.1);
         }
     }
-    let _restore = Restore(STOCK.replace(on));
+    let _restore = Restore(flag, flag.replace(value));
     f()
 }
 
@@ -214,14 +220,7 @@ thread_local! {
 
 /// Runs `f` with this thread marked busy (restored after, a panic included).
 fn in_step<R>(f: impl FnOnce() -> R) -> R {
-    struct Restore(bool);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            BUSY.set(self.0);
-        }
-    }
-    let _restore = Restore(BUSY.replace(true));
-    f()
+    with_flag(&BUSY, true, f)
 }
 
 /// Keeps a worker running the step's stolen work as soon as it is queued, instead of
