@@ -252,6 +252,20 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         parse_ensemble(spec, config.variant)?;
     }
     let started = Instant::now();
+    if let Some(dir) = &config.checkpoint {
+        // A saved policy is scored as it is: no demonstrations are recorded or read.
+        let mut policy = ChunkingPolicy::load(dir)?;
+        let perception = perception_for(policy.config());
+        let mut run = Run {
+            config,
+            perception: &perception,
+            kept: None,
+            window: policy.config().recurrent_window,
+            started,
+            out,
+        };
+        return run.score(&config.tag, &mut policy, json!(null), &config.ensembles);
+    }
     let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
     let demonstrator = Demonstrator {
         dart_sigma_fraction: config.dart,
@@ -271,23 +285,15 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         config.filter_fraction,
     )?;
     let cfg = config.policy_config();
-    let perception = Perception::new(PerceptionConfig {
-        image_width: cfg.image_width,
-        image_height: cfg.image_height,
-        ..Default::default()
-    });
+    let perception = perception_for(&cfg);
     let mut run = Run {
         config,
         perception: &perception,
-        kept: kept.len(),
+        kept: Some(kept.len()),
         window: cfg.recurrent_window,
         started,
         out,
     };
-    if let Some(dir) = &config.checkpoint {
-        let mut policy = ChunkingPolicy::load(dir)?;
-        return run.score(&config.tag, &mut policy, json!(null), &config.ensembles);
-    }
     let episodes = if config.oracle {
         oracle_training_episodes(&dataset, &kept, &perception)
     } else {
@@ -315,12 +321,21 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     Ok(())
 }
 
+/// The perception a policy of `cfg` is fed by (its image size).
+fn perception_for(cfg: &PolicyConfig) -> Perception {
+    Perception::new(PerceptionConfig {
+        image_width: cfg.image_width,
+        image_height: cfg.image_height,
+        ..Default::default()
+    })
+}
+
 /// What the steps of one run share.
 struct Run<'a> {
     config: &'a PolicyStudyConfig,
     perception: &'a Perception,
-    /// Demonstrations kept by the filter.
-    kept: usize,
+    /// Demonstrations kept by the filter (`None` for a loaded checkpoint).
+    kept: Option<usize>,
     /// The model's recurrent window, as written to `study.jsonl`.
     window: usize,
     started: Instant,
@@ -616,5 +631,20 @@ mod tests {
         assert!(run_policy_study(&c, &mut Vec::new()).is_err());
         // Nothing was recorded.
         assert!(!dir.path().join("study").exists());
+    }
+
+    #[test]
+    fn a_checkpoint_is_scored_without_recording_demonstrations() {
+        // A missing checkpoint fails at once: before this was fixed, the run recorded
+        // its 40 demonstrations first.
+        let dir = tempfile::tempdir().unwrap();
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            checkpoint: Some(dir.path().join("no-such-model")),
+            ..config()
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("no-such-model"), "{e}");
+        assert!(!c.demonstrations_dir().exists());
     }
 }
