@@ -1,6 +1,8 @@
 //! Image feature extractors: ResNet-18 with frozen batch norm (torchvision's names,
 //! `conv1`, `bn1`, `layer1.0.conv1`, …, `layer2.0.downsample.0`) and a small CNN.
 
+use std::sync::Arc;
+
 use candle_core::Tensor;
 use candle_nn::{Init, VarBuilder};
 
@@ -54,7 +56,8 @@ impl FrozenBatchNorm {
     /// `bn(conv2d(x, w))`, then a ReLU when `relu`: the batch norm folded into the
     /// convolution (`w · scale` per output channel, `shift` as its bias), so that one
     /// fused kernel does convolution, bias and ReLU. The kernel's gradient flows
-    /// through the fold; the batch norm's buffers get none.
+    /// through the fold; the batch norm's buffers get none. `filters` keeps the
+    /// kernel's Winograd transform between calls (3x3 stride-1 convolutions).
     fn conv(
         &self,
         x: &Tensor,
@@ -62,6 +65,7 @@ impl FrozenBatchNorm {
         stride: usize,
         pad: usize,
         relu: bool,
+        filters: Option<&Arc<fast::WinogradFilters>>,
     ) -> candle_core::Result<Tensor> {
         let (scale, shift) = self.scale_shift()?;
         let c = scale.dim(0)?;
@@ -73,7 +77,7 @@ impl FrozenBatchNorm {
                 .broadcast_add(&shift.reshape((1, c, 1, 1))?)?;
             return if relu { y.relu() } else { Ok(y) };
         }
-        fast::conv2d_bn_act(x, w, &scale, &shift, stride, pad, relu)
+        fast::conv2d_bn_act(x, w, &scale, &shift, stride, pad, relu, filters)
     }
 }
 
@@ -120,6 +124,8 @@ pub(crate) struct BasicBlock {
     bn2: FrozenBatchNorm,
     downsample: Option<(Tensor, FrozenBatchNorm)>,
     stride: usize,
+    /// The Winograd transforms of `conv1` (used when `stride` is 1) and `conv2`.
+    filters: [Arc<fast::WinogradFilters>; 2],
 }
 
 impl BasicBlock {
@@ -139,14 +145,21 @@ impl BasicBlock {
             bn2: FrozenBatchNorm::new(out_c, vb.pp("bn2"))?,
             downsample,
             stride,
+            filters: [
+                Arc::new(fast::WinogradFilters::new()),
+                Arc::new(fast::WinogradFilters::new()),
+            ],
         })
     }
 
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let y = self.bn1.conv(x, &self.conv1, self.stride, 1, true)?;
-        let y = self.bn2.conv(&y, &self.conv2, 1, 1, false)?;
+        let [f1, f2] = &self.filters;
+        let y = self
+            .bn1
+            .conv(x, &self.conv1, self.stride, 1, true, Some(f1))?;
+        let y = self.bn2.conv(&y, &self.conv2, 1, 1, false, Some(f2))?;
         let shortcut = match &self.downsample {
-            Some((w, bn)) => bn.conv(x, w, self.stride, 0, false)?,
+            Some((w, bn)) => bn.conv(x, w, self.stride, 0, false, None)?,
             None => x.clone(),
         };
         fast::add_relu(&y, &shortcut)
@@ -210,7 +223,7 @@ impl Backbone {
     pub(crate) fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         match self {
             Backbone::ResNet18 { conv1, bn1, layers } => {
-                let y = bn1.conv(x, conv1, 2, 3, true)?;
+                let y = bn1.conv(x, conv1, 2, 3, true, None)?;
                 let mut y = max_pool_3x3_s2(&y)?;
                 for block in layers {
                     y = block.forward(&y)?;

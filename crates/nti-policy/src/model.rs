@@ -349,7 +349,7 @@ mod tests {
     use super::*;
     use crate::config::BackboneConfig;
     use crate::nn::fast::testing::max_diff;
-    use crate::nn::fast::with_stock_ops;
+    use crate::nn::fast::{with_stock_ops, with_winograd_mode, WinogradMode};
     use crate::Variant;
 
     fn pattern(shape: &[usize], seed: f32) -> Tensor {
@@ -478,5 +478,98 @@ mod tests {
                 s2.confidence.as_ref().unwrap()
             ) < 1e-5
         );
+    }
+
+    /// The shipped small RACCT's outputs are bit for bit the same with the Winograd
+    /// convolutions on (the default) as off: its CNN has no stride-1 3x3 convolution,
+    /// so its closed-loop results do not change.
+    #[test]
+    fn shipped_model_outputs_are_untouched_by_the_winograd_convolutions() {
+        let dir = std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../testdata/models/racct-small"
+        ));
+        let policy = crate::ChunkingPolicy::load(dir).unwrap();
+        let model = policy.model();
+        let cfg = model.config();
+        let image = pattern(
+            &[1, cfg.image_channels, cfg.image_height, cfg.image_width],
+            0.1,
+        );
+        let state = pattern(&[1, cfg.state_dim], 0.7);
+        let bits = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let run = |mode| {
+            with_winograd_mode(mode, || {
+                let input = StepInput {
+                    image: &image,
+                    state: &state,
+                    target: None,
+                };
+                let out = model.forward_step(&input, None).unwrap();
+                (bits(&out.actions), bits(&out.decoder_out))
+            })
+        };
+        assert_eq!(run(WinogradMode::Auto(4)), run(WinogradMode::Off));
+        assert_eq!(run(WinogradMode::Auto(2)), run(WinogradMode::Off));
+    }
+
+    /// The PyTorch parity model (ResNet-18 structure at width 8) with every 3x3 stride-1
+    /// convolution as a Winograd one, F(2x2) and F(4x4), still within tests/parity.rs's
+    /// 1e-4 of PyTorch's outputs (by default its convolutions are too small for them).
+    #[test]
+    fn winograd_convolutions_keep_the_pytorch_parity() {
+        let data = |name: &str| {
+            std::path::Path::new(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../testdata/policy"
+            ))
+            .join(name)
+        };
+        let text = std::fs::read_to_string(data("parity_config.json")).unwrap();
+        let value: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let cfg: PolicyConfig = serde_json::from_value(value["policy"].clone()).unwrap();
+        let varmap = VarMap::new();
+        let model = ChunkingModel::new(&cfg, &varmap, 0, &Device::Cpu).unwrap();
+        crate::checkpoint::load_weights(&varmap, &data("parity_weights.safetensors"), &Device::Cpu)
+            .unwrap();
+        let t =
+            candle_core::safetensors::load(data("parity_io.safetensors"), &Device::Cpu).unwrap();
+        for m in [2, 4] {
+            with_winograd_mode(WinogradMode::Always(m), || {
+                let input = StepInput {
+                    image: &t["image"],
+                    state: &t["state"],
+                    target: None,
+                };
+                let first = model.forward_step(&input, None).unwrap();
+                let input2 = StepInput {
+                    image: &t["image2"],
+                    state: &t["state2"],
+                    target: None,
+                };
+                let second = model
+                    .forward_step(&input2, Some(&first.decoder_out))
+                    .unwrap();
+                for (name, out, golden) in [
+                    ("actions", &first.actions, "step1.actions"),
+                    (
+                        "confidence",
+                        first.confidence.as_ref().unwrap(),
+                        "step1.confidence",
+                    ),
+                    ("decoder output", &first.decoder_out, "step1.decoder_out"),
+                    ("second actions", &second.actions, "step2.actions"),
+                    (
+                        "second confidence",
+                        second.confidence.as_ref().unwrap(),
+                        "step2.confidence",
+                    ),
+                ] {
+                    let d = max_diff(out, &t[golden]);
+                    assert!(d < 1e-4, "F({m}x{m}) {name}: {d}");
+                    println!("F({m}x{m}) {name}: {d:.1e}");
+                }
+            });
+        }
     }
 }

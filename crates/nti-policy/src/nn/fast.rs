@@ -26,8 +26,12 @@ use rayon::prelude::*;
 mod attention;
 #[cfg(test)]
 pub(crate) mod testing;
+mod winograd;
 
 pub(crate) use attention::multihead_attention;
+pub(crate) use winograd::WinogradFilters;
+#[cfg(test)]
+pub(crate) use winograd::{with_mode as with_winograd_mode, Mode as WinogradMode};
 
 /// Geometry of one convolution (square kernel, symmetric padding, no dilation).
 #[derive(Clone, Copy, Debug)]
@@ -258,12 +262,26 @@ fn keep_warm(warm: Warm) {
     })
 }
 
-/// `f`, run under the caller's test switch wherever it runs (and the worker's own
-/// restored after it: the worker may be in the middle of another caller's step).
+/// `f`, run under the caller's test switches (stock ops, Winograd mode) wherever it
+/// runs (and the worker's own restored after it: the worker may be in the middle of
+/// another caller's step).
 #[cfg(test)]
 fn carry_stock<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
     let on = STOCK.get();
-    move || with_stock(on, f)
+    let mode = winograd::TEST_MODE.get();
+    move || {
+        with_stock(on, || {
+            let old = winograd::TEST_MODE.replace(mode);
+            struct Restore(Option<winograd::Mode>);
+            impl Drop for Restore {
+                fn drop(&mut self) {
+                    winograd::TEST_MODE.set(self.0);
+                }
+            }
+            let _restore = Restore(old);
+            f()
+        })
+    }
 }
 
 /// Without tests there is no switch to carry.
@@ -572,11 +590,42 @@ fn col2im(g: &Geom, col: &[f32], img: &mut [f32]) {
 /// third argument is `(2, C_out)`, a frozen batch norm's `[scale; shift]`, and the
 /// op is `relu(conv2d(x, w) · scale + shift)` (per output channel; neither row
 /// differentiated).
+///
+/// A 3x3, stride-1, padding-1 convolution large enough runs as a Winograd convolution
+/// (`winograd::tile_for`), its kernel's transform taken from `filters` when given.
 struct ConvBiasAct {
     stride: usize,
     pad: usize,
     relu: bool,
     scaled: bool,
+    filters: Option<Arc<WinogradFilters>>,
+}
+
+/// What the forward pass does to each output row after the product: `+ shift` (times
+/// `scale` first, with a folded batch norm), then the ReLU when `relu`.
+struct Epilogue<'a> {
+    scale: Option<&'a [f32]>,
+    bias: &'a [f32],
+    relu: bool,
+}
+
+impl Epilogue<'_> {
+    /// Applies the epilogue of output channel `c` to `row`.
+    fn apply(&self, row: &mut [f32], c: usize) {
+        let b = self.bias[c];
+        match (self.scale, self.relu) {
+            (Some(s), true) => {
+                let s = s[c];
+                row.iter_mut().for_each(|v| *v = (*v * s + b).max(0.0));
+            }
+            (Some(s), false) => {
+                let s = s[c];
+                row.iter_mut().for_each(|v| *v = *v * s + b);
+            }
+            (None, true) => row.iter_mut().for_each(|v| *v = (*v + b).max(0.0)),
+            (None, false) => row.iter_mut().for_each(|v| *v += b),
+        }
+    }
 }
 
 impl CustomOp3 for ConvBiasAct {
@@ -612,7 +661,17 @@ impl CustomOp3 for ConvBiasAct {
         } else {
             (None, bias)
         };
+        let epi = Epilogue {
+            scale,
+            bias,
+            relu: self.relu,
+        };
         let mut out = vec![0f32; g.b * g.co * n];
+        if let Some(m) = winograd::tile_for(&g) {
+            let filter = winograd::filter(self.filters.as_deref(), w, &g, m);
+            winograd::conv(&g, &filter, x, &mut out, &epi);
+            return Ok((CpuStorage::F32(out), (g.b, g.co, g.ho, g.wo).into()));
+        }
         for (img, dst) in x.chunks(g.in_len()).zip(out.chunks_mut(g.co * n)) {
             if g.is_pointwise() {
                 matmul((g.co, n, kd), dst, false, w, (kd, 1), img, (n, 1));
@@ -622,25 +681,10 @@ impl CustomOp3 for ConvBiasAct {
                     matmul((g.co, n, kd), dst, false, w, (kd, 1), col, (n, 1));
                 });
             }
-            let relu = self.relu;
             dst.par_chunks_mut(n)
                 .enumerate()
                 .with_min_len(rows_per_task(n))
-                .for_each(|(c, row)| {
-                    let b = bias[c];
-                    match (scale, relu) {
-                        (Some(s), true) => {
-                            let s = s[c];
-                            row.iter_mut().for_each(|v| *v = (*v * s + b).max(0.0));
-                        }
-                        (Some(s), false) => {
-                            let s = s[c];
-                            row.iter_mut().for_each(|v| *v = *v * s + b);
-                        }
-                        (None, true) => row.iter_mut().for_each(|v| *v = (*v + b).max(0.0)),
-                        (None, false) => row.iter_mut().for_each(|v| *v += b),
-                    }
-                });
+                .for_each(|(c, row)| epi.apply(row, c));
         }
         Ok((CpuStorage::F32(out), (g.b, g.co, g.ho, g.wo).into()))
     }
@@ -906,6 +950,7 @@ pub(crate) fn conv2d_bias_act(
             pad,
             relu,
             scaled: false,
+            filters: None,
         },
     )
 }
@@ -914,6 +959,9 @@ pub(crate) fn conv2d_bias_act(
 /// folded into it (`scale`, `shift` (C_out), detached; the kernel's gradient flows
 /// through the fold): the scale multiplies each output channel in the pass that adds
 /// the shift, so no scaled kernel is made. CPU f32 only (callers check [`applies`]).
+/// `filters` caches the kernel's Winograd transform across calls (a 3x3 stride-1
+/// convolution that runs as one; see `winograd`).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn conv2d_bn_act(
     x: &Tensor,
     w: &Tensor,
@@ -922,6 +970,7 @@ pub(crate) fn conv2d_bn_act(
     stride: usize,
     pad: usize,
     relu: bool,
+    filters: Option<&Arc<WinogradFilters>>,
 ) -> candle_core::Result<Tensor> {
     let packed = Tensor::stack(&[scale.detach(), shift.detach()], 0)?;
     x.contiguous()?.apply_op3(
@@ -932,6 +981,7 @@ pub(crate) fn conv2d_bn_act(
             pad,
             relu,
             scaled: true,
+            filters: filters.cloned(),
         },
     )
 }
@@ -2239,7 +2289,7 @@ mod tests {
             let w = Var::from_tensor(&seeded(&[5, 3, k, k], 2)).unwrap();
             let scale = (seeded(&[5], 3).abs().unwrap() + 0.5).unwrap();
             let shift = seeded(&[5], 4);
-            let folded = conv2d_bn_act(&x, &w, &scale, &shift, s, p, relu).unwrap();
+            let folded = conv2d_bn_act(&x, &w, &scale, &shift, s, p, relu, None).unwrap();
             let stock = reference_conv(&x, &w, s, p)
                 .broadcast_mul(&scale.reshape((1, 5, 1, 1)).unwrap())
                 .unwrap()

@@ -1,0 +1,788 @@
+//! Winograd F(m×m, 3×3) convolution (m = 2 or 4) for the 3x3, stride-1, padding-1
+//! convolutions of ResNet's basic blocks: the forward pass of [`super::ConvBiasAct`]
+//! where it pays ([`tile_for`]); the backward pass stays im2col + gemm (it needs only
+//! the input, the kernel and the output).
+//!
+//! Each output tile of m×m pixels is `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A` of its (m+2)² input
+//! patch `d` and the 3x3 kernel `g` (Lavin and Gray, "Fast algorithms for convolutional
+//! neural networks", 2016). Over channels the element-wise products become α² = (m+2)²
+//! independent matrix products, one per position ξ of the transformed tile:
+//! `M_ξ (C_out, T) = U_ξ (C_out, C) · V_ξ (C, T)` for the T tiles of the batch. A direct
+//! (im2col) convolution does 9·C·C_out multiply-adds per output pixel; this one does
+//! α²/m² · C·C_out, 16/4 = 4 (2.25x fewer) for F(2x2) and 36/16 = 2.25 (4x fewer) for
+//! F(4x4), plus the transforms (O(C + C_out) per pixel).
+//!
+//! Three passes: the input transform (one task per input channel, each writing its own
+//! rows of every V_ξ), α² single-threaded gemms (one task per ξ), the output transform
+//! with the bias, the folded batch norm's scale and the ReLU (one task per output plane).
+//! Every element is written by one task in a fixed order, so results do not depend on
+//! the thread count. The transforms are separable and run along whole rows: the input
+//! rows are split into their m phases (columns `u·m + r`) so that the horizontal
+//! transform reads and writes contiguous runs of tiles.
+//!
+//! The kernel's transform U (α² values per 3x3 kernel, 16/9 or 4x the kernel) is kept
+//! in a [`WinogradFilters`] cache next to the kernel, with a copy of the kernel it was
+//! made from: it is reused while the kernel's bits are unchanged (an inference) and
+//! remade when they changed (a training step, a checkpoint load).
+
+use std::cell::Cell;
+use std::sync::{Arc, Mutex, OnceLock};
+
+use gemm::Parallelism;
+use rayon::prelude::*;
+
+use super::{gemm_block, rows_per_task, with_buffer, Epilogue, Geom, Scratch, Shared};
+
+/// The three matrices of F(M, 3) with A = M + 2 (points 0, ±1, ±2 for M = 4, 0, ±1
+/// for M = 2, and ∞).
+struct Transforms<const M: usize, const A: usize> {
+    /// Input transform Bᵀ (A, A).
+    bt: [[f32; A]; A],
+    /// Kernel transform G (A, 3).
+    g: [[f32; 3]; A],
+    /// Output transform Aᵀ (M, A).
+    at: [[f32; A]; M],
+}
+
+/// A tile size's matrices as a type, so that the transforms see them as constants
+/// (their zeros and ones then drop out of the compiled loops).
+trait Tile<const M: usize, const A: usize> {
+    const T: Transforms<M, A>;
+}
+
+/// F(2x2, 3x3).
+struct TileF2;
+impl Tile<2, 4> for TileF2 {
+    const T: Transforms<2, 4> = F2;
+}
+
+/// F(4x4, 3x3).
+struct TileF4;
+impl Tile<4, 6> for TileF4 {
+    const T: Transforms<4, 6> = F4;
+}
+
+/// F(2x2, 3x3).
+const F2: Transforms<2, 4> = Transforms {
+    bt: [
+        [1.0, 0.0, -1.0, 0.0],
+        [0.0, 1.0, 1.0, 0.0],
+        [0.0, -1.0, 1.0, 0.0],
+        [0.0, 1.0, 0.0, -1.0],
+    ],
+    g: [
+        [1.0, 0.0, 0.0],
+        [0.5, 0.5, 0.5],
+        [0.5, -0.5, 0.5],
+        [0.0, 0.0, 1.0],
+    ],
+    at: [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]],
+};
+
+/// F(4x4, 3x3).
+const F4: Transforms<4, 6> = Transforms {
+    bt: [
+        [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
+        [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
+        [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
+        [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
+        [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+        [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
+    ],
+    g: [
+        [1.0 / 4.0, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+        [0.0, 0.0, 1.0],
+    ],
+    at: [
+        [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+        [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
+        [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
+        [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
+    ],
+};
+
+/// Which Winograd convolutions run: none, or F(m×m) for the convolutions large enough
+/// ([`pays`]), or (tests) F(m×m) for every 3x3 stride-1 padding-1 one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Mode {
+    /// im2col + gemm everywhere.
+    Off,
+    /// F(m×m, 3×3) where [`pays`] says so.
+    Auto(usize),
+    /// F(m×m, 3×3) for every eligible shape (tests).
+    #[cfg(test)]
+    Always(usize),
+}
+
+/// The tile size used unless `NTI_WINOGRAD` says otherwise.
+const DEFAULT_TILE: usize = 4;
+
+/// The process's mode from the environment, read once: `NTI_WINOGRAD=0` turns the
+/// Winograd convolutions off (im2col + gemm everywhere, the results of the code before
+/// them), `2` or `4` picks F(2x2) or F(4x4); unset or anything else, the default
+/// (F(4x4) where it pays).
+fn env_mode() -> Mode {
+    static MODE: OnceLock<Mode> = OnceLock::new();
+    *MODE.get_or_init(|| match std::env::var("NTI_WINOGRAD").as_deref() {
+        Ok("0") => Mode::Off,
+        Ok("2") => Mode::Auto(2),
+        Ok("4") => Mode::Auto(4),
+        _ => Mode::Auto(DEFAULT_TILE),
+    })
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Test override of [`env_mode`] for this thread (and the steps it hands to the
+    /// pool: `super::carry_test_switches`).
+    pub(super) static TEST_MODE: Cell<Option<Mode>> = const { Cell::new(None) };
+}
+
+/// Runs `f` with the Winograd mode at `mode` on this thread (tests).
+#[cfg(test)]
+pub(crate) fn with_mode<R>(mode: Mode, f: impl FnOnce() -> R) -> R {
+    struct Restore(Option<Mode>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            TEST_MODE.set(self.0);
+        }
+    }
+    let _restore = Restore(TEST_MODE.replace(Some(mode)));
+    f()
+}
+
+fn mode() -> Mode {
+    #[cfg(test)]
+    if let Some(m) = TEST_MODE.get() {
+        return m;
+    }
+    env_mode()
+}
+
+/// Whether F(m×m) beats im2col + gemm for this convolution on the development machine
+/// (timed per layer shape, `winograd_timings` below; docs/performance.md): enough work
+/// per image for the transforms' passes and the α² gemms to pay. Measured, F(4x4)
+/// against im2col: 64 channels at 120x160, 20 ms against 37; 512 at 15x20, 15 against
+/// 23; at C·C_out·H·W = 4.9 M (32 at 60x80, 16 at 120x160, 64 at 30x40) 5 to 20 %
+/// faster; at 0.3 M (32 at 15x20, 16 at 30x40, 8 at 60x80) up to 1.8x slower.
+fn pays(g: &Geom) -> bool {
+    g.c >= MIN_CHANNELS && g.co >= MIN_CHANNELS && g.c * g.co * g.h * g.w >= MIN_WORK
+}
+
+/// Fewest input and output channels for a Winograd convolution ([`pays`]).
+const MIN_CHANNELS: usize = 16;
+
+/// Least C·C_out·H·W (a ninth of the direct convolution's multiply-adds per image) for
+/// a Winograd convolution ([`pays`]).
+const MIN_WORK: usize = 1 << 22;
+
+/// The tile size m of the Winograd convolution that computes `g`'s forward pass, or
+/// `None` for im2col + gemm: 3x3, stride 1, padding 1 only, per [`mode`].
+pub(super) fn tile_for(g: &Geom) -> Option<usize> {
+    if g.k != 3 || g.stride != 1 || g.pad != 1 || g.h == 0 || g.w == 0 {
+        return None;
+    }
+    match mode() {
+        Mode::Off => None,
+        Mode::Auto(m) => pays(g).then_some(m),
+        #[cfg(test)]
+        Mode::Always(m) => Some(m),
+    }
+}
+
+/// A kernel's Winograd transform U, laid out (C_out, α², C): row `o` of U_ξ starts at
+/// `(o·α² + ξ)·C`.
+pub(crate) struct Filter {
+    m: usize,
+    co: usize,
+    ci: usize,
+    /// The kernel it was made from (cached filters only; empty otherwise).
+    source: Vec<f32>,
+    u: Vec<f32>,
+}
+
+/// A cache of one kernel's transform: see the module's documentation.
+#[derive(Default)]
+pub(crate) struct WinogradFilters(Mutex<Option<Arc<Filter>>>);
+
+impl WinogradFilters {
+    /// An empty cache.
+    pub(crate) fn new() -> Self {
+        Self::default()
+    }
+}
+
+/// The bytes of an f32 slice (compared with `memcmp`; `==` on f32 would miss a NaN
+/// that stayed a NaN and equate 0.0 with −0.0).
+fn bytes(v: &[f32]) -> &[u8] {
+    // SAFETY: f32 has no padding and every byte pattern is a valid u8; the length is
+    // the slice's size in bytes.
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v)) }
+}
+
+/// The transform of kernel `w` (C_out, C, 3, 3) for F(m×m): from `cache` if it holds
+/// one made from the same bits, else made now (and stored in `cache`).
+pub(super) fn filter(
+    cache: Option<&WinogradFilters>,
+    w: &[f32],
+    g: &Geom,
+    m: usize,
+) -> Arc<Filter> {
+    let Some(cache) = cache else {
+        return Arc::new(make_filter(w, g, m, false));
+    };
+    let held = cache.0.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    if let Some(f) = held {
+        if f.m == m && f.co == g.co && f.ci == g.c && bytes(&f.source) == bytes(w) {
+            return f;
+        }
+    }
+    let f = Arc::new(make_filter(w, g, m, true));
+    *cache.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::clone(&f));
+    f
+}
+
+fn make_filter(w: &[f32], g: &Geom, m: usize, keep_source: bool) -> Filter {
+    let u = match m {
+        2 => transform_filter::<2, 4, TileF2>(w, g.co, g.c),
+        _ => transform_filter::<4, 6, TileF4>(w, g.co, g.c),
+    };
+    Filter {
+        m: if m == 2 { 2 } else { 4 },
+        co: g.co,
+        ci: g.c,
+        source: if keep_source { w.to_vec() } else { Vec::new() },
+        u,
+    }
+}
+
+/// U = G g Gᵀ of every (output, input) channel pair, laid out as [`Filter`] says; one
+/// task per output channel.
+fn transform_filter<const M: usize, const A: usize, T: Tile<M, A>>(
+    w: &[f32],
+    co: usize,
+    ci: usize,
+) -> Vec<f32> {
+    let t = &T::T;
+    let mut u = vec![0f32; co * A * A * ci];
+    u.par_chunks_mut(A * A * ci)
+        .enumerate()
+        .for_each(|(o, uo)| {
+            for c in 0..ci {
+                let k = &w[(o * ci + c) * 9..(o * ci + c + 1) * 9];
+                // G g (A, 3), then (G g) Gᵀ (A, A).
+                let mut gg = [[0f32; 3]; A];
+                for (i, row) in gg.iter_mut().enumerate() {
+                    for (l, v) in row.iter_mut().enumerate() {
+                        *v = (0..3).map(|j| t.g[i][j] * k[j * 3 + l]).sum();
+                    }
+                }
+                for i in 0..A {
+                    for j in 0..A {
+                        uo[(i * A + j) * ci + c] = (0..3).map(|l| gg[i][l] * t.g[j][l]).sum();
+                    }
+                }
+            }
+        });
+    u
+}
+
+thread_local! {
+    /// The transformed input V (C, α², T), kept across calls.
+    static V_SCRATCH: Scratch = const { Cell::new(Vec::new()) };
+    /// The products M (C_out, α², T), kept across calls.
+    static M_SCRATCH: Scratch = const { Cell::new(Vec::new()) };
+}
+
+/// `out` (B, C_out, H, W) of the 3x3 stride-1 padding-1 convolution of `x` (B, C, H,
+/// W) with the kernel `f` was made from, each output plane passed through `epi`.
+pub(super) fn conv(g: &Geom, f: &Filter, x: &[f32], out: &mut [f32], epi: &Epilogue) {
+    debug_assert!(f.co == g.co && f.ci == g.c);
+    match f.m {
+        2 => conv_with::<2, 4, TileF2>(g, f, x, out, epi),
+        _ => conv_with::<4, 6, TileF4>(g, f, x, out, epi),
+    }
+}
+
+/// Tiles per image row and column, and per image.
+fn tiles<const M: usize>(g: &Geom) -> (usize, usize, usize) {
+    let (th, tw) = (g.h.div_ceil(M), g.w.div_ceil(M));
+    (th, tw, th * tw)
+}
+
+fn conv_with<const M: usize, const A: usize, T: Tile<M, A>>(
+    g: &Geom,
+    f: &Filter,
+    x: &[f32],
+    out: &mut [f32],
+    epi: &Epilogue,
+) {
+    let (_, _, tt) = tiles::<M>(g);
+    let nt = g.b * tt;
+    with_buffer(&V_SCRATCH, g.c * A * A * nt, |v| {
+        transform_input::<M, A, T>(g, x, v);
+        with_buffer(&M_SCRATCH, g.co * A * A * nt, |prod| {
+            let (pp, up, vp) = (
+                Shared(prod.as_mut_ptr()),
+                Shared(f.u.as_ptr()),
+                Shared(v.as_ptr()),
+            );
+            (0..A * A).into_par_iter().for_each(|xi| {
+                let (pp, up, vp) = (pp.get(), up.get(), vp.get());
+                // SAFETY: U_ξ, V_ξ and M_ξ are the (C_out, C), (C, T) and (C_out, T)
+                // matrices at offset ξ of rows of α²·C and α²·T values, inside `f.u`,
+                // `v` and `prod`; task ξ writes only M_ξ's elements, which no other
+                // task touches; the buffers outlive the loop.
+                unsafe {
+                    gemm_block(
+                        (g.co, nt, g.c),
+                        pp.add(xi * nt),
+                        A * A * nt,
+                        false,
+                        up.add(xi * g.c),
+                        (A * A * g.c, 1),
+                        vp.add(xi * nt),
+                        (A * A * nt, 1),
+                        Parallelism::None,
+                    )
+                }
+            });
+            transform_output::<M, A, T>(g, prod, out, epi);
+        });
+    });
+}
+
+/// V = Bᵀ d B of every tile `d` of every channel, into `v` (C, α², T) with tile index
+/// `b·TT + ty·TW + tx`; one task per channel (its rows of every V_ξ).
+fn transform_input<const M: usize, const A: usize, T: Tile<M, A>>(
+    g: &Geom,
+    x: &[f32],
+    v: &mut [f32],
+) {
+    let (th, tw, tt) = tiles::<M>(g);
+    let nt = g.b * tt;
+    // The plane split by column phase: padded column x' = u·M + r (input column x' − 1)
+    // is `d[(py·M + r)·ul + u]` for padded row py (input row py − 1), u in 0..=TW. Tile
+    // tx reads x' = tx·M + k, k < A: phase k % M at u = tx + k / M.
+    let ul = tw + 1;
+    let rows = th * M + 2;
+    v.par_chunks_mut(A * A * nt)
+        .enumerate()
+        .with_min_len(rows_per_task(g.b * g.h * g.w * A * A / (M * M)))
+        .for_each(|(c, vc)| {
+            let mut d = vec![0f32; rows * M * ul];
+            let mut padded = vec![0f32; ul * M];
+            // p[i][r·ul + u] = Σ_k Bᵀ[i][k] d[ty·M + k] (the vertical transform).
+            let mut p = vec![0f32; A * M * ul];
+            for b in 0..g.b {
+                let plane = &x[b * g.in_len() + c * g.h * g.w..][..g.h * g.w];
+                for (py, dr) in d.chunks_mut(M * ul).enumerate() {
+                    if py == 0 || py > g.h {
+                        dr.fill(0.0);
+                        continue;
+                    }
+                    padded[1..=g.w].copy_from_slice(&plane[(py - 1) * g.w..][..g.w]);
+                    for (r, phase) in dr.chunks_mut(ul).enumerate() {
+                        for (u, o) in phase.iter_mut().enumerate() {
+                            *o = padded[u * M + r];
+                        }
+                    }
+                }
+                for ty in 0..th {
+                    let src = &d[ty * M * M * ul..][..A * M * ul];
+                    let src: [&[f32]; A] = std::array::from_fn(|k| &src[k * M * ul..][..M * ul]);
+                    let mut dst = p.chunks_mut(M * ul);
+                    let dst: [&mut [f32]; A] = std::array::from_fn(|_| dst.next().unwrap());
+                    transform_rows(&T::T.bt, src, dst);
+                    let t0 = b * tt + ty * tw;
+                    for i in 0..A {
+                        let pi = &p[i * M * ul..][..M * ul];
+                        let src: [&[f32]; A] =
+                            std::array::from_fn(|k| &pi[(k % M) * ul + k / M..][..tw]);
+                        let mut dst = vc[i * A * nt..][..A * nt].chunks_mut(nt);
+                        let dst: [&mut [f32]; A] =
+                            std::array::from_fn(|_| &mut dst.next().unwrap()[t0..t0 + tw]);
+                        transform_rows(&T::T.bt, src, dst);
+                    }
+                }
+            }
+        });
+}
+
+/// `dst[o][e] = Σ_k coef[o][k] · src[k][e]` for every e of `dst[0]` (all as long or
+/// longer), in blocks of 8 values held in registers; zero coefficients (constants once
+/// inlined) drop out. Each output is summed in the order of k.
+#[inline(always)]
+fn transform_rows<const K: usize, const O: usize>(
+    coef: &[[f32; K]; O],
+    src: [&[f32]; K],
+    mut dst: [&mut [f32]; O],
+) {
+    const L: usize = 8;
+    let n = dst[0].len();
+    assert!(src.iter().all(|s| s.len() >= n) && dst.iter().all(|d| d.len() >= n));
+    #[inline(always)]
+    fn block<const K: usize, const O: usize>(
+        coef: &[[f32; K]; O],
+        b: &[[f32; L]; K],
+    ) -> [[f32; L]; O] {
+        let mut out = [[0f32; L]; O];
+        for (row, acc) in coef.iter().zip(out.iter_mut()) {
+            for (&a, b) in row.iter().zip(b) {
+                if a != 0.0 {
+                    for (o, &v) in acc.iter_mut().zip(b) {
+                        *o += a * v;
+                    }
+                }
+            }
+        }
+        out
+    }
+    let full = n / L * L;
+    for e in (0..full).step_by(L) {
+        let b: [[f32; L]; K] =
+            std::array::from_fn(|k| src[k][e..e + L].try_into().expect("8 values"));
+        let out = block(coef, &b);
+        for (d, o) in dst.iter_mut().zip(&out) {
+            d[e..e + L].copy_from_slice(o);
+        }
+    }
+    if full < n {
+        let lanes = n - full;
+        let b: [[f32; L]; K] = std::array::from_fn(|k| {
+            let mut v = [0f32; L];
+            v[..lanes].copy_from_slice(&src[k][full..n]);
+            v
+        });
+        let out = block(coef, &b);
+        for (d, o) in dst.iter_mut().zip(&out) {
+            d[full..n].copy_from_slice(&o[..lanes]);
+        }
+    }
+}
+
+/// Y = Aᵀ M A of every tile, written into its output plane (cropped at the right and
+/// bottom edges) and passed through the epilogue row by row; one task per (image,
+/// output channel) plane.
+fn transform_output<const M: usize, const A: usize, T: Tile<M, A>>(
+    g: &Geom,
+    prod: &[f32],
+    out: &mut [f32],
+    epi: &Epilogue,
+) {
+    let (th, tw, tt) = tiles::<M>(g);
+    let nt = g.b * tt;
+    out.par_chunks_mut(g.h * g.w)
+        .enumerate()
+        .with_min_len(rows_per_task(g.h * g.w * A * A / (M * M)))
+        .for_each(|(idx, plane)| {
+            let (b, o) = (idx / g.co, idx % g.co);
+            let mo = &prod[o * A * A * nt..][..A * A * nt];
+            // q[i][r·TW + tx] = Σ_j Aᵀ[r][j] M[(i, j)] (the horizontal transform), then
+            // z[s][r·TW + tx] = Σ_i Aᵀ[s][i] q[i] (the vertical one).
+            let mut q = vec![0f32; A * M * tw];
+            let mut z = vec![0f32; M * M * tw];
+            for ty in 0..th {
+                let t0 = b * tt + ty * tw;
+                for (i, qi) in q.chunks_mut(M * tw).enumerate() {
+                    let src: [&[f32]; A] =
+                        std::array::from_fn(|j| &mo[(i * A + j) * nt + t0..][..tw]);
+                    let mut dst = qi.chunks_mut(tw);
+                    let dst: [&mut [f32]; M] = std::array::from_fn(|_| dst.next().unwrap());
+                    transform_rows(&T::T.at, src, dst);
+                }
+                let src: [&[f32]; A] = std::array::from_fn(|i| &q[i * M * tw..][..M * tw]);
+                let mut dst = z.chunks_mut(M * tw);
+                let dst: [&mut [f32]; M] = std::array::from_fn(|_| dst.next().unwrap());
+                transform_rows(&T::T.at, src, dst);
+                for (s, zs) in z.chunks(M * tw).enumerate() {
+                    let y = ty * M + s;
+                    if y >= g.h {
+                        break;
+                    }
+                    let row = &mut plane[y * g.w..][..g.w];
+                    for (xo, v) in row.iter_mut().enumerate() {
+                        *v = zs[(xo % M) * tw + xo / M];
+                    }
+                    epi.apply(row, o);
+                }
+            }
+        });
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Tensor, Var};
+
+    use super::super::testing::{max_diff, seeded, weighted_sum_grads};
+    use super::super::{conv2d_bias_act, conv2d_bn_act};
+    use super::*;
+
+    /// The largest |w| ⋆ |x| of the convolution: the scale of its rounding errors
+    /// (every output is a sum of 9·C products bounded by it).
+    fn abs_scale(x: &Tensor, w: &Tensor) -> f32 {
+        let y = x
+            .abs()
+            .unwrap()
+            .conv2d(&w.abs().unwrap(), 1, 1, 1, 1)
+            .unwrap();
+        y.flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    }
+
+    /// Relative tolerance (of [`abs_scale`]) of each tile size: F(2x2)'s transforms
+    /// hold only 0, ±1/2 and ±1 and add at most 4 terms, a few roundings of f32 (6e-8)
+    /// each; F(4x4)'s hold up to 8 and 1/24 and cancel (the points ±2), an error about
+    /// ten times larger. Measured here (the test prints them): at most 1.2e-7 and 1.3e-6
+    /// of the scale; the bounds leave 4x room.
+    fn tolerance(m: usize) -> f32 {
+        if m == 2 {
+            5e-7
+        } else {
+            5e-6
+        }
+    }
+
+    /// Odd and even sizes, one-pixel images, batches, channel counts not multiples of
+    /// the gemm tiles; with and without bias, scale, ReLU.
+    const CASES: [(usize, usize, usize, usize, usize); 7] = [
+        (1, 3, 5, 7, 4),
+        (2, 5, 9, 10, 6),
+        (3, 8, 1, 1, 2),
+        (1, 4, 2, 3, 5),
+        (2, 16, 13, 17, 9),
+        (1, 33, 8, 8, 35),
+        (2, 7, 4, 12, 3),
+    ];
+
+    /// Against the im2col convolution and Candle's stock conv2d, F(2x2) and F(4x4),
+    /// biased and batch-norm-folded, with and without ReLU.
+    #[test]
+    fn winograd_matches_im2col_and_candle_conv2d() {
+        for (i, &(b, c, h, w, co)) in CASES.iter().enumerate() {
+            let x = seeded(&[b, c, h, w], i as u64);
+            let wt = (seeded(&[co, c, 3, 3], 50 + i as u64) * 0.3).unwrap();
+            let bias = (seeded(&[co], 60 + i as u64) * 0.2).unwrap();
+            let scale = (seeded(&[co], 70 + i as u64).abs().unwrap() + 0.5).unwrap();
+            let s = abs_scale(&x, &wt);
+            for relu in [false, true] {
+                let stock = x.conv2d(&wt, 1, 1, 1, 1).unwrap();
+                let stock_b = stock
+                    .broadcast_add(&bias.reshape((1, co, 1, 1)).unwrap())
+                    .unwrap();
+                let stock_bn = stock
+                    .broadcast_mul(&scale.reshape((1, co, 1, 1)).unwrap())
+                    .unwrap()
+                    .broadcast_add(&bias.reshape((1, co, 1, 1)).unwrap())
+                    .unwrap();
+                let (stock_b, stock_bn) = if relu {
+                    (stock_b.relu().unwrap(), stock_bn.relu().unwrap())
+                } else {
+                    (stock_b, stock_bn)
+                };
+                let run = |mode| {
+                    with_mode(mode, || {
+                        (
+                            conv2d_bias_act(&x, &wt, &bias, 1, 1, relu).unwrap(),
+                            conv2d_bn_act(&x, &wt, &scale, &bias, 1, 1, relu, None).unwrap(),
+                        )
+                    })
+                };
+                let (im_b, im_bn) = run(Mode::Off);
+                for m in [2, 4] {
+                    let (wi_b, wi_bn) = run(Mode::Always(m));
+                    let tol = tolerance(m) * s;
+                    for (name, a, e) in [
+                        ("im2col", &wi_b, &im_b),
+                        ("im2col, folded", &wi_bn, &im_bn),
+                        ("Candle", &wi_b, &stock_b),
+                        ("Candle, folded", &wi_bn, &stock_bn),
+                    ] {
+                        let d = max_diff(a, e);
+                        assert!(
+                            d <= tol,
+                            "case {i} F({m}) relu {relu} against {name}: {d} > {tol}"
+                        );
+                    }
+                    println!(
+                        "case {i} F({m}x{m}) relu {relu}: error / scale {:.1e}",
+                        max_diff(&wi_bn, &stock_bn) / s
+                    );
+                }
+            }
+        }
+    }
+
+    /// The backward pass is the im2col one whatever ran forward: the gradients of a
+    /// Winograd forward equal the im2col forward's (up to the ReLU mask at outputs
+    /// that rounding moved across zero, none in these cases).
+    #[test]
+    fn gradients_through_a_winograd_forward_match_the_im2col_ones() {
+        let x = Var::from_tensor(&seeded(&[2, 6, 7, 9], 1)).unwrap();
+        let w = Var::from_tensor(&(seeded(&[5, 6, 3, 3], 2) * 0.3).unwrap()).unwrap();
+        let b = Var::from_tensor(&(seeded(&[5], 3) * 0.2).unwrap()).unwrap();
+        let up = seeded(&[2, 5, 7, 9], 4);
+        let grads = |mode| {
+            with_mode(mode, || {
+                let y = conv2d_bias_act(&x, &w, &b, 1, 1, true).unwrap();
+                weighted_sum_grads(&y, &up)
+            })
+        };
+        let off = grads(Mode::Off);
+        for m in [2, 4] {
+            let on = grads(Mode::Always(m));
+            for (name, v) in [("input", &x), ("kernel", &w), ("bias", &b)] {
+                let d = max_diff(on.get(v).unwrap(), off.get(v).unwrap());
+                assert!(d < 1e-5, "F({m}) {name} gradient differs by {d}");
+            }
+        }
+    }
+
+    /// The cache keeps a kernel's transform while its bits stay, and remakes it when
+    /// they change (in place, as an optimiser step or a checkpoint load does): the
+    /// results are always those of an uncached call, bit for bit.
+    #[test]
+    fn the_filter_cache_follows_changes_of_the_kernel() {
+        let x = seeded(&[1, 4, 6, 5], 1);
+        let w = Var::from_tensor(&seeded(&[3, 4, 3, 3], 2)).unwrap();
+        let scale = (seeded(&[3], 3).abs().unwrap() + 0.5).unwrap();
+        let shift = seeded(&[3], 4);
+        let cache = Arc::new(WinogradFilters::new());
+        let bits = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        with_mode(Mode::Always(4), || {
+            let run = |c: Option<&Arc<WinogradFilters>>| {
+                bits(&conv2d_bn_act(&x, &w, &scale, &shift, 1, 1, false, c).unwrap())
+            };
+            let held = |c: &WinogradFilters| c.0.lock().unwrap().clone().unwrap();
+            assert_eq!(run(Some(&cache)), run(None));
+            let first = held(&cache);
+            assert_eq!(run(Some(&cache)), run(None));
+            assert!(
+                Arc::ptr_eq(&first, &held(&cache)),
+                "an unchanged kernel was transformed again"
+            );
+            w.set(&(w.as_tensor() * 0.5).unwrap()).unwrap();
+            assert_eq!(run(Some(&cache)), run(None));
+            assert!(
+                !Arc::ptr_eq(&first, &held(&cache)),
+                "a changed kernel kept its old transform"
+            );
+            // Another tile size is another transform.
+            with_mode(Mode::Always(2), || assert_eq!(run(Some(&cache)), run(None)));
+            assert_eq!(held(&cache).m, 2);
+        });
+    }
+
+    /// The same bits on a one-thread pool as on the global pool.
+    #[test]
+    fn results_do_not_depend_on_the_thread_count() {
+        let x = seeded(&[2, 40, 12, 18], 1);
+        let w = (seeded(&[36, 40, 3, 3], 2) * 0.1).unwrap();
+        let b = seeded(&[36], 3);
+        let bits = |t: Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for m in [2, 4] {
+            let run = || {
+                with_mode(Mode::Always(m), || {
+                    bits(conv2d_bias_act(&x, &w, &b, 1, 1, true).unwrap())
+                })
+            };
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .unwrap();
+            assert_eq!(run(), pool.install(run), "F({m})");
+        }
+    }
+
+    /// Only 3x3 stride-1 padding-1 convolutions, and in the default mode only large
+    /// ones: the small preset's stride-2 convolutions and the parity model's 8-channel
+    /// ones never take this path.
+    #[test]
+    fn only_large_stride_one_three_by_three_convolutions_take_the_winograd_path() {
+        let g = |c, h, w, co, k, s, p| Geom::new(&[1, c, h, w], &[co, c, k, k], s, p).unwrap();
+        with_mode(Mode::Auto(4), || {
+            assert_eq!(tile_for(&g(64, 120, 160, 64, 3, 1, 1)), Some(4));
+            assert_eq!(tile_for(&g(512, 15, 20, 512, 3, 1, 1)), Some(4));
+            assert_eq!(tile_for(&g(64, 120, 160, 64, 3, 2, 1)), None);
+            assert_eq!(tile_for(&g(64, 120, 160, 64, 1, 1, 0)), None);
+            assert_eq!(tile_for(&g(32, 60, 80, 32, 3, 1, 1)), Some(4));
+            assert_eq!(tile_for(&g(32, 15, 20, 32, 3, 1, 1)), None);
+            assert_eq!(tile_for(&g(8, 512, 512, 8, 3, 1, 1)), None);
+            assert_eq!(tile_for(&g(8, 16, 24, 8, 3, 1, 1)), None);
+            assert_eq!(tile_for(&g(16, 48, 64, 16, 3, 2, 1)), None);
+        });
+        with_mode(Mode::Off, || {
+            assert_eq!(tile_for(&g(64, 120, 160, 64, 3, 1, 1)), None)
+        });
+        with_mode(Mode::Always(2), || {
+            assert_eq!(tile_for(&g(1, 1, 1, 1, 3, 1, 1)), Some(2))
+        });
+    }
+
+    /// Timings of the paper preset's convolution shapes and smaller ones, im2col against
+    /// F(2x2) and F(4x4), interleaved (for choosing [`pays`]'s thresholds; `cargo test
+    /// --release -p nti-policy --lib winograd_timings -- --ignored --nocapture`).
+    #[test]
+    #[ignore = "timing, not a check"]
+    fn winograd_timings() {
+        use std::time::Instant;
+        let shapes = [
+            (64, 120, 160),
+            (128, 60, 80),
+            (256, 30, 40),
+            (512, 15, 20),
+            (32, 60, 80),
+            (16, 120, 160),
+            (64, 30, 40),
+            (32, 15, 20),
+            (16, 30, 40),
+            (8, 60, 80),
+        ];
+        for (c, h, w) in shapes {
+            let x = seeded(&[1, c, h, w], 1);
+            let wt = (seeded(&[c, c, 3, 3], 2) * 0.1).unwrap();
+            let (scale, shift) = (seeded(&[c], 3), seeded(&[c], 4));
+            let cache = Arc::new(WinogradFilters::new());
+            let mut best = [f64::MAX; 3];
+            for _ in 0..7 {
+                for (k, mode) in [Mode::Off, Mode::Auto(2), Mode::Auto(4)]
+                    .into_iter()
+                    .enumerate()
+                {
+                    let mode = if mode == Mode::Off {
+                        mode
+                    } else if let Mode::Auto(m) = mode {
+                        Mode::Always(m)
+                    } else {
+                        mode
+                    };
+                    let t = super::super::in_pool(true, || {
+                        with_mode(mode, || {
+                            let _ =
+                                conv2d_bn_act(&x, &wt, &scale, &shift, 1, 1, true, Some(&cache))
+                                    .unwrap();
+                            let start = Instant::now();
+                            let _ =
+                                conv2d_bn_act(&x, &wt, &scale, &shift, 1, 1, true, Some(&cache))
+                                    .unwrap();
+                            start.elapsed().as_secs_f64() * 1e3
+                        })
+                    });
+                    best[k] = best[k].min(t);
+                }
+            }
+            println!(
+                "C {c:3} {h:3}x{w:3}: im2col {:7.2} ms, F(2x2) {:7.2} ms, F(4x4) {:7.2} ms",
+                best[0], best[1], best[2]
+            );
+        }
+    }
+}
