@@ -740,4 +740,68 @@ mod tests {
             }
         }
     }
+
+    /// With every 3x3 stride-1 convolution a Winograd one (forward and input gradient;
+    /// by default tests/determinism.rs's models are too small for them), two trainings
+    /// with one seed end with the same weight bits, and a different one from the
+    /// im2col training (the path was taken).
+    #[test]
+    fn training_with_winograd_convolutions_is_bit_identical_run_to_run() {
+        use crate::nn::fast::{with_winograd_mode, WinogradMode};
+        let cfg = PolicyConfig {
+            image_height: 32,
+            image_width: 48,
+            chunk_size: 4,
+            backbone: BackboneConfig::ResNet18 { base_width: 4 },
+            dim_model: 32,
+            dim_feedforward: 64,
+            latent_dim: 4,
+            recurrent_window: 2,
+            ..PolicyConfig::small(Variant::Racct)
+        };
+        let train = TrainConfig {
+            steps: 2,
+            batch_size: 2,
+            validation_episodes: 0,
+            validate_every: 0,
+            checkpoint_every: 0,
+            progress: false,
+            ..TrainConfig::small()
+        };
+        let len = 6;
+        let pixels = cfg.image_channels * cfg.image_height * cfg.image_width;
+        let episode = TrainingEpisode::new(
+            [cfg.image_channels, cfg.image_height, cfg.image_width],
+            (0..len * pixels).map(|i| (i % 11) as f32 / 11.0).collect(),
+            cfg.state_dim,
+            (0..len * cfg.state_dim).map(|i| (i as f32).sin()).collect(),
+            cfg.action_dim,
+            (0..len * cfg.action_dim)
+                .map(|i| 0.001 * (i as f32).cos())
+                .collect(),
+        )
+        .unwrap();
+        let weights = |mode| {
+            with_winograd_mode(mode, || {
+                let mut trainer = Trainer::new(&cfg, &train, vec![episode.clone()]).unwrap();
+                trainer.step().unwrap();
+                trainer.step().unwrap();
+                let mut bits = Vec::new();
+                for p in &trainer.optimiser.params {
+                    let v = p.var.as_tensor().flatten_all().unwrap();
+                    bits.extend(v.to_vec1::<f32>().unwrap().iter().map(|x| x.to_bits()));
+                }
+                bits
+            })
+        };
+        let a = weights(WinogradMode::Always(4));
+        assert!(
+            a == weights(WinogradMode::Always(4)),
+            "two trainings differ"
+        );
+        assert!(
+            a != weights(WinogradMode::Off),
+            "the Winograd path was not taken"
+        );
+    }
 }

@@ -828,7 +828,9 @@ impl CustomOp2 for ChannelGrad {
     }
 }
 
-/// Gradient of the convolution's input: `col2im(Wᵀ · grad)` per image.
+/// Gradient of the convolution's input: `col2im(Wᵀ · grad)` per image, or for a 3x3
+/// stride-1 padding-1 convolution that runs as a Winograd one forward, the Winograd
+/// convolution of the output gradient with the flipped, transposed kernel.
 struct ConvGradInput {
     stride: usize,
     pad: usize,
@@ -863,6 +865,13 @@ impl CustomOp2 for ConvGradInput {
         let (grad, w) = (slice(gs, gl)?, slice(ws, wl)?);
         let (n, kd) = (g.n(), g.kdim());
         let mut out = vec![0f32; g.b * g.in_len()];
+        if let Some(m) = winograd::tile_for(&g) {
+            winograd::conv_input_grad(&g, m, grad, w, &mut out);
+            return Ok((
+                CpuStorage::F32(out),
+                (g.b, g.c, self.in_h, self.in_w).into(),
+            ));
+        }
         for (gr, dst) in grad.chunks(g.co * n).zip(out.chunks_mut(g.in_len())) {
             // Wᵀ (kd, co) reads W (co, kd) with swapped strides.
             if g.is_pointwise() {

@@ -1,7 +1,7 @@
 //! Winograd F(m×m, 3×3) convolution (m = 2 or 4) for the 3x3, stride-1, padding-1
 //! convolutions of ResNet's basic blocks: the forward pass of [`super::ConvBiasAct`]
-//! where it pays ([`tile_for`]); the backward pass stays im2col + gemm (it needs only
-//! the input, the kernel and the output).
+//! and the input gradient of its backward ([`conv_input_grad`]) where it pays
+//! ([`tile_for`]); the kernel's gradient stays im2col + gemm.
 //!
 //! Each output tile of m×m pixels is `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A` of its (m+2)² input
 //! patch `d` and the 3x3 kernel `g` (Lavin and Gray, "Fast algorithms for convolutional
@@ -306,6 +306,39 @@ pub(super) fn conv(g: &Geom, f: &Filter, x: &[f32], out: &mut [f32], epi: &Epilo
         2 => conv_with::<2, 4, TileF2>(g, f, x, out, epi),
         _ => conv_with::<4, 6, TileF4>(g, f, x, out, epi),
     }
+}
+
+/// The input gradient (B, C, H, W) of the 3x3 stride-1 padding-1 convolution `g` of
+/// kernel `w` (C_out, C, 3, 3) from its output gradient `grad` (B, C_out, H, W), into
+/// `out`: itself such a convolution, of `grad` with the kernel flipped in both axes
+/// and its channels swapped, `w'[c][o][2 − ky][2 − kx] = w[o][c][ky][kx]` (made and
+/// transformed at each call: in training the kernel changes at every step).
+pub(super) fn conv_input_grad(g: &Geom, m: usize, grad: &[f32], w: &[f32], out: &mut [f32]) {
+    let gt = Geom {
+        c: g.co,
+        co: g.c,
+        ..*g
+    };
+    let mut flipped = vec![0f32; w.len()];
+    flipped
+        .par_chunks_mut(g.co * 9)
+        .enumerate()
+        .for_each(|(c, fc)| {
+            for (o, k) in fc.chunks_mut(9).enumerate() {
+                let src = &w[(o * g.c + c) * 9..][..9];
+                for (i, v) in k.iter_mut().enumerate() {
+                    *v = src[8 - i];
+                }
+            }
+        });
+    let filter = make_filter(&flipped, &gt, m, false);
+    let zeros = vec![0f32; g.c];
+    let epi = Epilogue {
+        scale: None,
+        bias: &zeros,
+        relu: false,
+    };
+    conv(&gt, &filter, grad, out, &epi);
 }
 
 /// Tiles per image row and column, and per image.
@@ -621,9 +654,10 @@ mod tests {
         }
     }
 
-    /// The backward pass is the im2col one whatever ran forward: the gradients of a
-    /// Winograd forward equal the im2col forward's (up to the ReLU mask at outputs
-    /// that rounding moved across zero, none in these cases).
+    /// The gradients with the Winograd convolutions (forward and input gradient) equal
+    /// the im2col ones and Candle's (up to the ReLU mask at outputs that rounding moved
+    /// across zero, none in these cases); |gradient| ≤ about 3 here, so 1e-5 is a few
+    /// times F(4x4)'s relative error.
     #[test]
     fn gradients_through_a_winograd_forward_match_the_im2col_ones() {
         let x = Var::from_tensor(&seeded(&[2, 6, 7, 9], 1)).unwrap();
@@ -643,6 +677,18 @@ mod tests {
                 let d = max_diff(on.get(v).unwrap(), off.get(v).unwrap());
                 assert!(d < 1e-5, "F({m}) {name} gradient differs by {d}");
             }
+            // The input gradient against Candle's own conv2d backward.
+            let stock = with_mode(Mode::Off, || {
+                let y = x.conv2d(&w, 1, 1, 1, 1).unwrap();
+                let y = y
+                    .broadcast_add(&b.reshape((1, 5, 1, 1)).unwrap())
+                    .unwrap()
+                    .relu()
+                    .unwrap();
+                weighted_sum_grads(&y, &up)
+            });
+            let d = max_diff(on.get(&x).unwrap(), stock.get(&x).unwrap());
+            assert!(d < 1e-5, "F({m}) input gradient against Candle's: {d}");
         }
     }
 
@@ -678,6 +724,35 @@ mod tests {
             // Another tile size is another transform.
             with_mode(Mode::Always(2), || assert_eq!(run(Some(&cache)), run(None)));
             assert_eq!(held(&cache).m, 2);
+        });
+    }
+
+    /// Threads sharing one cache, each with its own kernel (so that the cached
+    /// transform keeps changing under them), each get the uncached result every time.
+    #[test]
+    fn threads_sharing_a_cache_with_different_kernels_get_their_own_results() {
+        let x = seeded(&[1, 6, 9, 7], 1);
+        let (scale, shift) = (
+            Tensor::ones(4, candle_core::DType::F32, x.device()).unwrap(),
+            seeded(&[4], 2),
+        );
+        let kernels: Vec<Tensor> = (0..3).map(|i| seeded(&[4, 6, 3, 3], 10 + i)).collect();
+        let bits = |t: Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let cache = Arc::new(WinogradFilters::new());
+        let run = |w: &Tensor, c: Option<&Arc<WinogradFilters>>| {
+            with_mode(Mode::Always(4), || {
+                bits(conv2d_bn_act(&x, w, &scale, &shift, 1, 1, true, c).unwrap())
+            })
+        };
+        let alone: Vec<_> = kernels.iter().map(|w| run(w, None)).collect();
+        std::thread::scope(|s| {
+            let handles: Vec<_> = kernels
+                .iter()
+                .map(|w| s.spawn(|| (0..20).map(|_| run(w, Some(&cache))).collect::<Vec<_>>()))
+                .collect();
+            for (h, expected) in handles.into_iter().zip(&alone) {
+                assert!(h.join().unwrap().iter().all(|r| r == expected));
+            }
         });
     }
 
