@@ -511,14 +511,56 @@ fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
 }
 
 /// The im2col matrix (C·k·k, Ho·Wo) of one image (C, H, W), zeros at the padding.
+///
+/// With a stride s > 1 each input row is first split by column phase (columns
+/// `j·s + p` of phase p stored together, [`split_phases`]), so that every run of the
+/// matrix is a contiguous copy instead of a gather with stride s (the stem's 7x7
+/// stride-2 convolution and the stride-2 3x3 ones). The matrix holds the same values
+/// either way.
 fn im2col(g: &Geom, img: &[f32], col: &mut [f32]) {
+    if g.stride == 1 {
+        im2col_rows(g, img, g.w, col);
+        return;
+    }
+    let pw = g.w.div_ceil(g.stride);
+    with_buffer(&PHASES, g.in_len().div_ceil(g.w) * g.stride * pw, |ph| {
+        split_phases(g, img, ph);
+        im2col_rows(g, ph, g.stride * pw, col);
+    });
+}
+
+thread_local! {
+    /// The phase-split image of a strided im2col, kept across calls.
+    static PHASES: Scratch = const { Cell::new(Vec::new()) };
+}
+
+/// `ph[(c·H + y)·s·pw + p·pw + j] = img[c][y][j·s + p]` for every column of the image
+/// (pw = ⌈W / s⌉; the last phases' tails are left as they were and never read).
+fn split_phases(g: &Geom, img: &[f32], ph: &mut [f32]) {
+    let (s, pw) = (g.stride, g.w.div_ceil(g.stride));
+    ph.par_chunks_mut(s * pw)
+        .zip(img.par_chunks(g.w))
+        .with_min_len(rows_per_task(g.w))
+        .for_each(|(dst, src)| {
+            for (p, phase) in dst.chunks_mut(pw).enumerate() {
+                for (o, v) in phase.iter_mut().zip(src.iter().skip(p).step_by(s)) {
+                    *o = *v;
+                }
+            }
+        });
+}
+
+/// The im2col rows from `src`: the image itself (stride 1, `row_len` W) or its
+/// phase-split copy (`row_len` s·⌈W / s⌉, [`split_phases`]).
+fn im2col_rows(g: &Geom, src: &[f32], row_len: usize, col: &mut [f32]) {
     let n = g.n();
+    let pw = row_len / g.stride;
     col.par_chunks_mut(n)
         .enumerate()
         .with_min_len(rows_per_task(n))
         .for_each(|(r, row)| {
             let (c, ky, kx) = (r / (g.k * g.k), (r / g.k) % g.k, r % g.k);
-            let plane = &img[c * g.h * g.w..(c + 1) * g.h * g.w];
+            let plane = &src[c * g.h * row_len..(c + 1) * g.h * row_len];
             for oy in 0..g.ho {
                 let out = &mut row[oy * g.wo..(oy + 1) * g.wo];
                 let iy = (oy * g.stride + ky) as isize - g.pad as isize;
@@ -526,7 +568,7 @@ fn im2col(g: &Geom, img: &[f32], col: &mut [f32]) {
                     out.fill(0.0);
                     continue;
                 }
-                let src = &plane[iy as usize * g.w..(iy as usize + 1) * g.w];
+                let line = &plane[iy as usize * row_len..(iy as usize + 1) * row_len];
                 // Output columns whose input column ix = ox·s + kx − p lies in [0, W).
                 let lo = (g.pad.saturating_sub(kx)).div_ceil(g.stride).min(g.wo);
                 let hi = if g.w + g.pad > kx {
@@ -540,17 +582,10 @@ fn im2col(g: &Geom, img: &[f32], col: &mut [f32]) {
                 if lo == hi {
                     continue;
                 }
+                // Input columns first, first + s, …: phase first % s from first / s on.
                 let first = lo * g.stride + kx - g.pad;
-                if g.stride == 1 {
-                    out[lo..hi].copy_from_slice(&src[first..first + hi - lo]);
-                } else {
-                    for (o, s) in out[lo..hi]
-                        .iter_mut()
-                        .zip(src[first..].iter().step_by(g.stride))
-                    {
-                        *o = *s;
-                    }
-                }
+                let start = (first % g.stride) * pw + first / g.stride;
+                out[lo..hi].copy_from_slice(&line[start..start + hi - lo]);
             }
         });
 }
@@ -1535,17 +1570,20 @@ impl CustomOp1 for MaxPool3s2 {
             .zip(x.par_chunks(h * w))
             .with_min_len(rows_per_task(h * w))
             .for_each(|(dst, src)| {
-                for oy in 0..ho {
-                    let rows = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h);
-                    for ox in 0..wo {
-                        let cols = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w);
-                        let mut m = 0f32;
-                        for y in rows.clone() {
-                            for v in &src[y * w + cols.start..y * w + cols.end] {
-                                m = m.max(*v);
-                            }
+                // Separable: the maximum over the window's rows (whole rows at a time),
+                // then over its columns. The input is ≥ 0, so 0 stands in for the
+                // padding.
+                let mut rows_max = vec![0f32; w];
+                for (oy, out) in dst.chunks_mut(wo).enumerate() {
+                    rows_max.fill(0.0);
+                    for y in (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h) {
+                        for (m, v) in rows_max.iter_mut().zip(&src[y * w..(y + 1) * w]) {
+                            *m = m.max(*v);
                         }
-                        dst[oy * wo + ox] = m;
+                    }
+                    for (ox, o) in out.iter_mut().enumerate() {
+                        let cols = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w);
+                        *o = rows_max[cols].iter().fold(0f32, |m, v| m.max(*v));
                     }
                 }
             });
@@ -2118,6 +2156,47 @@ mod tests {
             }
         }
         out.unwrap().reshape((b, co, ho, wo)).unwrap()
+    }
+
+    /// The im2col matrix (strided ones through the phase-split image) holds exactly
+    /// the values of a direct gather, zeros at the padding.
+    #[test]
+    fn im2col_equals_a_direct_gather_bit_for_bit() {
+        // (c, h, w, k, stride, pad)
+        for &(c, h, w, k, s, p) in &[
+            (3, 13, 11, 7, 2, 3),
+            (2, 9, 10, 3, 2, 1),
+            (2, 8, 7, 3, 3, 1),
+            (1, 3, 2, 3, 2, 1),
+            (2, 6, 9, 3, 1, 1),
+            (1, 5, 5, 1, 2, 0),
+        ] {
+            let g = Geom::new(&[1, c, h, w], &[1, c, k, k], s, p).unwrap();
+            let img: Vec<f32> = (0..c * h * w).map(|i| i as f32 + 1.0).collect();
+            let mut col = vec![f32::NAN; g.kdim() * g.n()];
+            im2col(&g, &img, &mut col);
+            for (r, row) in col.chunks(g.n()).enumerate() {
+                let (ci, ky, kx) = (r / (k * k), (r / k) % k, r % k);
+                for oy in 0..g.ho {
+                    for ox in 0..g.wo {
+                        let (iy, ix) = (
+                            (oy * s + ky) as isize - p as isize,
+                            (ox * s + kx) as isize - p as isize,
+                        );
+                        let want = if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                            img[(ci * h + iy as usize) * w + ix as usize]
+                        } else {
+                            0.0
+                        };
+                        assert_eq!(
+                            row[oy * g.wo + ox].to_bits(),
+                            want.to_bits(),
+                            "{c} {h} {w} {k} {s} {p}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     /// Forward and all three gradients against the convolution built from Candle's

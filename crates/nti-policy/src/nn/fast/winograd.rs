@@ -859,5 +859,19 @@ mod tests {
                 best[0], best[1], best[2]
             );
         }
+        // The stem (7x7 stride 2, im2col only).
+        let x = seeded(&[1, 3, 480, 640], 1);
+        let wt = (seeded(&[64, 3, 7, 7], 2) * 0.1).unwrap();
+        let (scale, shift) = (seeded(&[64], 3), seeded(&[64], 4));
+        let mut best = f64::MAX;
+        for _ in 0..7 {
+            best = best.min(super::super::in_pool(true, || {
+                let _ = conv2d_bn_act(&x, &wt, &scale, &shift, 2, 3, true, None).unwrap();
+                let start = Instant::now();
+                let _ = conv2d_bn_act(&x, &wt, &scale, &shift, 2, 3, true, None).unwrap();
+                start.elapsed().as_secs_f64() * 1e3
+            }));
+        }
+        println!("stem 7x7/2 3->64 at 480x640: {best:7.2} ms");
     }
 }
