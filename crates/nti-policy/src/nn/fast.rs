@@ -1573,7 +1573,11 @@ impl CustomOp1 for MaxPool3s2 {
                 // Separable: the maximum over the window's rows (whole rows at a time),
                 // then over its columns. The input is ≥ 0, so 0 stands in for the
                 // padding.
-                let mut rows_max = vec![0f32; w];
+                // The row maximum is split into its even and odd columns, so that the
+                // window over columns 2·ox − 1, 2·ox, 2·ox + 1 is odd[ox − 1], even[ox],
+                // odd[ox]: three contiguous runs.
+                let mut rows_max = vec![0f32; 2 * wo];
+                let (mut even, mut odd) = (vec![0f32; wo], vec![0f32; wo]);
                 for (oy, out) in dst.chunks_mut(wo).enumerate() {
                     rows_max.fill(0.0);
                     for y in (2 * oy).saturating_sub(1)..(2 * oy + 2).min(h) {
@@ -1581,9 +1585,18 @@ impl CustomOp1 for MaxPool3s2 {
                             *m = m.max(*v);
                         }
                     }
-                    for (ox, o) in out.iter_mut().enumerate() {
-                        let cols = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(w);
-                        *o = rows_max[cols].iter().fold(0f32, |m, v| m.max(*v));
+                    for ((e, o), pair) in
+                        even.iter_mut().zip(odd.iter_mut()).zip(rows_max.chunks(2))
+                    {
+                        (*e, *o) = (pair[0], pair[1]);
+                    }
+                    out[0] = even[0].max(odd[0]);
+                    for ((o, (&e, &od)), &prev) in out[1..]
+                        .iter_mut()
+                        .zip(even[1..].iter().zip(&odd[1..]))
+                        .zip(&odd[..wo - 1])
+                    {
+                        *o = prev.max(e).max(od);
                     }
                 }
             });
