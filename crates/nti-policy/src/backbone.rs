@@ -245,3 +245,60 @@ impl Backbone {
 pub(crate) fn is_frozen_batch_norm(name: &str) -> bool {
     name.contains(".backbone.") && (name.contains(".bn") || name.contains(".downsample.1."))
 }
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Device, Tensor};
+    use candle_nn::{VarBuilder, VarMap};
+
+    use super::*;
+    use crate::nn::fast::{with_winograd_mode, WinogradMode};
+
+    /// The full-width ResNet-18 (the paper's, 64 to 512 channels) with every 3x3
+    /// stride-1 convolution as an F(4x4) Winograd one gives the im2col backbone's
+    /// features within 1e-5 of their largest magnitude, with non-trivial frozen
+    /// batch-norm statistics (13 Winograd convolutions in a row, 512-channel sums).
+    #[test]
+    fn full_width_resnet_features_agree_with_and_without_winograd() {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let net = Backbone::new(&BackboneConfig::ResNet18 { base_width: 64 }, 3, vb).unwrap();
+        for (name, var) in varmap.data().lock().unwrap().iter() {
+            if name.ends_with("running_var") || name.ends_with("running_mean") {
+                let n = var.elem_count();
+                let v: Vec<f32> = (0..n)
+                    .map(|i| {
+                        let s = ((i * 7 + name.len()) % 13) as f32 / 13.0;
+                        if name.ends_with("running_var") {
+                            0.5 + s
+                        } else {
+                            0.2 * (s - 0.5)
+                        }
+                    })
+                    .collect();
+                var.set(&Tensor::from_vec(v, n, &Device::Cpu).unwrap())
+                    .unwrap();
+            }
+        }
+        let n = 3 * 64 * 96;
+        let image: Vec<f32> = (0..n)
+            .map(|i| ((i as f32) * 0.37).sin() * 0.5 + 0.5)
+            .collect();
+        let image = Tensor::from_vec(image, (1, 3, 64, 96), &Device::Cpu).unwrap();
+        let run = |mode| with_winograd_mode(mode, || net.forward(&image).unwrap());
+        let (off, on) = (run(WinogradMode::Off), run(WinogradMode::Always(4)));
+        let scale = off.abs().unwrap().flatten_all().unwrap().max(0).unwrap();
+        let scale = scale.to_scalar::<f32>().unwrap();
+        let diff = (on - &off)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap();
+        let diff = diff.to_scalar::<f32>().unwrap();
+        println!("largest feature {scale}, largest difference {diff:.2e}");
+        assert!(scale > 0.0 && diff <= 1e-5 * scale, "{diff} of {scale}");
+    }
+}
