@@ -4,26 +4,23 @@
 # (nti::experiment::Recipe::nti, chosen on the validation seeds; docs/policy.md):
 #   collect_demos (experienced operator, the demonstration seeds 1..N) -> the paper's
 #   force filter (70 % of the safety thresholds) -> train_racct (small RACCT, recipe nti,
-#   training seed 2) -> the recipe's three expert-takeover rounds (each: 40 rollouts of the
+#   training seed 1) -> the recipe's two expert-takeover rounds (each: 80 rollouts of the
 #   latest policy on demonstration-set phantoms 10 001.., the experienced operator
 #   finishing from the hand-over, the recoveries force-filtered and added, retrained from
-#   scratch; nti::experiment::train_with_takeovers) -> of the four models (the first
-#   training and the three rounds) the one with the most successes in 20 closed-loop
+#   scratch; nti::experiment::train_with_takeovers) -> of the three models (the first
+#   training and the two rounds) the one with the most successes in 20 closed-loop
 #   trials on the validation seeds (nti::experiment::Selection). The same
 #   demonstrations, filter, recipe and seed as the RACCT row of
-#   `evaluate --train-seeds 0,1,2` for training seed 2. Seed 2 was the best of the
-#   recipe's training seeds 0, 1, 2 on the validation seeds (19/20); the path is
-#   bit-identical to policy_study's (checked at seed 0: the same round-3 weights, md5).
-#   The shipped file is NOT this output: it is the chain `to1` (first policy: the
-#   earlier shipped weights), 20/20 on the validation seeds, chosen over this one's
-#   19/20 (docs/policy.md gives both, with their test and main-job numbers).
+#   `evaluate --train-seeds 0,1,2` for training seed 1, and as the policy_study chain
+#   `to80-s1` (docs/policy.md, ninth sitting). Seed 1 was the best of the recipe's
+#   training seeds 0, 1, 2 on the validation seeds (20/20, round 2).
 # Usage: scripts/make_shipped_model.sh [EPISODES] [STEPS] [OUT] [SEED]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 episodes=${1:-80}
 steps=${2:-2000}
 out=${3:-testdata/models/racct-small}
-seed=${4:-2}
+seed=${4:-1}
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 cargo run --release --example collect_demos -- --out "$work/demos" --operator experienced --episodes "$episodes" --seed 1

@@ -151,11 +151,10 @@ impl Recipe {
     /// the ensemble newest first at m = 0.3 (0/20 → 15/20 on the same weights), ACT's
     /// L1 on the actions with Eq. 2 training only the confidence, 80 demonstrations
     /// (as many successes as the paper's loss on 40, 15/20, with 19–34 % lower nostril
-    /// peaks), and three expert-takeover rounds of 40 rollouts with the default
-    /// [`TakeoverRule`] (15/20 → 15, 17, 20/20 after rounds 1, 2, 3), the result chosen
-    /// among the four models by 20 validation trials (the last round was the best in
-    /// only 3 of 9 trainings). scripts/make_shipped_model.sh trains it with seed 2; the
-    /// shipped RACCT is an earlier chain of it (docs/policy.md).
+    /// peaks), and two expert-takeover rounds of 80 rollouts with the default
+    /// [`TakeoverRule`], the result chosen among the three models (the first training
+    /// and the two rounds) by 20 validation trials (training seeds 0, 1, 2: 19, 20 and
+    /// 16 of 20, against 14, 18 and 19 with three rounds of 40 rollouts). scripts/make_shipped_model.sh trains it with seed 1, the shipped RACCT.
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
@@ -163,8 +162,8 @@ impl Recipe {
             loss_form: LossForm::DetachedConfidence,
             confidence_ensemble: (IndexOrder::NewestFirst, 0.3),
             takeover: Some(TakeoverPlan {
-                rounds: 3,
-                rollouts: 40,
+                rounds: 2,
+                rollouts: 80,
                 rule: TakeoverRule::default(),
             }),
             selection: Selection::BestOnValidation { trials: 20 },
