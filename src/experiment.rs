@@ -154,7 +154,8 @@ impl Recipe {
     /// peaks), and two expert-takeover rounds of 80 rollouts with the default
     /// [`TakeoverRule`], the result chosen among the three models (the first training
     /// and the two rounds) by 20 validation trials (training seeds 0, 1, 2: 19, 20 and
-    /// 16 of 20, against 14, 18 and 19 with three rounds of 40 rollouts). scripts/make_shipped_model.sh trains it with seed 1, the shipped RACCT.
+    /// 16 of 20, against 14, 18 and 19 with three rounds of 40 rollouts).
+    /// scripts/make_shipped_model.sh trains it with seed 1: the shipped RACCT.
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
