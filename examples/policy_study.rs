@@ -3,7 +3,9 @@
 //! (`--help` lists the flags). The study is [`nti::policy_study::run_policy_study`].
 
 use clap::Parser;
-use nti::policy_study::{loss_form, run_policy_study, takeover_plan, PolicyStudyConfig};
+use nti::policy_study::{
+    loss_form, recipe_ensemble, run_policy_study, takeover_plan, PolicyStudyConfig,
+};
 use nti_policy::Variant;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -49,9 +51,10 @@ struct Args {
     window: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Run-time ensembles to score, `order:decay` (order oldest or newest).
-    #[arg(long, default_value = "newest:0.3")]
-    ensembles: String,
+    /// Run-time ensembles to score, `order:decay` (order oldest or newest); default: the
+    /// variant's under the nti recipe (newest:0.3 with a confidence head, else oldest:0.01).
+    #[arg(long)]
+    ensembles: Option<String>,
     #[arg(long, default_value_t = 10)]
     trials: usize,
     /// Score on the test seeds instead of the validation seeds.
@@ -85,7 +88,10 @@ struct Args {
 fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
     Ok(PolicyStudyConfig {
         loss: loss_form(&a.loss)?,
-        ensembles: a.ensembles.split(',').map(String::from).collect(),
+        ensembles: match &a.ensembles {
+            Some(list) => list.split(',').map(String::from).collect(),
+            None => vec![recipe_ensemble(a.variant)],
+        },
         out: a.out,
         tag: a.tag,
         variant: a.variant,

@@ -19,8 +19,8 @@
 
 use crate::experiment::{
     finished_steps, kept_demonstrations, oracle_training_episodes, run_oracle_trials, run_trials,
-    train_with_takeovers, Demonstrator, KeptDemonstrations, SeedSet, TakeoverPlan, TakeoverReport,
-    TakeoverRule, ORACLE_EXTRA_STATE,
+    train_with_takeovers, Demonstrator, KeptDemonstrations, Recipe, SeedSet, TakeoverPlan,
+    TakeoverReport, TakeoverRule, ORACLE_EXTRA_STATE,
 };
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
@@ -168,6 +168,30 @@ pub fn loss_name(form: LossForm) -> &'static str {
         LossForm::Paper => "paper",
         LossForm::DetachedConfidence => "detached",
     }
+}
+
+/// The ensemble `evaluate` runs `variant` with under [`Recipe::nti`], as an
+/// `order:decay` spec for [`parse_ensemble`]: newest first m = 0.3 for the confidence
+/// variants, ACT's oldest first m = 0.01 for ACT and RACT. `policy_study`'s default.
+///
+/// ```
+/// use nti::policy_study::recipe_ensemble;
+/// use nti_policy::Variant;
+/// assert_eq!(recipe_ensemble(Variant::Racct), "newest:0.3");
+/// assert_eq!(recipe_ensemble(Variant::Act), "oldest:0.01");
+/// ```
+pub fn recipe_ensemble(variant: Variant) -> String {
+    let recipe = Recipe::nti();
+    let (order, decay) = if variant.has_confidence_head() {
+        recipe.confidence_ensemble
+    } else {
+        recipe.plain_ensemble
+    };
+    let order = match order {
+        IndexOrder::OldestFirst => "oldest",
+        IndexOrder::NewestFirst => "newest",
+    };
+    format!("{order}:{decay}")
 }
 
 /// The run-time ensemble of `spec`, `order:decay` with order `oldest` or `newest`:
@@ -583,6 +607,15 @@ mod tests {
         for bad in ["newest", "middle:0.3", "newest:fast", ""] {
             let e = parse_ensemble(bad, Variant::Racct).unwrap_err().to_string();
             assert!(e.contains("ensemble"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_default_ensemble_is_what_the_recipe_and_the_model_run() {
+        for v in [Variant::Act, Variant::Acct, Variant::Ract, Variant::Racct] {
+            let e = parse_ensemble(&recipe_ensemble(v), v).unwrap();
+            assert_eq!(e, Recipe::nti().policy_config(v).ensemble, "{v}");
+            assert_eq!(e, PolicyConfig::small(v).ensemble, "{v}");
         }
     }
 
