@@ -289,15 +289,7 @@ mod tests {
         let (off, on) = (run(WinogradMode::Off), run(WinogradMode::Always(4)));
         let scale = off.abs().unwrap().flatten_all().unwrap().max(0).unwrap();
         let scale = scale.to_scalar::<f32>().unwrap();
-        let diff = (on - &off)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap();
-        let diff = diff.to_scalar::<f32>().unwrap();
+        let diff = crate::nn::fast::testing::max_diff(&on, &off);
         println!("largest feature {scale}, largest difference {diff:.2e}");
         assert!(scale > 0.0 && diff <= 1e-5 * scale, "{diff} of {scale}");
     }

@@ -436,15 +436,20 @@ mod tests {
         }
     }
 
+    /// The shipped small RACCT (testdata/models/racct-small).
+    fn shipped_policy() -> crate::ChunkingPolicy {
+        let dir = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../testdata/models/racct-small"
+        );
+        crate::ChunkingPolicy::load(std::path::Path::new(dir)).unwrap()
+    }
+
     /// The shipped small RACCT gives the same outputs with the fast kernels as with
     /// Candle's stock ops.
     #[test]
     fn shipped_model_outputs_are_unchanged_by_the_fast_kernels() {
-        let dir = std::path::Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../testdata/models/racct-small"
-        ));
-        let policy = crate::ChunkingPolicy::load(dir).unwrap();
+        let policy = shipped_policy();
         let model = policy.model();
         let cfg = model.config();
         let image = pattern(
@@ -485,11 +490,7 @@ mod tests {
     /// so its closed-loop results do not change.
     #[test]
     fn shipped_model_outputs_are_untouched_by_the_winograd_convolutions() {
-        let dir = std::path::Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../testdata/models/racct-small"
-        ));
-        let policy = crate::ChunkingPolicy::load(dir).unwrap();
+        let policy = shipped_policy();
         let model = policy.model();
         let cfg = model.config();
         let image = pattern(

@@ -681,6 +681,39 @@ mod tests {
     use super::*;
     use crate::{BackboneConfig, Variant};
 
+    /// Two training steps of batch 2 without validation, checkpoints or progress bar,
+    /// and one synthetic episode of `len` steps for `cfg` (pixels cycling with `period`).
+    fn two_steps_on_one_episode(
+        cfg: &PolicyConfig,
+        len: usize,
+        period: usize,
+    ) -> (TrainConfig, TrainingEpisode) {
+        let train = TrainConfig {
+            steps: 2,
+            batch_size: 2,
+            validation_episodes: 0,
+            validate_every: 0,
+            checkpoint_every: 0,
+            progress: false,
+            ..TrainConfig::small()
+        };
+        let pixels = cfg.image_channels * cfg.image_height * cfg.image_width;
+        let episode = TrainingEpisode::new(
+            [cfg.image_channels, cfg.image_height, cfg.image_width],
+            (0..len * pixels)
+                .map(|i| (i % period) as f32 / period as f32)
+                .collect(),
+            cfg.state_dim,
+            (0..len * cfg.state_dim).map(|i| (i as f32).sin()).collect(),
+            cfg.action_dim,
+            (0..len * cfg.action_dim)
+                .map(|i| 0.001 * (i as f32).cos())
+                .collect(),
+        )
+        .unwrap();
+        (train, episode)
+    }
+
     /// The optimiser's moments and the parameters must hold values only:
     /// a moment that still references its step's forward graph keeps every
     /// earlier step's graph alive (memory grows with every step).
@@ -700,28 +733,7 @@ mod tests {
                 recurrent_window: 2,
                 ..PolicyConfig::small(variant)
             };
-            let train = TrainConfig {
-                steps: 2,
-                batch_size: 2,
-                validation_episodes: 0,
-                validate_every: 0,
-                checkpoint_every: 0,
-                progress: false,
-                ..TrainConfig::small()
-            };
-            let len = 10;
-            let pixels = cfg.image_channels * cfg.image_height * cfg.image_width;
-            let episode = TrainingEpisode::new(
-                [cfg.image_channels, cfg.image_height, cfg.image_width],
-                (0..len * pixels).map(|i| (i % 7) as f32 / 7.0).collect(),
-                cfg.state_dim,
-                (0..len * cfg.state_dim).map(|i| (i as f32).sin()).collect(),
-                cfg.action_dim,
-                (0..len * cfg.action_dim)
-                    .map(|i| 0.001 * (i as f32).cos())
-                    .collect(),
-            )
-            .unwrap();
+            let (train, episode) = two_steps_on_one_episode(&cfg, 10, 7);
             let mut trainer = Trainer::new(&cfg, &train, vec![episode]).unwrap();
             trainer.step().unwrap();
             trainer.step().unwrap();
@@ -759,28 +771,7 @@ mod tests {
             recurrent_window: 2,
             ..PolicyConfig::small(Variant::Racct)
         };
-        let train = TrainConfig {
-            steps: 2,
-            batch_size: 2,
-            validation_episodes: 0,
-            validate_every: 0,
-            checkpoint_every: 0,
-            progress: false,
-            ..TrainConfig::small()
-        };
-        let len = 6;
-        let pixels = cfg.image_channels * cfg.image_height * cfg.image_width;
-        let episode = TrainingEpisode::new(
-            [cfg.image_channels, cfg.image_height, cfg.image_width],
-            (0..len * pixels).map(|i| (i % 11) as f32 / 11.0).collect(),
-            cfg.state_dim,
-            (0..len * cfg.state_dim).map(|i| (i as f32).sin()).collect(),
-            cfg.action_dim,
-            (0..len * cfg.action_dim)
-                .map(|i| 0.001 * (i as f32).cos())
-                .collect(),
-        )
-        .unwrap();
+        let (train, episode) = two_steps_on_one_episode(&cfg, 6, 11);
         let weights = |mode| {
             with_winograd_mode(mode, || {
                 let mut trainer = Trainer::new(&cfg, &train, vec![episode.clone()]).unwrap();
