@@ -390,14 +390,14 @@ mod tests {
                 successes: 3,
                 trials: 4,
                 round: 2,
-                validation: vec![1, 2, 4, 3],
+                validation: vec![1, 2, 4],
             },
             TrainingRun {
                 variant: Variant::Act,
                 train_seed: 1,
                 successes: 1,
                 trials: 4,
-                round: 3,
+                round: 1,
                 validation: Vec::new(),
             },
         ];
@@ -406,9 +406,9 @@ mod tests {
             header,
             "4 trials per group on the test seeds 50000..50004; recipe `nti`; 80 demonstrations \
              recorded on seeds 1.., 70 kept (filter at 0.7 of the safety thresholds); 2000 \
-             training steps per variant, 3 expert-takeover rounds; training seeds [0, 1] for \
+             training steps per variant, 2 expert-takeover rounds; training seeds [0, 1] for \
              act, racct (the others: the first). Models chosen on the validation seeds: act \
-             seed 0: round 2 (validation successes per round [1, 2, 4, 3]).\n\n\
+             seed 0: round 2 (validation successes per round [1, 2, 4]).\n\n\
              | variant | success per training seed | mean ± std |\n|---|---|---|\n\
              | act | 3/4, 1/4 | 50.0 ± 35.4 % |\n"
         );

@@ -274,7 +274,7 @@ mod tests {
         assert_eq!(run.recipe(), Recipe::nti());
         run.takeover_rounds = Some(1);
         let plan = run.recipe().takeover.unwrap();
-        assert_eq!((plan.rounds, plan.rollouts), (1, 40));
+        assert_eq!((plan.rounds, plan.rollouts), (1, 80));
         run.recipe = Recipe::paper();
         run.takeover_rounds = Some(2);
         let plan = run.recipe().takeover.unwrap();
