@@ -4,7 +4,7 @@
 
 use clap::Parser;
 use nti::policy_study::{
-    loss_form, recipe_ensemble, run_policy_study, takeover_plan, PolicyStudyConfig,
+    image_size, loss_form, recipe_ensemble, run_policy_study, takeover_plan, PolicyStudyConfig,
 };
 use nti_policy::Variant;
 use std::path::PathBuf;
@@ -49,6 +49,9 @@ struct Args {
     /// Recurrent window (recurrent variants).
     #[arg(long)]
     window: Option<usize>,
+    /// Model image HxW, pixels (default: the small preset's 48x64).
+    #[arg(long)]
+    image: Option<String>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Run-time ensembles to score, `order:decay` (order oldest or newest); default: the
@@ -106,6 +109,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         warmup: a.warmup,
         no_vae: a.no_vae,
         window: a.window,
+        image_size: a.image.as_deref().map(image_size).transpose()?,
         seed: a.seed,
         trials: a.trials,
         test: a.test,

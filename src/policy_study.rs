@@ -70,6 +70,9 @@ pub struct PolicyStudyConfig {
     pub no_vae: bool,
     /// Recurrent window (recurrent variants only); `None`: the preset's.
     pub window: Option<usize>,
+    /// The model image (height, width), pixels; `None`: the small preset's 48 × 64
+    /// ([`image_size`] reads `HxW`).
+    pub image_size: Option<(usize, usize)>,
     /// Seed of initialisation and shuffling.
     pub seed: u64,
     /// Run-time ensembles to score, each `order:decay` ([`parse_ensemble`]).
@@ -101,6 +104,10 @@ impl PolicyStudyConfig {
         cfg.loss.form = self.loss;
         if let Some(w) = self.window.filter(|_| cfg.recurrent_decoder) {
             cfg.recurrent_window = w;
+        }
+        if let Some((h, w)) = self.image_size {
+            cfg.image_height = h;
+            cfg.image_width = w;
         }
         cfg
     }
@@ -160,6 +167,32 @@ pub fn loss_form(name: &str) -> Result<LossForm, Error> {
             "--loss {l}: expected paper or detached"
         ))),
     }
+}
+
+/// The model image size of `HxW` (height by width, pixels, e.g. `96x128`): each side
+/// 8 to 480, so the small preset's three stride-2 stages keep a feature map.
+///
+/// ```
+/// use nti::policy_study::image_size;
+/// assert_eq!(image_size("96x128").unwrap(), (96, 128));
+/// assert!(image_size("96").is_err());
+/// assert!(image_size("0x64").is_err());
+/// ```
+pub fn image_size(spec: &str) -> Result<(usize, usize), Error> {
+    let bad = || {
+        Error::Config(format!(
+            "--image {spec}: expected HxW, each side 8 to 480 pixels (e.g. 96x128)"
+        ))
+    };
+    let (h, w) = spec.split_once(['x', 'X']).ok_or_else(bad)?;
+    let side = |t: &str| {
+        t.trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|v| (8..=480).contains(v))
+            .ok_or_else(bad)
+    };
+    Ok((side(h)?, side(w)?))
 }
 
 /// The name [`loss_form`] reads for `form`.
@@ -285,6 +318,7 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
             perception: &perception,
             kept: None,
             window: policy.config().recurrent_window,
+            image: [policy.config().image_height, policy.config().image_width],
             started,
             out,
         };
@@ -315,6 +349,7 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         perception: &perception,
         kept: Some(kept.len()),
         window: cfg.recurrent_window,
+        image: [cfg.image_height, cfg.image_width],
         started,
         out,
     };
@@ -362,6 +397,8 @@ struct Run<'a> {
     kept: Option<usize>,
     /// The model's recurrent window, as written to `study.jsonl`.
     window: usize,
+    /// The model image (height, width), as written to `study.jsonl`.
+    image: [usize; 2],
     started: Instant,
     out: &'a mut dyn Write,
 }
@@ -499,7 +536,7 @@ impl Run<'_> {
             let line = json!({
                 "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
                 "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
-                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "window": self.window, "checkpoint": a.checkpoint, "seed": a.seed,
+                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
             });
             writeln!(file, "{line}").map_err(io)?;
@@ -540,6 +577,7 @@ mod tests {
             warmup: 10,
             no_vae: true,
             window: Some(5),
+            image_size: Some((96, 128)),
             seed: 9,
             ensembles: vec!["newest:0.3".into()],
             trials: 10,
@@ -560,6 +598,8 @@ mod tests {
         assert_eq!(cfg.state_dim, small.state_dim + ORACLE_EXTRA_STATE);
         assert_eq!(cfg.loss.form, LossForm::DetachedConfidence);
         assert_eq!(cfg.recurrent_window, 5);
+        assert_eq!((cfg.image_height, cfg.image_width), (96, 128));
+        cfg.validate().unwrap();
         let train = c.train_config();
         assert_eq!((train.steps, train.batch_size, train.seed), (123, 4, 9));
         assert_eq!((train.lr, train.lr_backbone), (2e-4, 2e-4));
