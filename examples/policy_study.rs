@@ -54,7 +54,7 @@ struct Args {
     image: Option<String>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Run-time ensembles to score, `order:decay` (order oldest or newest); default: the
+    /// Run-time ensembles to score, `order:decay[:confidence|exp]` (order oldest or newest); default: the
     /// variant's under the nti recipe (newest:0.3 with a confidence head, else oldest:0.01).
     #[arg(long)]
     ensembles: Option<String>,

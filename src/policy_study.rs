@@ -227,12 +227,28 @@ pub fn recipe_ensemble(variant: Variant) -> String {
     format!("{order}:{decay}")
 }
 
-/// The run-time ensemble of `spec`, `order:decay` with order `oldest` or `newest`:
-/// confidence-weighted for the variants with a confidence head, exponential otherwise.
+/// The run-time ensemble of `spec`, `order:decay[:weighting]` with order `oldest` or
+/// `newest` and weighting `confidence` or `exp`: by default confidence-weighted for the
+/// variants with a confidence head, exponential otherwise; `exp` on a confidence
+/// variant runs it without its confidences (a diagnostic), `confidence` on a variant
+/// without a head is refused.
+///
+/// ```
+/// use nti::policy_study::parse_ensemble;
+/// use nti_policy::{Variant, Weighting};
+/// let e = parse_ensemble("newest:0.3:exp", Variant::Racct).unwrap();
+/// assert_eq!(e.weighting, Weighting::Exponential);
+/// assert!(parse_ensemble("newest:0.3:confidence", Variant::Act).is_err());
+/// ```
 pub fn parse_ensemble(spec: &str, variant: Variant) -> Result<EnsembleConfig, Error> {
-    let (order, decay) = spec
-        .split_once(':')
-        .ok_or_else(|| Error::Config(format!("ensemble `{spec}`: expected order:decay")))?;
+    let mut parts = spec.split(':');
+    let (Some(order), Some(decay), weighting, None) =
+        (parts.next(), parts.next(), parts.next(), parts.next())
+    else {
+        return Err(Error::Config(format!(
+            "ensemble `{spec}`: expected order:decay or order:decay:weighting"
+        )));
+    };
     let order = match order {
         "oldest" => IndexOrder::OldestFirst,
         "newest" => IndexOrder::NewestFirst,
@@ -245,10 +261,20 @@ pub fn parse_ensemble(spec: &str, variant: Variant) -> Result<EnsembleConfig, Er
     let decay: f64 = decay
         .parse()
         .map_err(|e| Error::Config(format!("ensemble decay `{decay}`: {e}")))?;
-    let weighting = if variant.has_confidence_head() {
-        Weighting::Confidence
-    } else {
-        Weighting::Exponential
+    let weighting = match weighting {
+        None if variant.has_confidence_head() => Weighting::Confidence,
+        None | Some("exp") => Weighting::Exponential,
+        Some("confidence") if variant.has_confidence_head() => Weighting::Confidence,
+        Some("confidence") => {
+            return Err(Error::Config(format!(
+                "ensemble `{spec}`: {variant} has no confidence head to weigh by"
+            )))
+        }
+        Some(w) => {
+            return Err(Error::Config(format!(
+                "ensemble weighting `{w}`: expected confidence or exp"
+            )))
+        }
     };
     Ok(EnsembleConfig {
         decay,
@@ -644,10 +670,23 @@ mod tests {
         );
         let e = parse_ensemble("oldest:0.01", Variant::Acct).unwrap();
         assert_eq!(e.weighting, Weighting::Confidence);
-        for bad in ["newest", "middle:0.3", "newest:fast", ""] {
+        let e = parse_ensemble("newest:0.3:exp", Variant::Racct).unwrap();
+        assert_eq!(e.weighting, Weighting::Exponential);
+        let e = parse_ensemble("newest:0.3:confidence", Variant::Racct).unwrap();
+        assert_eq!(e.weighting, Weighting::Confidence);
+        for bad in [
+            "newest",
+            "middle:0.3",
+            "newest:fast",
+            "",
+            "newest:0.3:median",
+            "newest:0.3:exp:1",
+        ] {
             let e = parse_ensemble(bad, Variant::Racct).unwrap_err().to_string();
             assert!(e.contains("ensemble"), "{bad}: {e}");
         }
+        let e = parse_ensemble("newest:0.3:confidence", Variant::Act).unwrap_err();
+        assert!(e.to_string().contains("no confidence head"), "{e}");
     }
 
     #[test]
