@@ -56,6 +56,7 @@ struct Args {
     seed: u64,
     /// Run-time ensembles to score, `order:decay[:confidence|exp]` (order oldest or newest); default: the
     /// variant's under the nti recipe (newest:0.3 with a confidence head, else oldest:0.01).
+    /// The first is the model's own: its takeover rollouts run with it, its checkpoint keeps it.
     #[arg(long)]
     ensembles: Option<String>,
     #[arg(long, default_value_t = 10)]

@@ -94,9 +94,18 @@ pub struct PolicyStudyConfig {
 
 impl PolicyStudyConfig {
     /// The model's configuration: the small preset with the loss, CVAE switch, oracle
-    /// state and recurrent window of this run.
+    /// state, recurrent window and image size of this run, and the first of
+    /// [`PolicyStudyConfig::ensembles`] as its own ensemble (the one its takeover
+    /// rollouts run with and its checkpoint keeps).
     pub fn policy_config(&self) -> PolicyConfig {
         let mut cfg = PolicyConfig::small(self.variant);
+        if let Some(Ok(e)) = self
+            .ensembles
+            .first()
+            .map(|spec| parse_ensemble(spec, self.variant))
+        {
+            cfg.ensemble = e;
+        }
         cfg.use_vae = !self.no_vae;
         if self.oracle {
             cfg.state_dim += ORACLE_EXTRA_STATE;
@@ -625,7 +634,20 @@ mod tests {
         assert_eq!(cfg.loss.form, LossForm::DetachedConfidence);
         assert_eq!(cfg.recurrent_window, 5);
         assert_eq!((cfg.image_height, cfg.image_width), (96, 128));
+        assert_eq!(
+            cfg.ensemble,
+            parse_ensemble("newest:0.3", c.variant).unwrap()
+        );
         cfg.validate().unwrap();
+        let exp = PolicyStudyConfig {
+            ensembles: vec!["newest:0.5:exp".into(), "oldest:0.01".into()],
+            ..config()
+        };
+        let e = exp.policy_config().ensemble;
+        assert_eq!(
+            (e.order, e.decay, e.weighting),
+            (IndexOrder::NewestFirst, 0.5, Weighting::Exponential)
+        );
         let train = c.train_config();
         assert_eq!((train.steps, train.batch_size, train.seed), (123, 4, 9));
         assert_eq!((train.lr, train.lr_backbone), (2e-4, 2e-4));
