@@ -269,16 +269,21 @@ fn keep_warm(warm: Warm) {
 fn carry_stock<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
     let on = STOCK.get();
     let mode = winograd::TEST_MODE.get();
+    let weight_grad = winograd::TEST_WEIGHT_GRAD.get();
     move || {
         with_stock(on, || {
-            let old = winograd::TEST_MODE.replace(mode);
-            struct Restore(Option<winograd::Mode>);
+            let old = (
+                winograd::TEST_MODE.replace(mode),
+                winograd::TEST_WEIGHT_GRAD.replace(weight_grad),
+            );
+            struct Restore(Option<winograd::Mode>, Option<bool>);
             impl Drop for Restore {
                 fn drop(&mut self) {
                     winograd::TEST_MODE.set(self.0);
+                    winograd::TEST_WEIGHT_GRAD.set(self.1);
                 }
             }
-            let _restore = Restore(old);
+            let _restore = Restore(old.0, old.1);
             f()
         })
     }
@@ -765,6 +770,7 @@ impl CustomOp3 for ConvBiasAct {
                     pad: self.pad,
                     in_h: x.dim(2)?,
                     in_w: x.dim(3)?,
+                    filters: self.filters.clone(),
                 },
             )?)
         } else {
@@ -871,6 +877,8 @@ struct ConvGradInput {
     pad: usize,
     in_h: usize,
     in_w: usize,
+    /// The forward op's cache, whose second slot keeps the flipped kernel's transform.
+    filters: Option<Arc<WinogradFilters>>,
 }
 
 impl CustomOp2 for ConvGradInput {
@@ -901,7 +909,7 @@ impl CustomOp2 for ConvGradInput {
         let (n, kd) = (g.n(), g.kdim());
         let mut out = vec![0f32; g.b * g.in_len()];
         if let Some(m) = winograd::tile_for(&g) {
-            winograd::conv_input_grad(&g, m, grad, w, &mut out);
+            winograd::conv_input_grad(self.filters.as_deref(), &g, m, grad, w, &mut out);
             return Ok((
                 CpuStorage::F32(out),
                 (g.b, g.c, self.in_h, self.in_w).into(),
@@ -925,7 +933,9 @@ impl CustomOp2 for ConvGradInput {
     }
 }
 
-/// Gradient of the convolution's kernel: `Σ_b grad_b · im2col(x_b)ᵀ`.
+/// Gradient of the convolution's kernel: `Σ_b grad_b · im2col(x_b)ᵀ`, or for a 3x3
+/// stride-1 padding-1 convolution that runs as a Winograd one forward, the same sum
+/// in the Winograd domain (`winograd::conv_weight_grad`).
 struct ConvGradWeight {
     stride: usize,
     pad: usize,
@@ -954,6 +964,10 @@ impl CustomOp2 for ConvGradWeight {
         let (x, grad) = (slice(xs, xl)?, slice(gs, gl)?);
         let (n, kd) = (g.n(), g.kdim());
         let mut out = vec![0f32; g.co * kd];
+        if let Some(m) = winograd::weight_grad_tile_for(&g) {
+            winograd::conv_weight_grad(&g, m, x, grad, &mut out);
+            return Ok((CpuStorage::F32(out), (g.co, g.c, g.k, g.k).into()));
+        }
         for (i, (img, gr)) in x.chunks(g.in_len()).zip(grad.chunks(g.co * n)).enumerate() {
             // colᵀ (n, kd) reads col (kd, n) with swapped strides.
             if g.is_pointwise() {

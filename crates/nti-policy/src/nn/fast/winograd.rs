@@ -1,7 +1,7 @@
 //! Winograd F(m×m, 3×3) convolution (m = 2 or 4) for the 3x3, stride-1, padding-1
-//! convolutions of ResNet's basic blocks: the forward pass of [`super::ConvBiasAct`]
-//! and the input gradient of its backward ([`conv_input_grad`]) where it pays
-//! ([`tile_for`]); the kernel's gradient stays im2col + gemm.
+//! convolutions of ResNet's basic blocks: the forward pass of [`super::ConvBiasAct`],
+//! the input gradient of its backward ([`conv_input_grad`]) and its kernel gradient
+//! ([`conv_weight_grad`]) where it pays ([`tile_for`]).
 //!
 //! Each output tile of m×m pixels is `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A` of its (m+2)² input
 //! patch `d` and the 3x3 kernel `g` (Lavin and Gray, "Fast algorithms for convolutional
@@ -23,7 +23,9 @@
 //! The kernel's transform U (α² values per 3x3 kernel, 16/9 or 4x the kernel) is kept
 //! in a [`WinogradFilters`] cache next to the kernel, with a copy of the kernel it was
 //! made from: it is reused while the kernel's bits are unchanged (an inference) and
-//! remade when they changed (a training step, a checkpoint load).
+//! remade when they changed (a training step, a checkpoint load), in the buffers of
+//! the last one when nothing else holds it. The input gradient's transform (of the
+//! flipped kernel) is kept the same way in the cache's second slot.
 
 use std::cell::Cell;
 use std::sync::{Arc, Mutex, OnceLock};
@@ -200,14 +202,22 @@ pub(crate) struct Filter {
     m: usize,
     co: usize,
     ci: usize,
-    /// The kernel it was made from (cached filters only; empty otherwise).
+    /// The kernel it was made from (cached filters only; empty otherwise): for the
+    /// input gradient's flipped kernel, the kernel before flipping.
     source: Vec<f32>,
     u: Vec<f32>,
+    /// How many times a cache refilled this transform in place (for the tests).
+    refills: usize,
 }
 
-/// A cache of one kernel's transform: see the module's documentation.
+/// A cache of one kernel's transforms: see the module's documentation. Two slots: the
+/// forward pass's (the kernel's) and the input gradient's (the kernel flipped, its
+/// channels swapped: [`conv_input_grad`]).
 #[derive(Default)]
-pub(crate) struct WinogradFilters(Mutex<Option<Arc<Filter>>>);
+pub(crate) struct WinogradFilters {
+    forward: Mutex<Option<Arc<Filter>>>,
+    input_grad: Mutex<Option<Arc<Filter>>>,
+}
 
 impl WinogradFilters {
     /// An empty cache.
@@ -224,6 +234,14 @@ fn bytes(v: &[f32]) -> &[u8] {
     unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v)) }
 }
 
+/// Which kernel a [`Filter`] transforms: the kernel itself (the forward pass) or the
+/// kernel flipped in both axes with its channels swapped (the input gradient).
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Orientation {
+    Forward,
+    Flipped,
+}
+
 /// The transform of kernel `w` (C_out, C, 3, 3) for F(m×m): from `cache` if it holds
 /// one made from the same bits, else made now (and stored in `cache`).
 pub(super) fn filter(
@@ -232,63 +250,139 @@ pub(super) fn filter(
     g: &Geom,
     m: usize,
 ) -> Arc<Filter> {
-    let Some(cache) = cache else {
-        return Arc::new(make_filter(w, g, m, false));
+    cached_filter(cache.map(|c| &c.forward), w, g, m, Orientation::Forward)
+}
+
+/// The transform of `w` (C_out, C, 3, 3) in `orientation` from the cache `slot` when
+/// it was made from the same bits of `w`; else made now and stored there. A held
+/// transform that nothing else uses (between training steps, after the optimiser
+/// changed the kernel) is refilled in place: its buffers are reused, so a training
+/// step does not allocate (and fault in) the backbone's transforms afresh.
+fn cached_filter(
+    slot: Option<&Mutex<Option<Arc<Filter>>>>,
+    w: &[f32],
+    g: &Geom,
+    m: usize,
+    orientation: Orientation,
+) -> Arc<Filter> {
+    let m = if m == 2 { 2 } else { 4 };
+    let (co, ci) = match orientation {
+        Orientation::Forward => (g.co, g.c),
+        Orientation::Flipped => (g.c, g.co),
     };
-    let held = cache.0.lock().unwrap_or_else(|e| e.into_inner()).clone();
-    if let Some(f) = held {
-        if f.m == m && f.co == g.co && f.ci == g.c && bytes(&f.source) == bytes(w) {
-            return f;
+    let fresh = |keep_source| {
+        let mut f = Filter {
+            m,
+            co,
+            ci,
+            source: Vec::new(),
+            u: Vec::new(),
+            refills: 0,
+        };
+        fill_filter(&mut f, w, orientation, keep_source);
+        f
+    };
+    let Some(slot) = slot else {
+        return Arc::new(fresh(false));
+    };
+    // Taken out of the slot for the check, so that the `Arc` is unique (refillable)
+    // unless a call on another thread is still using it.
+    let held = slot.lock().unwrap_or_else(|e| e.into_inner()).take();
+    let f = match held {
+        Some(f) if f.m == m && f.co == co && f.ci == ci && bytes(&f.source) == bytes(w) => f,
+        Some(mut f) => {
+            if let Some(inner) = Arc::get_mut(&mut f) {
+                inner.refills += 1;
+                inner.m = m;
+                inner.co = co;
+                inner.ci = ci;
+                fill_filter(inner, w, orientation, true);
+                f
+            } else {
+                Arc::new(fresh(true))
+            }
         }
-    }
-    let f = Arc::new(make_filter(w, g, m, true));
-    *cache.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::clone(&f));
+        None => Arc::new(fresh(true)),
+    };
+    put_back(slot, &f);
     f
 }
 
-fn make_filter(w: &[f32], g: &Geom, m: usize, keep_source: bool) -> Filter {
-    let u = match m {
-        2 => transform_filter::<2, 4, TileF2>(w, g.co, g.c),
-        _ => transform_filter::<4, 6, TileF4>(w, g.co, g.c),
-    };
-    Filter {
-        m: if m == 2 { 2 } else { 4 },
-        co: g.co,
-        ci: g.c,
-        source: if keep_source { w.to_vec() } else { Vec::new() },
-        u,
+/// `f.u` ← the transform of `w` in `orientation` and, when `keep_source`,
+/// `f.source` ← `w` (both resized to fit, in their buffers), for the tile size and
+/// channel counts `f` says.
+fn fill_filter(f: &mut Filter, w: &[f32], orientation: Orientation, keep_source: bool) {
+    if keep_source {
+        f.source.clear();
+        f.source.extend_from_slice(w);
+    }
+    let flipped = orientation == Orientation::Flipped;
+    match f.m {
+        2 => transform_filter::<2, 4, TileF2>(w, f.co, f.ci, flipped, &mut f.u),
+        _ => transform_filter::<4, 6, TileF4>(w, f.co, f.ci, flipped, &mut f.u),
     }
 }
 
-/// U = G g Gᵀ of every (output, input) channel pair, laid out as [`Filter`] says; one
-/// task per output channel.
+/// Stores `f` in `slot` unless a call on another thread stored one meanwhile (either
+/// is correct; the first one stays).
+fn put_back(slot: &Mutex<Option<Arc<Filter>>>, f: &Arc<Filter>) {
+    let mut held = slot.lock().unwrap_or_else(|e| e.into_inner());
+    if held.is_none() {
+        *held = Some(Arc::clone(f));
+    }
+}
+
+/// U = G g Gᵀ of every (output, input) channel pair, laid out as [`Filter`] says, into
+/// `u` (resized to fit; every value written); one task per output channel, along
+/// whole runs of input channels (the kernel's 9 taps first gathered into 9 rows of
+/// C values). With `flipped`, of the kernel `g'[o][c] = flip(w[c][o])` (C_out here is
+/// `w`'s C).
 fn transform_filter<const M: usize, const A: usize, T: Tile<M, A>>(
     w: &[f32],
     co: usize,
     ci: usize,
-) -> Vec<f32> {
-    let t = &T::T;
-    let mut u = vec![0f32; co * A * A * ci];
+    flipped: bool,
+    u: &mut Vec<f32>,
+) {
+    u.resize(co * A * A * ci, 0.0);
+    if ci == 0 {
+        return;
+    }
     u.par_chunks_mut(A * A * ci)
         .enumerate()
+        .with_min_len(rows_per_task(A * A * ci))
         .for_each(|(o, uo)| {
+            // k[e][c] = tap e = ky·3 + kx of kernel (o, c).
+            let mut k = vec![0f32; 9 * ci];
             for c in 0..ci {
-                let k = &w[(o * ci + c) * 9..(o * ci + c + 1) * 9];
-                // G g (A, 3), then (G g) Gᵀ (A, A).
-                let mut gg = [[0f32; 3]; A];
-                for (i, row) in gg.iter_mut().enumerate() {
-                    for (l, v) in row.iter_mut().enumerate() {
-                        *v = (0..3).map(|j| t.g[i][j] * k[j * 3 + l]).sum();
+                if flipped {
+                    let src = &w[(c * co + o) * 9..][..9];
+                    for e in 0..9 {
+                        k[e * ci + c] = src[8 - e];
                     }
-                }
-                for i in 0..A {
-                    for j in 0..A {
-                        uo[(i * A + j) * ci + c] = (0..3).map(|l| gg[i][l] * t.g[j][l]).sum();
+                } else {
+                    let src = &w[(o * ci + c) * 9..][..9];
+                    for e in 0..9 {
+                        k[e * ci + c] = src[e];
                     }
                 }
             }
+            // gg[i][kx] = Σ_ky G[i][ky] k[ky][kx] (α·3 rows), then
+            // U[i][j] = Σ_kx G[j][kx] gg[i][kx].
+            let mut gg = vec![0f32; A * 3 * ci];
+            for kx in 0..3 {
+                let src: [&[f32]; 3] = std::array::from_fn(|ky| &k[(ky * 3 + kx) * ci..][..ci]);
+                let mut dst = gg.chunks_mut(ci).skip(kx).step_by(3);
+                let dst: [&mut [f32]; A] = std::array::from_fn(|_| dst.next().unwrap());
+                transform_rows(&T::T.g, src, dst);
+            }
+            for i in 0..A {
+                let src: [&[f32]; 3] = std::array::from_fn(|kx| &gg[(i * 3 + kx) * ci..][..ci]);
+                let mut dst = uo[i * A * ci..][..A * ci].chunks_mut(ci);
+                let dst: [&mut [f32]; A] = std::array::from_fn(|_| dst.next().unwrap());
+                transform_rows(&T::T.g, src, dst);
+            }
         });
-    u
 }
 
 thread_local! {
@@ -311,27 +405,23 @@ pub(super) fn conv(g: &Geom, f: &Filter, x: &[f32], out: &mut [f32], epi: &Epilo
 /// The input gradient (B, C, H, W) of the 3x3 stride-1 padding-1 convolution `g` of
 /// kernel `w` (C_out, C, 3, 3) from its output gradient `grad` (B, C_out, H, W), into
 /// `out`: itself such a convolution, of `grad` with the kernel flipped in both axes
-/// and its channels swapped, `w'[c][o][2 − ky][2 − kx] = w[o][c][ky][kx]` (made and
-/// transformed at each call: in training the kernel changes at every step).
-pub(super) fn conv_input_grad(g: &Geom, m: usize, grad: &[f32], w: &[f32], out: &mut [f32]) {
+/// and its channels swapped, `w'[c][o][2 − ky][2 − kx] = w[o][c][ky][kx]`, whose
+/// transform is kept in `cache`'s second slot when given (made from `w`'s bits at the
+/// first backward pass after each change of the kernel, in the buffers of the last).
+pub(super) fn conv_input_grad(
+    cache: Option<&WinogradFilters>,
+    g: &Geom,
+    m: usize,
+    grad: &[f32],
+    w: &[f32],
+    out: &mut [f32],
+) {
     let gt = Geom {
         c: g.co,
         co: g.c,
         ..*g
     };
-    let mut flipped = vec![0f32; w.len()];
-    flipped
-        .par_chunks_mut(g.co * 9)
-        .enumerate()
-        .for_each(|(c, fc)| {
-            for (o, k) in fc.chunks_mut(9).enumerate() {
-                let src = &w[(o * g.c + c) * 9..][..9];
-                for (i, v) in k.iter_mut().enumerate() {
-                    *v = src[8 - i];
-                }
-            }
-        });
-    let filter = make_filter(&flipped, &gt, m, false);
+    let filter = cached_filter(cache.map(|c| &c.input_grad), w, g, m, Orientation::Flipped);
     let zeros = vec![0f32; g.c];
     let epi = Epilogue {
         scale: None,
@@ -339,6 +429,242 @@ pub(super) fn conv_input_grad(g: &Geom, m: usize, grad: &[f32], w: &[f32], out: 
         relu: false,
     };
     conv(&gt, &filter, grad, out, &epi);
+}
+
+/// Whether the kernel gradient of a Winograd convolution is itself computed in the
+/// Winograd domain ([`conv_weight_grad`]); `NTI_WINOGRAD_WEIGHT_GRAD=0` keeps it on
+/// im2col + gemm (the fourth pass's results), read once per process.
+fn weight_grad_on() -> bool {
+    #[cfg(test)]
+    if let Some(on) = TEST_WEIGHT_GRAD.get() {
+        return on;
+    }
+    static ON: OnceLock<bool> = OnceLock::new();
+    *ON.get_or_init(|| std::env::var("NTI_WINOGRAD_WEIGHT_GRAD").as_deref() != Ok("0"))
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Test override of [`weight_grad_on`] for this thread (and the steps it hands to
+    /// the pool: `super::carry_stock`).
+    pub(super) static TEST_WEIGHT_GRAD: Cell<Option<bool>> = const { Cell::new(None) };
+}
+
+/// Runs `f` with the Winograd kernel gradient on or off on this thread (tests).
+#[cfg(test)]
+pub(crate) fn with_weight_grad<R>(on: bool, f: impl FnOnce() -> R) -> R {
+    struct Restore(Option<bool>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            TEST_WEIGHT_GRAD.set(self.0);
+        }
+    }
+    let _restore = Restore(TEST_WEIGHT_GRAD.replace(Some(on)));
+    f()
+}
+
+/// The tile size of the Winograd kernel gradient of convolution `g`, or `None` for
+/// im2col + gemm: where its forward pass is a Winograd one ([`tile_for`]), the switch
+/// ([`weight_grad_on`]) is on and, in the default mode, the convolution is at least
+/// [`MIN_WEIGHT_GRAD_WORK`] large.
+pub(super) fn weight_grad_tile_for(g: &Geom) -> Option<usize> {
+    let large = g.c * g.co * g.h * g.w >= MIN_WEIGHT_GRAD_WORK;
+    match mode() {
+        Mode::Auto(_) if !large => None,
+        _ => tile_for(g).filter(|_| weight_grad_on()),
+    }
+}
+
+/// Least C·C_out·H·W for a Winograd kernel gradient (in the default mode). Timed per
+/// shape at batch 2 (`winograd_timings`, load 3, relative only), F(4x4) against im2col:
+/// 64 channels at 120x160 34 ms against 58, 128 at 60x80 21 against 41, 256 at 30x40
+/// 20 against 36, 512 at 15x20 31 against 39 (the paper backbone's shapes, all 79 M);
+/// at 4.9 M (32 channels at 60x80, 64 at 30x40) 10 to 20 % slower, at 16 channels at
+/// 120x160 (also 4.9 M) 8 % faster. So four times the forward's [`MIN_WORK`].
+const MIN_WEIGHT_GRAD_WORK: usize = 1 << 24;
+
+thread_local! {
+    /// The kernel gradient's transform dU (C_out, α², C), kept across calls.
+    static DU_SCRATCH: Scratch = const { Cell::new(Vec::new()) };
+}
+
+/// The kernel gradient (C_out, C, 3, 3) of the 3x3 stride-1 padding-1 convolution `g`
+/// of input `x` (B, C, H, W), from its output gradient `grad` (B, C_out, H, W), into
+/// `out`, in the Winograd domain of F(m×m): with V = Bᵀ d B of the input tiles (as
+/// forward) and dM = A dY Aᵀ of the output gradient's m×m tiles (zeros beyond the
+/// image), the transform's gradient is dU_ξ (C_out, C) = dM_ξ (C_out, T) · V_ξᵀ (T, C)
+/// for each of the α² positions ξ, summed over all tiles of the batch, and the
+/// kernel's gradient Gᵀ dU G (the adjoint of U = G g Gᵀ). The products do α²/m² · C ·
+/// C_out multiply-adds per pixel instead of im2col's 9 · C · C_out.
+pub(super) fn conv_weight_grad(g: &Geom, m: usize, x: &[f32], grad: &[f32], out: &mut [f32]) {
+    match m {
+        2 => weight_grad_with::<2, 4, TileF2>(g, x, grad, out),
+        _ => weight_grad_with::<4, 6, TileF4>(g, x, grad, out),
+    }
+}
+
+fn weight_grad_with<const M: usize, const A: usize, T: Tile<M, A>>(
+    g: &Geom,
+    x: &[f32],
+    grad: &[f32],
+    out: &mut [f32],
+) {
+    let (_, _, tt) = tiles::<M>(g);
+    let nt = g.b * tt;
+    with_buffer(&V_SCRATCH, g.c * A * A * nt, |v| {
+        transform_input::<M, A, T>(g, x, v);
+        with_buffer(&M_SCRATCH, g.co * A * A * nt, |dm| {
+            transform_output_grad::<M, A, T>(g, grad, dm);
+            with_buffer(&DU_SCRATCH, g.co * A * A * g.c, |du| {
+                let (dp, mp, vp) = (
+                    Shared(du.as_mut_ptr()),
+                    Shared(dm.as_ptr()),
+                    Shared(v.as_ptr()),
+                );
+                (0..A * A).into_par_iter().for_each(|xi| {
+                    let (dp, mp, vp) = (dp.get(), mp.get(), vp.get());
+                    // dU_ξᵀ (C, C_out) = V_ξ (C, T) · dM_ξ (T, C_out): both operands
+                    // are read along their contiguous runs (V_ξ's rows of T, dM_ξ's
+                    // rows of C_out), which gemm packs fast (dM laid out (C_out, α², T)
+                    // would give two operands contiguous along T, which it must gather).
+                    // SAFETY: V_ξ is the (C, T) matrix at offset ξ·T of rows of α²·T
+                    // values inside `v`, dM_ξ and dU_ξᵀ the (T, C_out) and (C, C_out)
+                    // blocks at offsets ξ·T·C_out and ξ·C·C_out of `dm` and `du`; task
+                    // ξ writes only its block of `du`, which no other task touches; the
+                    // buffers outlive the loop.
+                    unsafe {
+                        gemm_block(
+                            (g.c, g.co, nt),
+                            dp.add(xi * g.c * g.co),
+                            g.co,
+                            false,
+                            vp.add(xi * nt),
+                            (A * A * nt, 1),
+                            mp.add(xi * nt * g.co),
+                            (g.co, 1),
+                            Parallelism::None,
+                        )
+                    }
+                });
+                filter_adjoint::<M, A, T>(du, g.c, g.co, out);
+            });
+        });
+    });
+}
+
+/// dM = A dY Aᵀ (α×α) of every m×m tile dY of the output gradient (zeros beyond the
+/// image's right and bottom edges), into `dm` (α², T, C_out) with tile index
+/// `t = b·TT + ty·TW + tx`: the adjoint of [`transform_output`]'s Y = Aᵀ M A. One
+/// task per row of tiles of an image (its rows t of every dM_ξ, all channels).
+fn transform_output_grad<const M: usize, const A: usize, T: Tile<M, A>>(
+    g: &Geom,
+    grad: &[f32],
+    dm: &mut [f32],
+) {
+    let (th, tw, tt) = tiles::<M>(g);
+    let nt = g.b * tt;
+    let a = transpose(&T::T.at);
+    let co = g.co;
+    let dmp = Shared(dm.as_mut_ptr());
+    (0..g.b * th)
+        .into_par_iter()
+        .with_min_len(rows_per_task(co * M * g.w * A * A / (M * M)))
+        .for_each(|row_index| {
+            let (b, ty) = (row_index / th, row_index % th);
+            let t0 = b * tt + ty * tw;
+            // d[r][s·TW + tx] = dY[ty·M + r][tx·M + s] (the tile row split by column
+            // phase), q[i][s·TW + tx] = Σ_r A[i][r] d[r] (the vertical transform),
+            // z[i·α + j][tx] = Σ_s A[j][s] q[i][s·TW + tx] (the horizontal one).
+            let mut d = vec![0f32; M * M * tw];
+            let mut q = vec![0f32; A * M * tw];
+            let mut z = vec![0f32; A * A * tw];
+            for o in 0..co {
+                let plane = &grad[(b * co + o) * g.h * g.w..][..g.h * g.w];
+                for (r, dr) in d.chunks_mut(M * tw).enumerate() {
+                    let y = ty * M + r;
+                    if y >= g.h {
+                        dr.fill(0.0);
+                        continue;
+                    }
+                    let row = &plane[y * g.w..][..g.w];
+                    for (s, phase) in dr.chunks_mut(tw).enumerate() {
+                        for (tx, v) in phase.iter_mut().enumerate() {
+                            *v = row.get(tx * M + s).copied().unwrap_or(0.0);
+                        }
+                    }
+                }
+                let src: [&[f32]; M] = std::array::from_fn(|r| &d[r * M * tw..][..M * tw]);
+                let mut dst = q.chunks_mut(M * tw);
+                let dst: [&mut [f32]; A] = std::array::from_fn(|_| dst.next().unwrap());
+                transform_rows(&a, src, dst);
+                for i in 0..A {
+                    let qi = &q[i * M * tw..][..M * tw];
+                    let src: [&[f32]; M] = std::array::from_fn(|s| &qi[s * tw..][..tw]);
+                    let mut dst = z[i * A * tw..][..A * tw].chunks_mut(tw);
+                    let dst: [&mut [f32]; A] = std::array::from_fn(|_| dst.next().unwrap());
+                    transform_rows(&a, src, dst);
+                }
+                let dmp = dmp.get();
+                for (xi, zx) in z.chunks(tw).enumerate() {
+                    for (tx, &v) in zx.iter().enumerate() {
+                        // SAFETY: element (ξ, t0 + tx, o) of the (α², T, C_out) buffer
+                        // `dm`, inside it (ξ < α², t0 + tx < T, o < C_out); the tiles
+                        // t0..t0 + TW are this task's alone; `dm` outlives the loop.
+                        unsafe { *dmp.add((xi * nt + t0 + tx) * co + o) = v };
+                    }
+                }
+            }
+        });
+}
+
+/// The kernel gradient `out` (C_out, C, 3, 3) = Gᵀ dU G of each (output, input)
+/// channel pair of `du` (α², C, C_out): the adjoint of U = G g Gᵀ. One task per run of
+/// input channels, along whole rows of output channels.
+fn filter_adjoint<const M: usize, const A: usize, T: Tile<M, A>>(
+    du: &[f32],
+    ci: usize,
+    co: usize,
+    out: &mut [f32],
+) {
+    let gt = transpose(&T::T.g);
+    let outp = Shared(out.as_mut_ptr());
+    (0..ci)
+        .into_par_iter()
+        .with_min_len(rows_per_task(A * A * co))
+        .for_each(|c| {
+            // t[l][j] = Σ_i G[i][l] dU[i][j] (3·α rows of C_out), then
+            // z[l][k] = Σ_j t[l][j] G[j][k] (9 rows of C_out), scattered to (C_out, C, 3, 3).
+            let mut t = vec![0f32; 3 * A * co];
+            let mut z = vec![0f32; 9 * co];
+            for j in 0..A {
+                let src: [&[f32]; A] =
+                    std::array::from_fn(|i| &du[((i * A + j) * ci + c) * co..][..co]);
+                let mut dst = t.chunks_mut(co).skip(j).step_by(A);
+                let dst: [&mut [f32]; 3] = std::array::from_fn(|_| dst.next().unwrap());
+                transform_rows(&gt, src, dst);
+            }
+            for l in 0..3 {
+                let src: [&[f32]; A] = std::array::from_fn(|j| &t[(l * A + j) * co..][..co]);
+                let mut dst = z[l * 3 * co..][..3 * co].chunks_mut(co);
+                let dst: [&mut [f32]; 3] = std::array::from_fn(|_| dst.next().unwrap());
+                transform_rows(&gt, src, dst);
+            }
+            let outp = outp.get();
+            for o in 0..co {
+                for e in 0..9 {
+                    // SAFETY: element (o, c, e) of the (C_out, C, 9) buffer `out`,
+                    // inside it; input channel c is this task's alone; `out` outlives
+                    // the loop.
+                    unsafe { *outp.add((o * ci + c) * 9 + e) = z[e * co + o] };
+                }
+            }
+        });
+}
+
+/// The transpose of an (R, C) matrix.
+#[inline(always)]
+fn transpose<const R: usize, const C: usize>(m: &[[f32; C]; R]) -> [[f32; R]; C] {
+    std::array::from_fn(|j| std::array::from_fn(|i| m[i][j]))
 }
 
 /// Tiles per image row and column, and per image.
@@ -654,10 +980,11 @@ mod tests {
         }
     }
 
-    /// The gradients with the Winograd convolutions (forward and input gradient) equal
-    /// the im2col ones and Candle's (up to the ReLU mask at outputs that rounding moved
-    /// across zero, none in these cases); |gradient| ≤ about 3 here, so 1e-5 is a few
-    /// times F(4x4)'s relative error.
+    /// The gradients with the Winograd convolutions (forward, input and kernel
+    /// gradients) equal the im2col ones and Candle's (up to the ReLU mask at outputs
+    /// that rounding moved across zero, none in these cases); |input gradient| ≤ about
+    /// 3 here, so 1e-5 is a few times F(4x4)'s relative error; the kernel gradient sums
+    /// 126 pixels, so its bound is [`tolerance`] of its scale (the largest Σ |up| |x|).
     #[test]
     fn gradients_through_a_winograd_forward_match_the_im2col_ones() {
         let x = Var::from_tensor(&seeded(&[2, 6, 7, 9], 1)).unwrap();
@@ -671,11 +998,35 @@ mod tests {
             })
         };
         let off = grads(Mode::Off);
+        let op = super::super::ConvGradWeight {
+            stride: 1,
+            pad: 1,
+            k: 3,
+        };
+        let kernel_scale = with_mode(Mode::Off, || {
+            x.abs()
+                .unwrap()
+                .apply_op2_no_bwd(&up.abs().unwrap(), &op)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        });
         for m in [2, 4] {
             let on = grads(Mode::Always(m));
-            for (name, v) in [("input", &x), ("kernel", &w), ("bias", &b)] {
+            for (name, v, tol) in [
+                ("input", &x, 1e-5),
+                ("kernel", &w, tolerance(m) * kernel_scale),
+                ("bias", &b, 1e-5),
+            ] {
                 let d = max_diff(on.get(v).unwrap(), off.get(v).unwrap());
-                assert!(d < 1e-5, "F({m}) {name} gradient differs by {d}");
+                assert!(
+                    d < tol,
+                    "F({m}) {name} gradient differs by {d} (bound {tol})"
+                );
             }
             // The input gradient against Candle's own conv2d backward.
             let stock = with_mode(Mode::Off, || {
@@ -689,6 +1040,67 @@ mod tests {
             });
             let d = max_diff(on.get(&x).unwrap(), stock.get(&x).unwrap());
             assert!(d < 1e-5, "F({m}) input gradient against Candle's: {d}");
+        }
+    }
+
+    /// The kernel gradient in the Winograd domain against the im2col one and Candle's
+    /// conv2d backward, F(2x2) and F(4x4), on the odd shapes of [`CASES`], relative to
+    /// the scale of its rounding errors (the largest Σ |dy| |x| of a kernel element);
+    /// with the switch off the im2col bits exactly.
+    #[test]
+    fn winograd_kernel_gradient_matches_im2col_and_candle() {
+        let op = super::super::ConvGradWeight {
+            stride: 1,
+            pad: 1,
+            k: 3,
+        };
+        let max = |t: &Tensor| {
+            t.flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        let bits = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (i, &(b, c, h, w, co)) in CASES.iter().enumerate() {
+            let x = seeded(&[b, c, h, w], i as u64);
+            let dy = seeded(&[b, co, h, w], 80 + i as u64);
+            let grad = |m: Mode, on: bool| {
+                with_mode(m, || {
+                    with_weight_grad(on, || x.apply_op2_no_bwd(&dy, &op).unwrap())
+                })
+            };
+            let im = grad(Mode::Off, true);
+            let s = with_mode(Mode::Off, || {
+                max(&x
+                    .abs()
+                    .unwrap()
+                    .apply_op2_no_bwd(&dy.abs().unwrap(), &op)
+                    .unwrap())
+            });
+            let wv = Var::from_tensor(&seeded(&[co, c, 3, 3], 90 + i as u64)).unwrap();
+            let stock = with_mode(Mode::Off, || {
+                let y = x.conv2d(&wv, 1, 1, 1, 1).unwrap();
+                weighted_sum_grads(&y, &dy).get(&wv).unwrap().clone()
+            });
+            assert!(
+                max_diff(&im, &stock) <= 1e-6 * s,
+                "case {i}: im2col against Candle"
+            );
+            for m in [2, 4] {
+                let wi = grad(Mode::Always(m), true);
+                let tol = tolerance(m) * s;
+                for (name, e) in [("im2col", &im), ("Candle", &stock)] {
+                    let d = max_diff(&wi, e);
+                    assert!(d <= tol, "case {i} F({m}) against {name}: {d} > {tol}");
+                }
+                println!(
+                    "case {i} F({m}x{m}) kernel gradient: error / scale {:.1e}",
+                    max_diff(&wi, &stock) / s
+                );
+                assert_eq!(bits(&grad(Mode::Always(m), false)), bits(&im), "switch off");
+            }
         }
     }
 
@@ -707,7 +1119,7 @@ mod tests {
             let run = |c: Option<&Arc<WinogradFilters>>| {
                 bits(&conv2d_bn_act(&x, &w, &scale, &shift, 1, 1, false, c).unwrap())
             };
-            let held = |c: &WinogradFilters| c.0.lock().unwrap().clone().unwrap();
+            let held = |c: &WinogradFilters| c.forward.lock().unwrap().clone().unwrap();
             assert_eq!(run(Some(&cache)), run(None));
             let first = held(&cache);
             assert_eq!(run(Some(&cache)), run(None));
@@ -724,6 +1136,58 @@ mod tests {
             // Another tile size is another transform.
             with_mode(Mode::Always(2), || assert_eq!(run(Some(&cache)), run(None)));
             assert_eq!(held(&cache).m, 2);
+        });
+    }
+
+    /// A transform that nothing else holds is refilled in place when the kernel changes
+    /// (as between training steps), and the input gradient's transform of the flipped
+    /// kernel is kept in the second slot: forward and both gradients equal those of
+    /// uncached calls, bit for bit, after every change.
+    #[test]
+    fn the_cache_refills_in_place_and_keeps_the_input_gradients_transform() {
+        let x = Var::from_tensor(&seeded(&[2, 5, 7, 6], 1)).unwrap();
+        let w = Var::from_tensor(&seeded(&[4, 5, 3, 3], 2)).unwrap();
+        let scale = (seeded(&[4], 3).abs().unwrap() + 0.5).unwrap();
+        let shift = seeded(&[4], 4);
+        let up = seeded(&[2, 4, 7, 6], 5);
+        let cache = Arc::new(WinogradFilters::new());
+        let bits = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let held = |s: &Mutex<Option<Arc<Filter>>>| s.lock().unwrap().clone().unwrap();
+        with_mode(Mode::Always(4), || {
+            let run = |c: Option<&Arc<WinogradFilters>>| {
+                let y = conv2d_bn_act(&x, &w, &scale, &shift, 1, 1, true, c).unwrap();
+                let g = weighted_sum_grads(&y, &up);
+                [bits(&y), bits(g.get(&x).unwrap()), bits(g.get(&w).unwrap())]
+            };
+            assert_eq!(run(Some(&cache)), run(None));
+            for step in 0..3 {
+                w.set(&((w.as_tensor() * 0.7).unwrap() + 0.01).unwrap())
+                    .unwrap();
+                assert_eq!(run(Some(&cache)), run(None), "after change {step}");
+                for (name, slot) in [("forward", &cache.forward), ("flipped", &cache.input_grad)] {
+                    let f = held(slot);
+                    assert_eq!(
+                        f.refills,
+                        step + 1,
+                        "{name} transform not refilled in place"
+                    );
+                    assert_eq!(
+                        bytes(&f.source),
+                        bytes(&bits(w.as_tensor())),
+                        "{name} source"
+                    );
+                }
+            }
+            // An unchanged kernel reuses both (no refill).
+            assert_eq!(run(Some(&cache)), run(None));
+            assert_eq!(held(&cache.forward).refills, 3);
+            assert_eq!(held(&cache.input_grad).refills, 3);
+            let f = held(&cache.input_grad);
+            assert_eq!(
+                (f.co, f.ci),
+                (5, 4),
+                "the flipped kernel swaps the channels"
+            );
         });
     }
 
@@ -856,6 +1320,35 @@ mod tests {
             }
             println!(
                 "C {c:3} {h:3}x{w:3}: im2col {:7.2} ms, F(2x2) {:7.2} ms, F(4x4) {:7.2} ms",
+                best[0], best[1], best[2]
+            );
+            // The kernel gradient at the paper's training batch of 2.
+            let x2 = seeded(&[2, c, h, w], 5);
+            let dy = seeded(&[2, c, h, w], 6);
+            let op = super::super::ConvGradWeight {
+                stride: 1,
+                pad: 1,
+                k: 3,
+            };
+            let mut best = [f64::MAX; 3];
+            for _ in 0..5 {
+                for (k, mode) in [Mode::Off, Mode::Always(2), Mode::Always(4)]
+                    .into_iter()
+                    .enumerate()
+                {
+                    let t = super::super::in_pool(true, || {
+                        with_mode(mode, || {
+                            let _ = x2.apply_op2_no_bwd(&dy, &op).unwrap();
+                            let start = Instant::now();
+                            let _ = x2.apply_op2_no_bwd(&dy, &op).unwrap();
+                            start.elapsed().as_secs_f64() * 1e3
+                        })
+                    });
+                    best[k] = best[k].min(t);
+                }
+            }
+            println!(
+                "  kernel gradient, batch 2: im2col {:7.2} ms, F(2x2) {:7.2} ms, F(4x4) {:7.2} ms",
                 best[0], best[1], best[2]
             );
         }
