@@ -2,20 +2,21 @@
 //!
 //! ```text
 //! cargo run --release --example policy_infer -- --checkpoint DIR [--lerobot] \
-//!     --inputs IN.safetensors --out OUT.safetensors
+//!     --inputs IN.safetensors --out OUT.safetensors [--device cpu|cuda|cuda:N]
 //! ```
 //!
 //! `IN` holds the tensors named in the checkpoint's config (e.g.
 //! `observation.images.cam1` (B, C, H, W) and `observation.state` (B, S), F32, raw
 //! values); `OUT` receives the predicted chunk `action` (B, k, A) and, for the
-//! confidence variants, `confidence` (B, k).
+//! confidence variants, `confidence` (B, k). `--device cuda` runs the network on a GPU
+//! (a build with `--features cuda`; without it, it is an error that says so).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use candle_core::Device;
 use clap::Parser;
-use nti_policy::{load_lerobot, load_policy, PolicyError};
+use nti_policy::{load_lerobot_on, ChunkingPolicy, DeviceChoice, PolicyError};
 
 #[derive(Parser)]
 #[command(
@@ -35,13 +36,17 @@ struct Args {
     /// Where to write the predicted chunk (safetensors).
     #[arg(long)]
     out: PathBuf,
+    /// cpu, cuda (GPU 0) or cuda:N; a GPU needs a build with `--features cuda`.
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
 }
 
 fn run(args: &Args) -> Result<(), PolicyError> {
+    let device = args.device.open()?;
     let policy = if args.lerobot {
-        load_lerobot(&args.checkpoint)?
+        load_lerobot_on(&args.checkpoint, &device)?
     } else {
-        load_policy(&args.checkpoint)?
+        ChunkingPolicy::load_on(&args.checkpoint, &device)?
     };
     let inputs = candle_core::safetensors::load(&args.inputs, &Device::Cpu).map_err(|e| {
         PolicyError::Input {

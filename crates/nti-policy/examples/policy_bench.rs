@@ -4,16 +4,23 @@
 //!
 //! ```text
 //! cargo run --release --example policy_bench -- [--paper-batch 2] [--steps 3] [--no-train]
-//!     [--only small|paper] [--json]
+//!     [--only small|paper] [--device cpu|cuda|cuda:N] [--kernels fast|stock] [--json]
 //! ```
 //!
 //! `--json` prints one object instead of text: `small_infer_ms`, `small_train_ms`,
 //! `paper_infer_ms`, `paper_train_ms` (null where not run), the same with `_cpu_ms`
-//! (CPU time of the process per step, both cores together), `threads`, `loadavg`.
-//! The timing itself is [`nti_policy::bench`].
+//! (CPU time of the process per step, both cores together), `threads`, `loadavg`,
+//! `device`, `kernels`. The timing itself is [`nti_policy::bench`].
+//!
+//! `--device cuda` needs a build with `--features cuda` (scripts/cuda_env.sh sets up
+//! the toolkit; scripts/gpu_check.sh builds and runs this on a GPU); without it, or
+//! without a GPU, it is an error that says so. `--kernels stock` runs Candle's stock
+//! ops on the CPU too (what a GPU runs), for comparison with the fast CPU kernels.
 
 use nti_policy::bench::{load_average, time_preset, BenchReport};
+use nti_policy::device::{device_name, with_stock_kernels, DeviceChoice};
 use nti_policy::{PolicyConfig, Variant};
+use std::process::ExitCode;
 
 #[derive(clap::Parser)]
 #[command(
@@ -36,10 +43,34 @@ struct Args {
     /// One JSON object instead of text.
     #[arg(long)]
     json: bool,
+    /// cpu, cuda (GPU 0) or cuda:N; a GPU needs a build with `--features cuda`.
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
+    /// fast: the crate's CPU kernels where they apply; stock: Candle's ops throughout
+    /// (what every non-CPU device runs).
+    #[arg(long, default_value = "fast", value_parser = ["fast", "stock"])]
+    kernels: String,
 }
 
-fn main() -> Result<(), nti_policy::PolicyError> {
+fn main() -> ExitCode {
     let a = <Args as clap::Parser>::parse();
+    let stock = a.kernels == "stock";
+    let result = if stock {
+        with_stock_kernels(|| run(&a))
+    } else {
+        run(&a)
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("policy_bench: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(a: &Args) -> Result<(), nti_policy::PolicyError> {
+    let device = a.device.open()?;
     let mut say = |line: String| {
         if !a.json {
             println!("{line}");
@@ -48,7 +79,7 @@ fn main() -> Result<(), nti_policy::PolicyError> {
     let mut run = |name: &str, cfg: PolicyConfig, batch, steps| {
         let wanted = a.only.as_deref().is_none_or(|o| o == name);
         wanted
-            .then(|| time_preset(name, &cfg, batch, steps, !a.no_train, &mut say))
+            .then(|| time_preset(name, &cfg, batch, steps, !a.no_train, &device, &mut say))
             .transpose()
     };
     let small = run("small", PolicyConfig::small(Variant::Racct), 8, a.steps * 4)?;
@@ -65,6 +96,12 @@ fn main() -> Result<(), nti_policy::PolicyError> {
             paper_batch: a.paper_batch,
             threads: candle_core::utils::get_num_threads(),
             loadavg: load_average(),
+            device: device_name(&device),
+            kernels: if a.kernels == "stock" {
+                "stock"
+            } else {
+                "fast"
+            },
         };
         println!("{}", report.to_json());
     }

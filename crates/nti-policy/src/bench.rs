@@ -8,14 +8,25 @@
 //! let mut cfg = PolicyConfig::small(Variant::Racct);
 //! cfg.chunk_size = 5;
 //! let mut lines = Vec::new();
-//! let small = time_preset("small", &cfg, 2, 1, true, &mut |line| lines.push(line))?;
+//! let cpu = candle_core::Device::Cpu;
+//! let small = time_preset("small", &cfg, 2, 1, true, &cpu, &mut |line| lines.push(line))?;
 //! assert!(small.infer_ms > 0.0 && small.train_ms.is_some());
 //! assert_eq!(lines.len(), 3); // built, inference, training
-//! let report = BenchReport { small: Some(small), paper: None, paper_batch: 2, threads: 2, loadavg: None };
+//! let report = BenchReport {
+//!     small: Some(small),
+//!     paper: None,
+//!     paper_batch: 2,
+//!     threads: 2,
+//!     loadavg: None,
+//!     device: "cpu".into(),
+//!     kernels: "fast",
+//! };
 //! assert!(report.to_json().contains("\"paper_infer_ms\": null"));
+//! assert!(report.to_json().contains("\"device\": \"cpu\""));
 //! # Ok::<(), nti_policy::PolicyError>(())
 //! ```
 
+use crate::device::device_name;
 use crate::{
     parameter_count, ChunkingModel, ChunkingPolicy, NormStats, Observation, Policy, PolicyConfig,
     PolicyError, TrainConfig, Trainer, TrainingEpisode,
@@ -77,26 +88,31 @@ pub struct PresetTimings {
     pub train_cpu_ms: Option<f64>,
 }
 
-/// Times preset `cfg` (named `name` in the progress lines): builds the model, one
-/// warm-up control step, then `2 × max(steps, 1)` timed ones; with `train_too` a trainer
-/// on a synthetic episode (recurrent window 1, batch `batch`), one warm-up step and
-/// `steps` timed ones. Each stage's line goes to `say` as it finishes.
+/// Times preset `cfg` (named `name` in the progress lines) on `device`: builds the
+/// model, one warm-up control step, then `2 × max(steps, 1)` timed ones; with
+/// `train_too` a trainer on a synthetic episode (recurrent window 1, batch `batch`),
+/// one warm-up step and `steps` timed ones. Each stage's line goes to `say` as it
+/// finishes. A control step ends with its action on the host; each timed stage ends
+/// with [`Device::synchronize`], so a GPU's queued work is inside the time.
 pub fn time_preset(
     name: &str,
     cfg: &PolicyConfig,
     batch: usize,
     steps: usize,
     train_too: bool,
+    device: &Device,
     say: &mut dyn FnMut(String),
 ) -> Result<PresetTimings, PolicyError> {
     let varmap = VarMap::new();
     let t0 = Instant::now();
-    let model = ChunkingModel::new(cfg, &varmap, 0, &Device::Cpu)?;
+    let model = ChunkingModel::new(cfg, &varmap, 0, device)?;
+    device.synchronize()?;
     say(format!(
-        "{name}: {:?}, {} parameters, {} image tokens, built in {:.2} s",
+        "{name}: {:?}, {} parameters, {} image tokens, on {}, built in {:.2} s",
         cfg.variant(),
         parameter_count(&varmap),
         cfg.n_image_tokens(),
+        device_name(device),
         t0.elapsed().as_secs_f64()
     ));
     let stats = NormStats::identity(cfg.image_channels, cfg.state_dim, cfg.action_dim);
@@ -113,6 +129,7 @@ pub fn time_preset(
     for _ in 0..n {
         policy.act(&obs)?;
     }
+    device.synchronize()?;
     let infer_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
     let infer_cpu_ms = (process_cpu_ms() - c) / n as f64;
     say(format!(
@@ -136,12 +153,15 @@ pub fn time_preset(
         progress: false,
         ..TrainConfig::small()
     };
-    let mut trainer = Trainer::new(&tcfg, &train, vec![synthetic_episode(&tcfg, batch + 2)?])?;
+    let episodes = vec![synthetic_episode(&tcfg, batch + 2)?];
+    let mut trainer = Trainer::new_on(&tcfg, &train, episodes, device)?;
     trainer.step()?; // warm-up
+    device.synchronize()?;
     let (c, t) = (process_cpu_ms(), Instant::now());
     for _ in 0..steps {
         trainer.step()?;
     }
+    device.synchronize()?;
     let train_ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
     timings.train_ms = Some(train_ms);
     timings.train_cpu_ms = Some((process_cpu_ms() - c) / steps as f64);
@@ -152,7 +172,7 @@ pub fn time_preset(
 }
 
 /// The figures of one `policy_bench` run, as its `--json` prints them.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct BenchReport {
     /// The small preset's timings, if it ran.
     pub small: Option<PresetTimings>,
@@ -164,12 +184,17 @@ pub struct BenchReport {
     pub threads: usize,
     /// The 1-minute load average when the run ended, where known.
     pub loadavg: Option<f64>,
+    /// The device the models ran on (`cpu`, `cuda:0`; [`device_name`]).
+    pub device: String,
+    /// `fast` (the crate's CPU kernels where they apply) or `stock` (Candle's ops
+    /// throughout, [`crate::device::with_stock_kernels`]).
+    pub kernels: &'static str,
 }
 
 impl BenchReport {
     /// One JSON object: `small_infer_ms`, `small_train_ms`, `small_infer_cpu_ms`,
     /// `small_train_cpu_ms`, the same for `paper` (null where not run), `paper_batch`,
-    /// `threads` and `loadavg`.
+    /// `threads`, `loadavg`, `device` and `kernels`.
     pub fn to_json(&self) -> String {
         let number = |v: Option<f64>| v.map_or_else(|| "null".to_string(), |v| format!("{v:.3}"));
         let fields: Vec<String> = [("small", self.small), ("paper", self.paper)]
@@ -185,11 +210,13 @@ impl BenchReport {
             })
             .collect();
         format!(
-            "{{{}, \"paper_batch\": {}, \"threads\": {}, \"loadavg\": {}}}",
+            "{{{}, \"paper_batch\": {}, \"threads\": {}, \"loadavg\": {}, \"device\": {}, \"kernels\": {}}}",
             fields.join(", "),
             self.paper_batch,
             self.threads,
             number(self.loadavg),
+            serde_json::Value::from(self.device.as_str()),
+            serde_json::Value::from(self.kernels),
         )
     }
 }
@@ -221,6 +248,8 @@ mod tests {
             paper_batch: 2,
             threads: 4,
             loadavg: Some(0.5),
+            device: "cuda:1".into(),
+            kernels: "stock",
         };
         let v: serde_json::Value = serde_json::from_str(&report.to_json()).unwrap();
         assert_eq!(v["small_infer_ms"], 1.25);
@@ -231,6 +260,10 @@ mod tests {
             (Some(2), Some(4))
         );
         assert_eq!(v["loadavg"], 0.5);
+        assert_eq!(
+            (v["device"].as_str(), v["kernels"].as_str()),
+            (Some("cuda:1"), Some("stock"))
+        );
     }
 
     #[test]

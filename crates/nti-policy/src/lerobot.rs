@@ -218,9 +218,15 @@ fn stats_for(
 }
 
 /// Loads a LeRobot ACT checkpoint directory (config, weights, normaliser) as an ACT
-/// [`ChunkingPolicy`] with ACT's temporal ensemble.
+/// [`ChunkingPolicy`] with ACT's temporal ensemble, on the CPU.
 pub fn load_lerobot(dir: &Path) -> Result<ChunkingPolicy, PolicyError> {
-    let device = Device::Cpu;
+    load_lerobot_on(dir, &Device::Cpu)
+}
+
+/// [`load_lerobot`] onto a given device (e.g. a GPU from
+/// [`crate::DeviceChoice::open`]).
+pub fn load_lerobot_on(dir: &Path, device: &Device) -> Result<ChunkingPolicy, PolicyError> {
+    let device = device.clone();
     let cpath = dir.join("config.json");
     let act: ActConfig = read_json(&cpath)?;
     let wpath = dir.join("model.safetensors");

@@ -14,6 +14,8 @@
 //!   the paper's online temporal ensembles.
 //! - [`Trainer`], [`train_policy`], [`load_policy`]; the [`Policy`] trait and
 //!   [`ChunkingPolicy`].
+//! - [`device`]: the CPU, or a CUDA GPU with the `cuda` feature ([`DeviceChoice`],
+//!   [`Trainer::new_on`], [`ChunkingPolicy::load_on`]).
 //!
 //! ```
 //! use nti_policy::{Observation, Policy, PolicyConfig, TrainConfig, Trainer, TrainingEpisode, Variant};
@@ -53,6 +55,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod device;
 pub mod ensemble;
 pub mod lerobot;
 pub mod loss;
@@ -65,8 +68,9 @@ pub mod validate;
 
 pub use config::{BackboneConfig, LrSchedule, PolicyConfig, TrainConfig, Variant};
 pub use data::TrainingEpisode;
+pub use device::DeviceChoice;
 pub use ensemble::{EnsembleConfig, EnsembledAction, IndexOrder, OnlineEnsemble, Weighting};
-pub use lerobot::load_lerobot;
+pub use lerobot::{load_lerobot, load_lerobot_on};
 pub use loss::{LossConfig, LossForm};
 pub use model::{is_trainable, parameter_count, ChunkingModel, StepInput, StepOutput};
 pub use normalise::{FeatureStats, NormStats};
@@ -103,6 +107,10 @@ pub enum PolicyError {
         /// What is wrong with it.
         reason: String,
     },
+    /// The asked-for device cannot be had (a GPU from a build without the `cuda`
+    /// feature, no usable GPU, a malformed device name).
+    #[error("device: {0}")]
+    Device(String),
     /// Training data are malformed or insufficient.
     #[error("training data: {0}")]
     Data(String),

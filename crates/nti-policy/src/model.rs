@@ -219,10 +219,11 @@ impl ChunkingModel {
     }
 
     /// Whether this model's steps keep rayon's other workers awake while they run
-    /// (large input images: see `fast::in_pool`).
+    /// (large input images on the CPU: see `fast::in_pool`; on a GPU the CPU threads
+    /// only queue work).
     pub(crate) fn keeps_pool_warm(&self) -> bool {
         let cfg = self.config();
-        cfg.image_height * cfg.image_width >= fast::WARM_POOL_PIXELS
+        self.device.is_cpu() && cfg.image_height * cfg.image_width >= fast::WARM_POOL_PIXELS
     }
 
     pub(crate) fn forward_impl(

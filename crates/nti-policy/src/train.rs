@@ -110,19 +110,32 @@ fn check_episodes(cfg: &PolicyConfig, episodes: &[TrainingEpisode]) -> Result<()
 }
 
 impl Trainer {
-    /// Starts a run: holds out the last `train.validation_episodes` episodes, computes
-    /// the statistics on the rest and initialises the model from `train.seed`.
+    /// Starts a run on the CPU: holds out the last `train.validation_episodes`
+    /// episodes, computes the statistics on the rest and initialises the model from
+    /// `train.seed`.
     pub fn new(
         cfg: &PolicyConfig,
         train: &TrainConfig,
         episodes: Vec<TrainingEpisode>,
+    ) -> Result<Self, PolicyError> {
+        Self::new_on(cfg, train, episodes, &Device::Cpu)
+    }
+
+    /// [`Trainer::new`] with the model, its optimiser and every batch on `device`
+    /// (e.g. a GPU from [`crate::DeviceChoice::open`]). The initial weights are the
+    /// same on every device (drawn on the CPU from `train.seed`).
+    pub fn new_on(
+        cfg: &PolicyConfig,
+        train: &TrainConfig,
+        episodes: Vec<TrainingEpisode>,
+        device: &Device,
     ) -> Result<Self, PolicyError> {
         let (train_eps, val_eps) = split(train, episodes)?;
         check_episodes(cfg, &train_eps)?;
         check_episodes(cfg, &val_eps)?;
         let stats = NormStats::from_episodes(&train_eps)?;
         let varmap = VarMap::new();
-        let model = ChunkingModel::new(cfg, &varmap, train.seed, &Device::Cpu)?;
+        let model = ChunkingModel::new(cfg, &varmap, train.seed, device)?;
         Self::assemble(cfg, train, varmap, model, stats, train_eps, val_eps, None)
     }
 
@@ -225,6 +238,15 @@ impl Trainer {
     /// with the same episodes: weights, optimiser moments, step counter and history
     /// are restored, so the loss curve goes on as if never interrupted.
     pub fn resume(dir: &Path, episodes: Vec<TrainingEpisode>) -> Result<Self, PolicyError> {
+        Self::resume_on(dir, episodes, &Device::Cpu)
+    }
+
+    /// [`Trainer::resume`] onto `device`.
+    pub fn resume_on(
+        dir: &Path,
+        episodes: Vec<TrainingEpisode>,
+        device: &Device,
+    ) -> Result<Self, PolicyError> {
         let cfg = checkpoint::load_config(dir)?;
         let stats = checkpoint::load_stats(dir)?;
         let state: TrainState = checkpoint::read_json(&dir.join(TRAIN_STATE_FILE))?;
@@ -232,16 +254,16 @@ impl Trainer {
         check_episodes(&cfg, &train_eps)?;
         check_episodes(&cfg, &val_eps)?;
         let varmap = VarMap::new();
-        let model = ChunkingModel::new(&cfg, &varmap, state.train.seed, &Device::Cpu)?;
+        let model = ChunkingModel::new(&cfg, &varmap, state.train.seed, device)?;
         let wpath = checkpoint::weights_path(dir);
         checkpoint::assign(
             &varmap,
-            checkpoint::load_tensors(&wpath, &Device::Cpu)?,
+            checkpoint::load_tensors(&wpath, device)?,
             &wpath,
             &|_| false,
         )?;
         let opath = dir.join(OPTIMISER_FILE);
-        let moments = checkpoint::load_tensors(&opath, &Device::Cpu)?;
+        let moments = checkpoint::load_tensors(&opath, device)?;
         let mut trainer = Self::assemble(
             &cfg,
             &state.train,

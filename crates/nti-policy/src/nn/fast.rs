@@ -90,21 +90,19 @@ impl Geom {
     }
 }
 
-#[cfg(test)]
 thread_local! {
-    /// Test switch: route this thread's calls (and the steps it hands to the pool with
-    /// [`in_pool`]) through Candle's stock ops.
+    /// The stock-ops switch: route this thread's calls (and the steps it hands to the
+    /// pool with [`in_pool`]) through Candle's stock ops, the path every non-CPU device
+    /// takes (`crate::device::with_stock_kernels`; the tests compare the two).
     static STOCK: Cell<bool> = const { Cell::new(false) };
 }
 
-/// Runs `f` with Candle's stock ops in place of these kernels (tests compare the two).
-#[cfg(test)]
+/// Runs `f` with Candle's stock ops in place of these kernels.
 pub(crate) fn with_stock_ops<R>(f: impl FnOnce() -> R) -> R {
     with_stock(true, f)
 }
 
-/// Runs `f` with the test switch at `on`, restoring it after (a panic included).
-#[cfg(test)]
+/// Runs `f` with the stock-ops switch at `on`, restoring it after (a panic included).
 fn with_stock<R>(on: bool, f: impl FnOnce() -> R) -> R {
     with_flag(&STOCK, on, f)
 }
@@ -124,7 +122,6 @@ fn with_flag<R>(flag: &'static LocalKey<Cell<bool>>, value: bool, f: impl FnOnce
 
 /// Whether the fast kernels serve this tensor (f32 on the CPU).
 pub(crate) fn applies(x: &Tensor) -> bool {
-    #[cfg(test)]
     if STOCK.get() {
         return false;
     }
@@ -262,36 +259,40 @@ fn keep_warm(warm: Warm) {
     })
 }
 
-/// `f`, run under the caller's test switches (stock ops, Winograd mode) wherever it
-/// runs (and the worker's own restored after it: the worker may be in the middle of
-/// another caller's step).
-#[cfg(test)]
+/// `f`, run under the caller's switches (stock ops; in tests the Winograd switches
+/// too) wherever it runs (and the worker's own restored after it: the worker may be in the
+/// middle of another caller's step).
 fn carry_stock<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
     let on = STOCK.get();
+    let f = carry_winograd_mode(f);
+    move || with_stock(on, f)
+}
+
+/// `f`, run under the caller's test Winograd switches (mode, weight gradient).
+#[cfg(test)]
+fn carry_winograd_mode<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
     let mode = winograd::TEST_MODE.get();
     let weight_grad = winograd::TEST_WEIGHT_GRAD.get();
     move || {
-        with_stock(on, || {
-            let old = (
-                winograd::TEST_MODE.replace(mode),
-                winograd::TEST_WEIGHT_GRAD.replace(weight_grad),
-            );
-            struct Restore(Option<winograd::Mode>, Option<bool>);
-            impl Drop for Restore {
-                fn drop(&mut self) {
-                    winograd::TEST_MODE.set(self.0);
-                    winograd::TEST_WEIGHT_GRAD.set(self.1);
-                }
+        let old = (
+            winograd::TEST_MODE.replace(mode),
+            winograd::TEST_WEIGHT_GRAD.replace(weight_grad),
+        );
+        struct Restore(Option<winograd::Mode>, Option<bool>);
+        impl Drop for Restore {
+            fn drop(&mut self) {
+                winograd::TEST_MODE.set(self.0);
+                winograd::TEST_WEIGHT_GRAD.set(self.1);
             }
-            let _restore = Restore(old.0, old.1);
-            f()
-        })
+        }
+        let _restore = Restore(old.0, old.1);
+        f()
     }
 }
 
-/// Without tests there is no switch to carry.
+/// Without tests there are no Winograd switches to carry.
 #[cfg(not(test))]
-fn carry_stock<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
+fn carry_winograd_mode<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
     f
 }
 
