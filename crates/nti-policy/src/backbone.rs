@@ -287,9 +287,9 @@ mod tests {
         let image = Tensor::from_vec(image, (1, 3, 64, 96), &Device::Cpu).unwrap();
         let run = |mode| with_winograd_mode(mode, || net.forward(&image).unwrap());
         let (off, on) = (run(WinogradMode::Off), run(WinogradMode::Always(4)));
-        let scale = off.abs().unwrap().flatten_all().unwrap().max(0).unwrap();
-        let scale = scale.to_scalar::<f32>().unwrap();
-        let diff = crate::nn::fast::testing::max_diff(&on, &off);
+        use crate::nn::fast::testing::{max_diff, max_value};
+        let scale = max_value(&off.abs().unwrap());
+        let diff = max_diff(&on, &off);
         println!("largest feature {scale}, largest difference {diff:.2e}");
         assert!(scale > 0.0 && diff <= 1e-5 * scale, "{diff} of {scale}");
     }

@@ -109,9 +109,13 @@ fn with_stock<R>(on: bool, f: impl FnOnce() -> R) -> R {
 
 /// Runs `f` with the thread-local `flag` at `value`, restoring its old value after (a
 /// panic included).
-fn with_flag<R>(flag: &'static LocalKey<Cell<bool>>, value: bool, f: impl FnOnce() -> R) -> R {
-    struct Restore(&'static LocalKey<Cell<bool>>, bool);
-    impl Drop for Restore {
+fn with_flag<T: Copy + 'static, R>(
+    flag: &'static LocalKey<Cell<T>>,
+    value: T,
+    f: impl FnOnce() -> R,
+) -> R {
+    struct Restore<T: Copy + 'static>(&'static LocalKey<Cell<T>>, T);
+    impl<T: Copy + 'static> Drop for Restore<T> {
         fn drop(&mut self) {
             self.0.set(self.1);
         }
@@ -274,19 +278,9 @@ fn carry_winograd_mode<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + 
     let mode = winograd::TEST_MODE.get();
     let weight_grad = winograd::TEST_WEIGHT_GRAD.get();
     move || {
-        let old = (
-            winograd::TEST_MODE.replace(mode),
-            winograd::TEST_WEIGHT_GRAD.replace(weight_grad),
-        );
-        struct Restore(Option<winograd::Mode>, Option<bool>);
-        impl Drop for Restore {
-            fn drop(&mut self) {
-                winograd::TEST_MODE.set(self.0);
-                winograd::TEST_WEIGHT_GRAD.set(self.1);
-            }
-        }
-        let _restore = Restore(old.0, old.1);
-        f()
+        with_flag(&winograd::TEST_MODE, mode, || {
+            with_flag(&winograd::TEST_WEIGHT_GRAD, weight_grad, f)
+        })
     }
 }
 

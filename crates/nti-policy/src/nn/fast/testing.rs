@@ -15,19 +15,20 @@ pub(crate) fn seeded(shape: &[usize], seed: u64) -> Tensor {
     Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
 }
 
-/// The largest absolute difference of two same-shape tensors.
-pub(crate) fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
+/// The largest element of a tensor.
+pub(crate) fn max_value(t: &Tensor) -> f32 {
+    t.flatten_all()
         .unwrap()
         .max(0)
         .unwrap()
         .to_scalar::<f32>()
         .unwrap()
+}
+
+/// The largest absolute difference of two same-shape tensors.
+pub(crate) fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims());
+    max_value(&(a - b).unwrap().abs().unwrap())
 }
 
 /// The gradients of `Σ y ⊙ up` (every element of `y` weighted by `up`): how the tests

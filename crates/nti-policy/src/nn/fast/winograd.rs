@@ -147,14 +147,7 @@ thread_local! {
 /// Runs `f` with the Winograd mode at `mode` on this thread (tests).
 #[cfg(test)]
 pub(crate) fn with_mode<R>(mode: Mode, f: impl FnOnce() -> R) -> R {
-    struct Restore(Option<Mode>);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            TEST_MODE.set(self.0);
-        }
-    }
-    let _restore = Restore(TEST_MODE.replace(Some(mode)));
-    f()
+    super::with_flag(&TEST_MODE, Some(mode), f)
 }
 
 fn mode() -> Mode {
@@ -453,14 +446,7 @@ thread_local! {
 /// Runs `f` with the Winograd kernel gradient on or off on this thread (tests).
 #[cfg(test)]
 pub(crate) fn with_weight_grad<R>(on: bool, f: impl FnOnce() -> R) -> R {
-    struct Restore(Option<bool>);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            TEST_WEIGHT_GRAD.set(self.0);
-        }
-    }
-    let _restore = Restore(TEST_WEIGHT_GRAD.replace(Some(on)));
-    f()
+    super::with_flag(&TEST_WEIGHT_GRAD, Some(on), f)
 }
 
 /// The tile size of the Winograd kernel gradient of convolution `g`, or `None` for
@@ -877,7 +863,7 @@ fn transform_output<const M: usize, const A: usize, T: Tile<M, A>>(
 mod tests {
     use candle_core::{Tensor, Var};
 
-    use super::super::testing::{max_diff, seeded, weighted_sum_grads};
+    use super::super::testing::{max_diff, max_value, seeded, weighted_sum_grads};
     use super::super::{conv2d_bias_act, conv2d_bn_act};
     use super::*;
 
@@ -1004,16 +990,12 @@ mod tests {
             k: 3,
         };
         let kernel_scale = with_mode(Mode::Off, || {
-            x.abs()
-                .unwrap()
-                .apply_op2_no_bwd(&up.abs().unwrap(), &op)
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
+            max_value(
+                &x.abs()
+                    .unwrap()
+                    .apply_op2_no_bwd(&up.abs().unwrap(), &op)
+                    .unwrap(),
+            )
         });
         for m in [2, 4] {
             let on = grads(Mode::Always(m));
@@ -1054,14 +1036,6 @@ mod tests {
             pad: 1,
             k: 3,
         };
-        let max = |t: &Tensor| {
-            t.flatten_all()
-                .unwrap()
-                .max(0)
-                .unwrap()
-                .to_scalar::<f32>()
-                .unwrap()
-        };
         let bits = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         for (i, &(b, c, h, w, co)) in CASES.iter().enumerate() {
             let x = seeded(&[b, c, h, w], i as u64);
@@ -1073,11 +1047,12 @@ mod tests {
             };
             let im = grad(Mode::Off, true);
             let s = with_mode(Mode::Off, || {
-                max(&x
-                    .abs()
-                    .unwrap()
-                    .apply_op2_no_bwd(&dy.abs().unwrap(), &op)
-                    .unwrap())
+                max_value(
+                    &x.abs()
+                        .unwrap()
+                        .apply_op2_no_bwd(&dy.abs().unwrap(), &op)
+                        .unwrap(),
+                )
             });
             let wv = Var::from_tensor(&seeded(&[co, c, 3, 3], 90 + i as u64)).unwrap();
             let stock = with_mode(Mode::Off, || {
