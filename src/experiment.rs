@@ -498,6 +498,38 @@ pub struct TakeoverRule {
     pub latest_step: usize,
 }
 
+impl TakeoverRule {
+    /// Refuses a rule no rollout could follow: force levels that are not finite and
+    /// positive (a NaN level would never hand over, a negative one always), or a latest
+    /// step of 0 or above a million.
+    ///
+    /// ```
+    /// use nti::experiment::TakeoverRule;
+    /// assert!(TakeoverRule::default().validate().is_ok());
+    /// let nan = TakeoverRule { ee_force_n: f64::NAN, ..Default::default() };
+    /// assert!(nan.validate().unwrap_err().to_string().contains("ee_force_n"));
+    /// ```
+    pub fn validate(&self) -> Result<(), Error> {
+        for (name, level) in [
+            ("ee_force_n", self.ee_force_n),
+            ("prosthesis_n", self.prosthesis_n),
+        ] {
+            if !(level.is_finite() && level > 0.0) {
+                return Err(Error::Config(format!(
+                    "takeover rule: {name} must be a positive number of newtons, got {level}"
+                )));
+            }
+        }
+        if !(1..=1_000_000).contains(&self.latest_step) {
+            return Err(Error::Config(format!(
+                "takeover rule: latest_step must be in [1, 1000000], got {}",
+                self.latest_step
+            )));
+        }
+        Ok(())
+    }
+}
+
 impl Default for TakeoverRule {
     /// 5 N at the end effector (the safety layer halts at 8 N), the experienced
     /// operator's own comfort level of 2.5 N on the prosthesis, and a random step
@@ -654,6 +686,7 @@ pub fn collect_takeovers(
     expert: OperatorKind,
     rule: TakeoverRule,
 ) -> Result<TakeoverReport, Error> {
+    rule.validate()?;
     let mut report = TakeoverReport::default();
     let mut takeover_sum_s = 0.0;
     let operator = format!("{}+takeover", expert.name());

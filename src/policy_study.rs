@@ -300,11 +300,18 @@ pub fn takeover_rule(values: &[f64]) -> Result<TakeoverRule, Error> {
             "--takeover-rule: expected EE_N,PROSTHESIS_N,LATEST_STEP".into(),
         ));
     };
-    Ok(TakeoverRule {
+    if !(latest.is_finite() && latest >= 1.0) {
+        return Err(Error::Config(format!(
+            "--takeover-rule: LATEST_STEP must be a step count of at least 1, got {latest}"
+        )));
+    }
+    let rule = TakeoverRule {
         ee_force_n,
         prosthesis_n,
         latest_step: latest as usize,
-    })
+    };
+    rule.validate()?;
+    Ok(rule)
 }
 
 /// The takeover plan of `rounds` rounds of `rollouts` rollouts under the rule of
@@ -739,6 +746,16 @@ mod tests {
             (4.0, 1.5, 99)
         );
         assert!(takeover_rule(&[4.0, 1.5]).is_err());
+        for bad in [
+            [f64::NAN, 1.5, 150.0],
+            [4.0, -1.0, 150.0],
+            [4.0, 1.5, 0.5],
+            [4.0, 1.5, f64::INFINITY],
+            [4.0, 1.5, 2e6],
+        ] {
+            let e = takeover_rule(&bad).unwrap_err().to_string();
+            assert!(e.contains("takeover"), "{bad:?}: {e}");
+        }
     }
 
     #[test]
