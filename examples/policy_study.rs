@@ -72,6 +72,10 @@ struct Args {
     /// (privileged information; never shipped).
     #[arg(long)]
     oracle: bool,
+    /// The policy also sees its own last N executed increments (0: off; first
+    /// trainings only, not with --oracle or takeover rounds)
+    #[arg(long, default_value_t = 0)]
+    history: usize,
     /// Score this checkpoint instead of training one (the recipe flags are then ignored;
     /// not with --takeover-rounds, which trains its own first policy).
     #[arg(long)]
@@ -116,6 +120,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         test: a.test,
         score_checkpoints: a.score_checkpoints,
         oracle: a.oracle,
+        history: a.history,
         checkpoint: a.checkpoint,
         takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?,
     })

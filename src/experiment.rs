@@ -483,6 +483,144 @@ pub fn run_oracle_trials(
     Ok(out)
 }
 
+/// Components of one executed increment `[dx, dz, dθ]` in an [`ActionHistory`]'s state.
+pub const HISTORY_ACTION_DIM: usize = 3;
+
+/// A policy that is also given its own last `steps` executed increments (clamped to the
+/// trial's limits, oldest first, zeros before the first step), appended to its state:
+/// the operator's short memory (a wiggle's phase, a retraction under way), which the
+/// pose alone does not show. Trained on [`history_training_episodes`] and run by
+/// [`run_history_trials`]; a study switch (`policy_study --history`), not yet a model
+/// property.
+pub struct ActionHistory<'a> {
+    inner: &'a mut dyn Policy,
+    steps: usize,
+    limits: nti_core::IncrementLimits,
+    past: std::collections::VecDeque<[f32; HISTORY_ACTION_DIM]>,
+}
+
+impl<'a> ActionHistory<'a> {
+    /// Wraps `inner` with a history of `steps` increments clamped to `limits`.
+    pub fn new(inner: &'a mut dyn Policy, steps: usize, limits: nti_core::IncrementLimits) -> Self {
+        ActionHistory {
+            inner,
+            steps,
+            limits,
+            past: std::collections::VecDeque::with_capacity(steps + 1),
+        }
+    }
+
+    /// The history as it is appended to the state: `steps` × [`HISTORY_ACTION_DIM`]
+    /// values, oldest first, zero-padded at the front.
+    pub fn history(&self) -> Vec<f32> {
+        let mut out = vec![0.0; (self.steps - self.past.len()) * HISTORY_ACTION_DIM];
+        out.extend(self.past.iter().flatten());
+        out
+    }
+}
+
+impl Policy for ActionHistory<'_> {
+    fn reset(&mut self) {
+        self.past.clear();
+        self.inner.reset();
+    }
+
+    fn act(
+        &mut self,
+        observation: &nti_policy::Observation,
+    ) -> Result<nti_policy::PolicyAction, nti_policy::PolicyError> {
+        let mut seen = observation.clone();
+        seen.state.extend(self.history());
+        let act = self.inner.act(&seen)?;
+        if self.steps > 0 {
+            let sent = crate::system::policy_increment(&act.action)
+                .clamped(&self.limits)
+                .to_array();
+            self.past.push_back(sent.map(|v| v as f32));
+            if self.past.len() > self.steps {
+                self.past.pop_front();
+            }
+        }
+        Ok(act)
+    }
+}
+
+/// Training episodes with each step's previous `steps` recorded increments appended to
+/// the state, as an [`ActionHistory`] sees them at run time (oldest first, zeros before
+/// the episode's first step). The recorded increments are the ones sent, after clamping.
+///
+/// ```
+/// use nti::experiment::history_training_episodes;
+/// use nti_policy::TrainingEpisode;
+/// let ep = TrainingEpisode::new([1, 1, 1], vec![0.0; 3], 1, vec![10.0, 11.0, 12.0], 3,
+///     vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]).unwrap();
+/// let with = &history_training_episodes(vec![ep], 2).unwrap()[0];
+/// assert_eq!(with.state(0), &[10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+/// assert_eq!(with.state(2), &[12.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+/// ```
+pub fn history_training_episodes(
+    episodes: Vec<TrainingEpisode>,
+    steps: usize,
+) -> Result<Vec<TrainingEpisode>, Error> {
+    episodes
+        .into_iter()
+        .map(|ep| {
+            let (d, a) = (ep.state_dim(), ep.action_dim());
+            if a != HISTORY_ACTION_DIM {
+                return Err(Error::Config(format!(
+                    "action history: episodes have {a} action components, expected {HISTORY_ACTION_DIM}"
+                )));
+            }
+            let mut states = Vec::with_capacity(ep.len() * (d + steps * a));
+            for t in 0..ep.len() {
+                states.extend_from_slice(ep.state(t));
+                for back in (1..=steps).rev() {
+                    match t.checked_sub(back) {
+                        Some(u) => states.extend_from_slice(&ep.actions()[u * a..(u + 1) * a]),
+                        None => states.extend(std::iter::repeat_n(0.0, a)),
+                    }
+                }
+            }
+            Ok(TrainingEpisode::new(
+                ep.image_shape(),
+                ep.images().to_vec(),
+                d + steps * a,
+                states,
+                a,
+                ep.actions().to_vec(),
+            )?)
+        })
+        .collect()
+}
+
+/// [`run_trials`] for a policy trained on [`history_training_episodes`] with `steps`:
+/// each trial's policy is wrapped in an [`ActionHistory`].
+pub fn run_history_trials(
+    policy: &mut dyn Policy,
+    steps: usize,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seeds: Range<u64>,
+    config: &TrialConfig,
+) -> Result<Vec<(u64, TrialLog)>, Error> {
+    let mut out = Vec::new();
+    for seed in seeds {
+        let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
+        let mut wrapped = ActionHistory::new(&mut *policy, steps, config.limits);
+        let log = crate::system::run_shared_phantom_trial(
+            shared,
+            &mut wrapped,
+            perception,
+            camera,
+            config,
+            &mut |_, _, _| {},
+        )?;
+        out.push((seed, log));
+    }
+    Ok(out)
+}
+
 /// When the expert takes the tube over from the policy in an [`ExpertTakeover`]
 /// rollout: at the first step where the end-effector force or any prosthesis channel
 /// passes its level (what a supervising clinician watching the monitors would react

@@ -18,9 +18,10 @@
 //! ```
 
 use crate::experiment::{
-    finished_steps, kept_demonstrations, oracle_training_episodes, run_oracle_trials, run_trials,
-    train_with_takeovers, Demonstrator, KeptDemonstrations, Recipe, SeedSet, TakeoverPlan,
-    TakeoverReport, TakeoverRule, ORACLE_EXTRA_STATE,
+    finished_steps, history_training_episodes, kept_demonstrations, oracle_training_episodes,
+    run_history_trials, run_oracle_trials, run_trials, train_with_takeovers, Demonstrator,
+    KeptDemonstrations, Recipe, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule,
+    HISTORY_ACTION_DIM, ORACLE_EXTRA_STATE,
 };
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
@@ -86,6 +87,9 @@ pub struct PolicyStudyConfig {
     /// Diagnostic: a policy that also sees the five prosthesis channels (privileged
     /// information; never shipped).
     pub oracle: bool,
+    /// The policy also sees its own last `history` executed increments
+    /// ([`nti::experiment::ActionHistory`]); 0: off. First trainings only for now.
+    pub history: usize,
     /// Score this checkpoint instead of training one.
     pub checkpoint: Option<PathBuf>,
     /// Expert-takeover rounds after the first training (none: behaviour cloning only).
@@ -110,6 +114,7 @@ impl PolicyStudyConfig {
         if self.oracle {
             cfg.state_dim += ORACLE_EXTRA_STATE;
         }
+        cfg.state_dim += self.history * HISTORY_ACTION_DIM;
         cfg.loss.form = self.loss;
         if let Some(w) = self.window.filter(|_| cfg.recurrent_decoder) {
             cfg.recurrent_window = w;
@@ -292,6 +297,9 @@ pub fn parse_ensemble(spec: &str, variant: Variant) -> Result<EnsembleConfig, Er
     })
 }
 
+/// Most steps of `--history` (5 s at 10 Hz).
+pub const MAX_HISTORY: usize = 50;
+
 /// The takeover rule of `[ee_force_n, prosthesis_n, latest_step]` (newtons, newtons,
 /// steps; the step is truncated to a whole number).
 pub fn takeover_rule(values: &[f64]) -> Result<TakeoverRule, Error> {
@@ -350,6 +358,18 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     for spec in &config.ensembles {
         parse_ensemble(spec, config.variant)?;
     }
+    if config.history > 0 && (config.oracle || config.takeover_plan().is_some()) {
+        return Err(Error::Config(
+            "--history runs without --oracle and without takeover rounds (not yet supported)"
+                .into(),
+        ));
+    }
+    if config.history > MAX_HISTORY {
+        return Err(Error::Config(format!(
+            "--history {}: at most {MAX_HISTORY} steps",
+            config.history
+        )));
+    }
     let started = Instant::now();
     if let Some(dir) = &config.checkpoint {
         // A saved policy is scored as it is: no demonstrations are recorded or read.
@@ -396,10 +416,15 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         out,
     };
     let episodes = if config.oracle {
-        oracle_training_episodes(&dataset, &kept, &perception)
+        oracle_training_episodes(&dataset, &kept, &perception)?
+    } else if config.history > 0 {
+        history_training_episodes(
+            training_episodes(&dataset, &kept, &perception)?,
+            config.history,
+        )?
     } else {
-        training_episodes(&dataset, &kept, &perception)
-    }?;
+        training_episodes(&dataset, &kept, &perception)?
+    };
     eprintln!(
         "[{:4.0} s] {} of {} demonstrations kept",
         started.elapsed().as_secs_f64(),
@@ -550,19 +575,15 @@ impl Run<'_> {
             .map_err(io)?;
         for spec in ensembles {
             policy.set_ensemble(parse_ensemble(spec, a.variant)?)?;
-            let run = if a.oracle {
-                run_oracle_trials
+            let (seeds, trial) = (set.seeds(a.trials), TrialConfig::default());
+            let logs = if a.oracle {
+                run_oracle_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
+            } else if a.history > 0 {
+                let p = self.perception;
+                run_history_trials(policy, a.history, p, &phantom, &camera, seeds, &trial)
             } else {
-                run_trials
-            };
-            let logs = run(
-                policy,
-                self.perception,
-                &phantom,
-                &camera,
-                set.seeds(a.trials),
-                &TrialConfig::default(),
-            )?;
+                run_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
+            }?;
             let ok = logs.iter().filter(|(_, l)| l.end.is_success()).count();
             let peaks: Vec<serde_json::Value> = logs
                 .iter()
@@ -578,7 +599,7 @@ impl Run<'_> {
             let line = json!({
                 "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
                 "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
-                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "seed": a.seed,
+                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
             });
             writeln!(file, "{line}").map_err(io)?;
@@ -626,6 +647,7 @@ mod tests {
             test: false,
             score_checkpoints: false,
             oracle: true,
+            history: 0,
             checkpoint: None,
             takeover: None,
         }
@@ -683,6 +705,7 @@ mod tests {
         let c = PolicyStudyConfig {
             variant: Variant::Acct,
             oracle: false,
+            history: 0,
             ..config()
         };
         let small = PolicyConfig::small(Variant::Acct);
@@ -756,6 +779,39 @@ mod tests {
             let e = takeover_rule(&bad).unwrap_err().to_string();
             assert!(e.contains("takeover"), "{bad:?}: {e}");
         }
+    }
+
+    #[test]
+    fn a_history_with_takeover_rounds_or_too_long_is_refused_before_any_work() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            history: 5,
+            takeover: Some(TakeoverPlan {
+                rounds: 1,
+                rollouts: 2,
+                rule: TakeoverRule::default(),
+            }),
+            ..config()
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("--history"), "{e}");
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            history: MAX_HISTORY + 1,
+            oracle: false,
+            takeover: None,
+            ..config()
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("at most"), "{e}");
+        assert!(!dir.path().join("study").exists(), "nothing was written");
+        let c = PolicyStudyConfig {
+            history: 4,
+            oracle: false,
+            ..config()
+        };
+        assert_eq!(c.policy_config().state_dim, 6 + 4 * HISTORY_ACTION_DIM);
     }
 
     #[test]

@@ -3,8 +3,8 @@
 //! with other settings.
 
 use nti::experiment::{
-    select_round, Group, ProsthesisOracle, Recipe, SeedSet, Selection, Study, TakeoverPlan,
-    TakeoverRule,
+    select_round, ActionHistory, Group, ProsthesisOracle, Recipe, SeedSet, Selection, Study,
+    TakeoverPlan, TakeoverRule,
 };
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_policy::{TrainConfig, Variant};
@@ -188,6 +188,53 @@ impl Policy for Recorder {
             confidence: 1.0,
         })
     }
+}
+
+/// Records the states it is given and pushes forward by 5 mm a step, past the limits.
+struct Pusher(Vec<Vec<f32>>);
+
+impl Policy for Pusher {
+    fn reset(&mut self) {
+        self.0.clear();
+    }
+    fn act(&mut self, o: &Observation) -> Result<PolicyAction, PolicyError> {
+        self.0.push(o.state.clone());
+        Ok(PolicyAction {
+            action: vec![0.005, -0.0001, 0.0],
+            confidence: 1.0,
+        })
+    }
+}
+
+#[test]
+fn the_action_history_appends_the_clamped_increments_sent_oldest_first() {
+    let limits = nti_core::IncrementLimits::default();
+    let sent = nti::system::policy_increment(&[0.005, -0.0001, 0.0])
+        .clamped(&limits)
+        .to_array()
+        .map(|v| v as f32);
+    assert!(sent[0] < 0.005, "the push is clamped: {sent:?}");
+    let mut inner = Pusher(Vec::new());
+    let obs = Observation {
+        image_shape: [1, 1, 1],
+        image: vec![0.0],
+        state: vec![9.0],
+    };
+    {
+        let mut wrapped = ActionHistory::new(&mut inner, 2, limits);
+        for _ in 0..3 {
+            wrapped.act(&obs).unwrap();
+        }
+    }
+    let mut want = vec![vec![9.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]];
+    want.push([&[9.0, 0.0, 0.0, 0.0][..], &sent[..]].concat());
+    want.push([&[9.0][..], &sent[..], &sent[..]].concat());
+    assert_eq!(inner.0, want);
+    let mut wrapped = ActionHistory::new(&mut inner, 2, limits);
+    wrapped.act(&obs).unwrap();
+    wrapped.reset();
+    wrapped.act(&obs).unwrap();
+    assert_eq!(inner.0, vec![want[0].clone()], "reset forgets the history");
 }
 
 #[test]
