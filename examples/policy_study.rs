@@ -80,6 +80,11 @@ struct Args {
     /// not with --takeover-rounds, which trains its own first policy).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
+    /// Score a committee of these checkpoints, comma-separated (their actions averaged,
+    /// each keeping its own recurrent state and ensemble; nti_policy::Committee) instead
+    /// of training one
+    #[arg(long, value_delimiter = ',')]
+    committee: Vec<PathBuf>,
     /// Expert-takeover (DAgger) rounds after the first training, each retrained from
     /// scratch and scored as `<tag>-r<k>` (nti::experiment::train_with_takeovers).
     #[arg(long, default_value_t = 0)]
@@ -121,6 +126,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         score_checkpoints: a.score_checkpoints,
         oracle: a.oracle,
         history: a.history,
+        committee: a.committee,
         checkpoint: a.checkpoint,
         takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?,
     })

@@ -28,8 +28,8 @@ use crate::system::{training_episodes, trial_metrics, TrialConfig};
 use crate::Error;
 use nti_data::ForceFilterConfig;
 use nti_policy::{
-    ChunkingPolicy, EnsembleConfig, IndexOrder, LossForm, LrSchedule, PolicyConfig, TrainConfig,
-    Trainer, TrainingEpisode, Variant, Weighting,
+    ChunkingPolicy, Committee, EnsembleConfig, IndexOrder, LossForm, LrSchedule, Policy,
+    PolicyConfig, PolicyError, TrainConfig, Trainer, TrainingEpisode, Variant, Weighting,
 };
 use nti_sim::{CameraConfig, OperatorKind, PhantomConfig};
 use serde_json::json;
@@ -92,6 +92,9 @@ pub struct PolicyStudyConfig {
     pub history: usize,
     /// Score this checkpoint instead of training one.
     pub checkpoint: Option<PathBuf>,
+    /// Score a [`Committee`] of these checkpoints (their actions averaged) instead of
+    /// training one; empty: none.
+    pub committee: Vec<PathBuf>,
     /// Expert-takeover rounds after the first training (none: behaviour cloning only).
     pub takeover: Option<TakeoverPlan>,
 }
@@ -358,6 +361,18 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     for spec in &config.ensembles {
         parse_ensemble(spec, config.variant)?;
     }
+    if !config.committee.is_empty()
+        && (config.checkpoint.is_some()
+            || config.takeover_plan().is_some()
+            || config.oracle
+            || config.history > 0)
+    {
+        return Err(Error::Config(
+            "--committee scores saved checkpoints as they are: drop --checkpoint, \
+             --takeover-rounds, --oracle and --history"
+                .into(),
+        ));
+    }
     if config.history > 0 && (config.oracle || config.takeover_plan().is_some()) {
         return Err(Error::Config(
             "--history runs without --oracle and without takeover rounds (not yet supported)"
@@ -371,6 +386,21 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         )));
     }
     let started = Instant::now();
+    if !config.committee.is_empty() {
+        let mut committee = Committee::load(&config.committee)?;
+        let first = committee.members()[0].config();
+        let perception = perception_for(first);
+        let mut run = Run {
+            config,
+            perception: &perception,
+            kept: None,
+            window: first.recurrent_window,
+            image: [first.image_height, first.image_width],
+            started,
+            out,
+        };
+        return run.score(&config.tag, &mut committee, json!(null), &config.ensembles);
+    }
     if let Some(dir) = &config.checkpoint {
         // A saved policy is scored as it is: no demonstrations are recorded or read.
         let mut policy = ChunkingPolicy::load(dir)?;
@@ -454,6 +484,25 @@ fn perception_for(cfg: &PolicyConfig) -> Perception {
         image_height: cfg.image_height,
         ..Default::default()
     })
+}
+
+/// A policy the study scores: one model or a [`Committee`], whose run-time ensemble
+/// each scored line sets.
+trait Scored: Policy {
+    /// Sets the run-time ensemble (every member's, for a committee).
+    fn set_ensemble(&mut self, ensemble: EnsembleConfig) -> Result<(), PolicyError>;
+}
+
+impl Scored for ChunkingPolicy {
+    fn set_ensemble(&mut self, ensemble: EnsembleConfig) -> Result<(), PolicyError> {
+        ChunkingPolicy::set_ensemble(self, ensemble)
+    }
+}
+
+impl Scored for Committee {
+    fn set_ensemble(&mut self, ensemble: EnsembleConfig) -> Result<(), PolicyError> {
+        Committee::set_ensemble(self, ensemble)
+    }
 }
 
 /// What the steps of one run share.
@@ -556,7 +605,7 @@ impl Run<'_> {
     fn score(
         &mut self,
         tag: &str,
-        policy: &mut ChunkingPolicy,
+        policy: &mut dyn Scored,
         fit: serde_json::Value,
         ensembles: &[String],
     ) -> Result<(), Error> {
@@ -599,7 +648,7 @@ impl Run<'_> {
             let line = json!({
                 "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
                 "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
-                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "seed": a.seed,
+                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "committee": a.committee, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
             });
             writeln!(file, "{line}").map_err(io)?;
@@ -648,6 +697,7 @@ mod tests {
             score_checkpoints: false,
             oracle: true,
             history: 0,
+            committee: Vec::new(),
             checkpoint: None,
             takeover: None,
         }
@@ -706,6 +756,7 @@ mod tests {
             variant: Variant::Acct,
             oracle: false,
             history: 0,
+            committee: Vec::new(),
             ..config()
         };
         let small = PolicyConfig::small(Variant::Acct);
@@ -782,7 +833,7 @@ mod tests {
     }
 
     #[test]
-    fn a_history_with_takeover_rounds_or_too_long_is_refused_before_any_work() {
+    fn a_history_or_a_committee_that_cannot_run_is_refused_before_any_work() {
         let dir = tempfile::tempdir().unwrap();
         let c = PolicyStudyConfig {
             out: dir.path().join("study"),
@@ -812,6 +863,24 @@ mod tests {
             ..config()
         };
         assert_eq!(c.policy_config().state_dim, 6 + 4 * HISTORY_ACTION_DIM);
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            committee: vec![dir.path().join("a"), dir.path().join("b")],
+            checkpoint: Some(dir.path().join("a")),
+            ..config()
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("--committee"), "{e}");
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            committee: vec![dir.path().join("missing")],
+            oracle: false,
+            takeover: None,
+            ..config()
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("missing"), "{e}");
+        assert!(!dir.path().join("study").exists(), "nothing was written");
     }
 
     #[test]

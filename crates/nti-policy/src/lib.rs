@@ -53,6 +53,7 @@ use std::path::PathBuf;
 mod backbone;
 pub mod bench;
 pub mod checkpoint;
+pub mod committee;
 pub mod config;
 pub mod data;
 pub mod device;
@@ -66,6 +67,7 @@ pub mod policy;
 pub mod train;
 pub mod validate;
 
+pub use committee::Committee;
 pub use config::{BackboneConfig, LrSchedule, PolicyConfig, TrainConfig, Variant};
 pub use data::TrainingEpisode;
 pub use device::DeviceChoice;
