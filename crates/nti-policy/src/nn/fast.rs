@@ -470,6 +470,26 @@ unsafe fn gemm_block(
     )
 }
 
+/// [`ROW_BLOCKS_FROM`], or (tests) this thread's override; `NTI_ROW_BLOCKS=0` (read
+/// once per process) turns the row blocks off, every im2col matrix whole as before.
+fn row_blocks_from() -> usize {
+    #[cfg(test)]
+    if let Some(v) = TEST_ROW_BLOCKS_FROM.get() {
+        return v;
+    }
+    static FROM: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *FROM.get_or_init(|| match std::env::var("NTI_ROW_BLOCKS").as_deref() {
+        Ok("0") => usize::MAX,
+        _ => ROW_BLOCKS_FROM,
+    })
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Test override of [`ROW_BLOCKS_FROM`] on this thread.
+    static TEST_ROW_BLOCKS_FROM: Cell<Option<usize>> = const { Cell::new(None) };
+}
+
 /// A per-thread scratch buffer, kept across calls.
 type Scratch = Cell<Vec<f32>>;
 
@@ -554,40 +574,133 @@ fn split_phases(g: &Geom, img: &[f32], ph: &mut [f32]) {
 /// phase-split copy (`row_len` s·⌈W / s⌉, [`split_phases`]).
 fn im2col_rows(g: &Geom, src: &[f32], row_len: usize, col: &mut [f32]) {
     let n = g.n();
-    let pw = row_len / g.stride;
     col.par_chunks_mut(n)
         .enumerate()
         .with_min_len(rows_per_task(n))
-        .for_each(|(r, row)| {
-            let (c, ky, kx) = (r / (g.k * g.k), (r / g.k) % g.k, r % g.k);
-            let plane = &src[c * g.h * row_len..(c + 1) * g.h * row_len];
-            for oy in 0..g.ho {
-                let out = &mut row[oy * g.wo..(oy + 1) * g.wo];
-                let iy = (oy * g.stride + ky) as isize - g.pad as isize;
-                if iy < 0 || iy >= g.h as isize {
-                    out.fill(0.0);
-                    continue;
+        .for_each(|(r, row)| im2col_row(g, src, row_len, r, 0..g.ho, row));
+}
+
+/// Row `r` = (c, ky, kx) of the im2col matrix for the output rows `oys`, into `row`
+/// ((oys.end − oys.start)·Wo values), from `src` as [`im2col_rows`] takes it.
+fn im2col_row(
+    g: &Geom,
+    src: &[f32],
+    row_len: usize,
+    r: usize,
+    oys: std::ops::Range<usize>,
+    row: &mut [f32],
+) {
+    let pw = row_len / g.stride;
+    let (c, ky, kx) = (r / (g.k * g.k), (r / g.k) % g.k, r % g.k);
+    let plane = &src[c * g.h * row_len..(c + 1) * g.h * row_len];
+    // Output columns whose input column ix = ox·s + kx − p lies in [0, W).
+    let lo = (g.pad.saturating_sub(kx)).div_ceil(g.stride).min(g.wo);
+    let hi = if g.w + g.pad > kx {
+        ((g.w + g.pad - kx - 1) / g.stride + 1).min(g.wo)
+    } else {
+        0
+    }
+    .max(lo);
+    let y0 = oys.start;
+    for oy in oys {
+        let out = &mut row[(oy - y0) * g.wo..(oy - y0 + 1) * g.wo];
+        let iy = (oy * g.stride + ky) as isize - g.pad as isize;
+        if iy < 0 || iy >= g.h as isize {
+            out.fill(0.0);
+            continue;
+        }
+        let line = &plane[iy as usize * row_len..(iy as usize + 1) * row_len];
+        out[..lo].fill(0.0);
+        out[hi..].fill(0.0);
+        if lo == hi {
+            continue;
+        }
+        // Input columns first, first + s, …: phase first % s from first / s on.
+        let first = lo * g.stride + kx - g.pad;
+        let start = (first % g.stride) * pw + first / g.stride;
+        out[lo..hi].copy_from_slice(&line[start..start + hi - lo]);
+    }
+}
+
+/// From this many values of one image's im2col matrix on (32 MB, the development
+/// machine's L3 cache), [`conv_in_row_blocks`] computes the convolution block by block
+/// of output rows instead of materialising the whole matrix: the paper preset's 7x7
+/// stride-2 stem (147 x 76 800 values, 45 MB). Timed per shape (`row_block_timings`, 1
+/// and 2 threads, load 4 to 10, so relative only), the stem took 0.64 to 0.75 of the
+/// whole matrix's time in every round; the first stride-2 3x3 convolution (576 x 4 800
+/// values, 11 MB, which L3 holds) between 0.67 and 1.3 (each block packs the 295 kB
+/// kernel again, about the traffic the blocks save), the later ones (1 152 x 1 200,
+/// 2 304 x 300) as fast or slower; the small preset's (at most 9 x 768) never come near.
+const ROW_BLOCKS_FROM: usize = 1 << 23;
+
+/// About this many values of the im2col matrix per block of [`conv_in_row_blocks`]
+/// (512 kB: the block stays in a core's L2 cache, 1 MB on the development machine,
+/// between its im2col and its gemm).
+const ROW_BLOCK_VALUES: usize = 1 << 17;
+
+thread_local! {
+    /// The im2col block of [`conv_in_row_blocks`], kept across calls.
+    static BLOCK_SCRATCH: Scratch = const { Cell::new(Vec::new()) };
+}
+
+/// One image's convolution `dst` (C_out, Ho·Wo) = `w` (C_out, C·k·k) · im2col(`img`),
+/// each output row through `epi`, in blocks of whole output rows (about
+/// [`ROW_BLOCK_VALUES`] values of the im2col matrix each): one rayon task per block
+/// builds its columns of the matrix in a thread-local buffer, multiplies them with
+/// a single-threaded gemm and applies the epilogue, while they are still in cache.
+/// The whole matrix (45 MB for the paper's stem) is never written out and read back,
+/// and the three passes need no joins between them. The blocks depend only on the
+/// shape (not on the thread count), and each output element is summed by one gemm
+/// call: the results are deterministic.
+fn conv_in_row_blocks(g: &Geom, img: &[f32], w: &[f32], dst: &mut [f32], epi: &Epilogue) {
+    let (n, kd) = (g.n(), g.kdim());
+    let rows = (ROW_BLOCK_VALUES / (kd * g.wo).max(1)).clamp(1, g.ho.max(1));
+    let blocks = g.ho.div_ceil(rows);
+    assert!(dst.len() >= g.co * n && w.len() >= g.co * kd);
+    let dp = Shared(dst.as_mut_ptr());
+    let run = |src: &[f32], row_len: usize| {
+        (0..blocks).into_par_iter().for_each(|bi| {
+            let (y0, y1) = (bi * rows, ((bi + 1) * rows).min(g.ho));
+            let cols = (y1 - y0) * g.wo;
+            with_buffer(&BLOCK_SCRATCH, kd * cols, |col| {
+                for (r, row) in col.chunks_mut(cols).enumerate() {
+                    im2col_row(g, src, row_len, r, y0..y1, row);
                 }
-                let line = &plane[iy as usize * row_len..(iy as usize + 1) * row_len];
-                // Output columns whose input column ix = ox·s + kx − p lies in [0, W).
-                let lo = (g.pad.saturating_sub(kx)).div_ceil(g.stride).min(g.wo);
-                let hi = if g.w + g.pad > kx {
-                    ((g.w + g.pad - kx - 1) / g.stride + 1).min(g.wo)
-                } else {
-                    0
+                let d = dp.get();
+                // SAFETY: the block writes columns y0·Wo..y1·Wo of every row of `dst`
+                // (C_out rows of n, asserted above), which no other block touches;
+                // `w` (C_out, kd) and `col` (kd, cols) are read inside their lengths;
+                // `dst` outlives the loop.
+                unsafe {
+                    gemm_block(
+                        (g.co, cols, kd),
+                        d.add(y0 * g.wo),
+                        n,
+                        false,
+                        w.as_ptr(),
+                        (kd, 1),
+                        col.as_ptr(),
+                        (cols, 1),
+                        Parallelism::None,
+                    );
+                    for c in 0..g.co {
+                        // SAFETY: as above, this block's columns of row c.
+                        let row = std::slice::from_raw_parts_mut(d.add(c * n + y0 * g.wo), cols);
+                        epi.apply(row, c);
+                    }
                 }
-                .max(lo);
-                out[..lo].fill(0.0);
-                out[hi..].fill(0.0);
-                if lo == hi {
-                    continue;
-                }
-                // Input columns first, first + s, …: phase first % s from first / s on.
-                let first = lo * g.stride + kx - g.pad;
-                let start = (first % g.stride) * pw + first / g.stride;
-                out[lo..hi].copy_from_slice(&line[start..start + hi - lo]);
-            }
+            });
         });
+    };
+    if g.stride == 1 {
+        run(img, g.w);
+    } else {
+        let pw = g.w.div_ceil(g.stride);
+        with_buffer(&PHASES, g.in_len().div_ceil(g.w) * g.stride * pw, |ph| {
+            split_phases(g, img, ph);
+            run(ph, g.stride * pw);
+        });
+    }
 }
 
 /// Adds the im2col-shaped gradient `col` (C·k·k, Ho·Wo) back onto the image gradient
@@ -710,6 +823,9 @@ impl CustomOp3 for ConvBiasAct {
         for (img, dst) in x.chunks(g.in_len()).zip(out.chunks_mut(g.co * n)) {
             if g.is_pointwise() {
                 matmul((g.co, n, kd), dst, false, w, (kd, 1), img, (n, 1));
+            } else if kd * n >= row_blocks_from() {
+                conv_in_row_blocks(&g, img, w, dst, &epi);
+                continue;
             } else {
                 with_scratch(kd * n, |col| {
                     im2col(&g, img, col);
@@ -1907,7 +2023,7 @@ pub(crate) fn adamw_update(
 mod tests {
     use candle_core::{Device, Tensor, Var};
 
-    use super::testing::{max_diff, seeded, weighted_sum_grads};
+    use super::testing::{max_diff, max_value, seeded, weighted_sum_grads};
     use super::*;
 
     /// The stock-ops switch of a test travels with a step handed to the pool (else the
@@ -2264,6 +2380,142 @@ mod tests {
                 let (a, e) = (gf.get(v).unwrap(), gs.get(v).unwrap());
                 assert!(max_diff(a, e) < 1e-4, "case {i} {name} gradient");
             }
+        }
+    }
+
+    /// The convolution in blocks of output rows (the paper stem's path) against the
+    /// whole-matrix im2col path and Candle's conv2d, on odd sizes, batches, strides 1 to
+    /// 3, blocks of one row up to the whole image, with bias, folded batch norm and
+    /// ReLU; its gradients (the backward is the same op's) against Candle's; and the
+    /// same bits on a one-thread pool.
+    #[test]
+    fn convolution_in_row_blocks_matches_the_whole_matrix_and_candle() {
+        let blocked =
+            |f: &(dyn Fn() -> Tensor + Sync)| with_flag(&TEST_ROW_BLOCKS_FROM, Some(0), f);
+        let whole =
+            |f: &(dyn Fn() -> Tensor + Sync)| with_flag(&TEST_ROW_BLOCKS_FROM, Some(usize::MAX), f);
+        let bits = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        // (batch, c_in, h, w, c_out, k, stride, pad)
+        let cases = [
+            (2, 3, 37, 29, 5, 7, 2, 3),
+            (1, 3, 13, 11, 4, 7, 2, 3),
+            (3, 6, 17, 9, 7, 3, 2, 1),
+            (2, 5, 11, 14, 3, 3, 1, 1),
+            (1, 4, 8, 7, 6, 3, 3, 1),
+            (2, 2, 1, 1, 3, 3, 2, 1),
+            (1, 40, 9, 10, 33, 3, 2, 1),
+        ];
+        for (i, &(b, c, h, w, co, k, s, p)) in cases.iter().enumerate() {
+            let x = Var::from_tensor(&seeded(&[b, c, h, w], 300 + i as u64)).unwrap();
+            let wt =
+                Var::from_tensor(&(seeded(&[co, c, k, k], 400 + i as u64) * 0.3).unwrap()).unwrap();
+            let bias = Var::from_tensor(&(seeded(&[co], 500 + i as u64) * 0.2).unwrap()).unwrap();
+            let scale = (seeded(&[co], 600 + i as u64).abs().unwrap() + 0.5).unwrap();
+            let g = Geom::new(x.dims(), wt.dims(), s, p).unwrap();
+            let rows = (ROW_BLOCK_VALUES / (g.kdim() * g.wo)).clamp(1, g.ho);
+            for relu in [false, true] {
+                let stock = x.conv2d(&wt, p, s, 1, 1).unwrap();
+                let stock_b = stock_relu(&stock, &bias, relu);
+                let stock_bn = stock
+                    .broadcast_mul(&scale.reshape((1, co, 1, 1)).unwrap())
+                    .unwrap()
+                    .broadcast_add(&bias.reshape((1, co, 1, 1)).unwrap())
+                    .unwrap();
+                let stock_bn = if relu {
+                    stock_bn.relu().unwrap()
+                } else {
+                    stock_bn
+                };
+                let biased = || conv2d_bias_act(&x, &wt, &bias, s, p, relu).unwrap();
+                let folded = || conv2d_bn_act(&x, &wt, &scale, &bias, s, p, relu, None).unwrap();
+                for (name, f, stock) in [
+                    ("biased", &biased as &(dyn Fn() -> Tensor + Sync), &stock_b),
+                    ("folded", &folded, &stock_bn),
+                ] {
+                    let (bl, wh) = (blocked(f), whole(f));
+                    let scale_of = max_value(&wh.abs().unwrap()).max(1.0);
+                    for (against, e) in [("whole matrix", &wh), ("Candle", stock)] {
+                        let d = max_diff(&bl, e);
+                        assert!(
+                            d <= 1e-6 * scale_of,
+                            "case {i} ({rows} rows a block) {name} relu {relu} against {against}: {d}"
+                        );
+                    }
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(1)
+                        .build()
+                        .unwrap();
+                    let one = pool.install(|| blocked(f));
+                    assert_eq!(bits(&one), bits(&bl), "case {i} {name}: thread count");
+                    assert_eq!(bits(&blocked(f)), bits(&bl), "case {i} {name}: rerun");
+                }
+            }
+            // Gradients through a blocked forward (every argument gets one).
+            let up = seeded(&[b, co, g.ho, g.wo], 700 + i as u64);
+            let fast = with_flag(&TEST_ROW_BLOCKS_FROM, Some(0), || {
+                conv2d_bias_act(&x, &wt, &bias, s, p, true).unwrap()
+            });
+            let stock = stock_relu(&reference_conv(&x, &wt, s, p), &bias, true);
+            let (gf, gs) = (
+                weighted_sum_grads(&fast, &up),
+                weighted_sum_grads(&stock, &up),
+            );
+            for (name, v) in [("input", &x), ("kernel", &wt), ("bias", &bias)] {
+                let (a, e) = (gf.get(v).unwrap(), gs.get(v).unwrap());
+                assert!(max_diff(a, e) < 1e-4, "case {i} {name} gradient");
+            }
+        }
+        // By default the paper's stem takes the path; its stride-2 3x3 convolutions and
+        // the small preset's convolutions do not.
+        let g = |dims: [usize; 4], k, co, s, p| Geom::new(&dims, &[co, dims[1], k, k], s, p);
+        let blocked_by_default = |g: Geom| g.kdim() * g.n() >= ROW_BLOCKS_FROM;
+        assert!(blocked_by_default(
+            g([1, 3, 480, 640], 7, 64, 2, 3).unwrap()
+        ));
+        assert!(!blocked_by_default(
+            g([1, 64, 120, 160], 3, 128, 2, 1).unwrap()
+        ));
+        assert!(!blocked_by_default(
+            g([1, 128, 60, 80], 3, 256, 2, 1).unwrap()
+        ));
+        assert!(!blocked_by_default(g([1, 1, 48, 64], 3, 16, 2, 1).unwrap()));
+    }
+
+    /// Timings of the paper's im2col convolutions (the stem and the stride-2 3x3 ones),
+    /// whole matrix against row blocks, interleaved, best of 7 (`cargo test --release
+    /// -p nti-policy --lib row_block_timings -- --ignored --nocapture`).
+    #[test]
+    #[ignore = "timing, not a check"]
+    fn row_block_timings() {
+        use std::time::Instant;
+        for (c, h, w, co, k, s, p) in [
+            (3, 480, 640, 64, 7, 2, 3),
+            (64, 120, 160, 128, 3, 2, 1),
+            (128, 60, 80, 256, 3, 2, 1),
+            (256, 30, 40, 512, 3, 2, 1),
+        ] {
+            let x = seeded(&[1, c, h, w], 1);
+            let wt = (seeded(&[co, c, k, k], 2) * 0.1).unwrap();
+            let (scale, shift) = (seeded(&[co], 3), seeded(&[co], 4));
+            let mut best = [f64::MAX; 2];
+            for _ in 0..7 {
+                for (i, from) in [usize::MAX, 0].into_iter().enumerate() {
+                    let t = in_pool(true, || {
+                        with_flag(&TEST_ROW_BLOCKS_FROM, Some(from), || {
+                            let run = || conv2d_bn_act(&x, &wt, &scale, &shift, s, p, true, None);
+                            let _ = run().unwrap();
+                            let start = Instant::now();
+                            let _ = run().unwrap();
+                            start.elapsed().as_secs_f64() * 1e3
+                        })
+                    });
+                    best[i] = best[i].min(t);
+                }
+            }
+            println!(
+                "{c:3} -> {co:3}, {k}x{k}/{s} at {h}x{w}: whole matrix {:7.2} ms, row blocks {:7.2} ms",
+                best[0], best[1]
+            );
         }
     }
 
