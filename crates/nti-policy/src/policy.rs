@@ -356,7 +356,10 @@ impl Policy for ChunkingPolicy {
             self.previous.as_ref(),
         )?;
         if self.model.config().recurrent_decoder {
-            self.previous = Some(out.decoder_out);
+            // Detached: the output of tracked weights holds its whole forward graph
+            // (every activation of the step), and the next step's graph would hold this
+            // one, so an episode's steps all stayed alive (about 135 MB per paper step).
+            self.previous = Some(out.decoder_out.detach());
         }
         let (actions, confidence) = self.chunk_values(&out.actions, out.confidence.as_ref())?;
         let e = self.ensemble.push(&actions, confidence.as_deref())?;
@@ -373,5 +376,56 @@ impl Policy for ChunkingPolicy {
 
     fn last_chunk(&self) -> Option<&ChunkPrediction> {
         self.last_chunk.as_ref()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::synthetic_episode;
+    use crate::Variant;
+
+    #[test]
+    fn the_recurrent_state_carried_between_steps_holds_no_graph() {
+        let mut cfg = PolicyConfig::small(Variant::Racct);
+        cfg.chunk_size = 5;
+        let varmap = VarMap::new();
+        let model = ChunkingModel::new(&cfg, &varmap, 0, &Device::Cpu).unwrap();
+        let stats = NormStats::identity(cfg.image_channels, cfg.state_dim, cfg.action_dim);
+        let mut policy = ChunkingPolicy::new(model, varmap, stats).unwrap();
+        let ep = synthetic_episode(&cfg, 1).unwrap();
+        let obs = Observation {
+            image_shape: [cfg.image_channels, cfg.image_height, cfg.image_width],
+            image: ep.image(0).to_vec(),
+            state: ep.state(0).to_vec(),
+        };
+        // The model's own output is tracked (its weights are variables): kept as is, it
+        // would hold the step's whole graph, and the next step's graph this one.
+        let (img, st) = policy
+            .inputs(&obs.image, &obs.image_shape, &obs.state, 1)
+            .unwrap();
+        let input = StepInput {
+            image: &img,
+            state: &st,
+            target: None,
+        };
+        assert!(policy
+            .model
+            .forward_step(&input, None)
+            .unwrap()
+            .decoder_out
+            .track_op());
+        let first = policy.act(&obs).unwrap();
+        let second = policy.act(&obs).unwrap();
+        let carried = policy
+            .previous
+            .as_ref()
+            .expect("a recurrent variant carries its state");
+        assert!(!carried.track_op());
+        assert!(first
+            .action
+            .iter()
+            .chain(&second.action)
+            .all(|v| v.is_finite()));
     }
 }

@@ -565,7 +565,8 @@ impl Trainer {
                     count[j] += 1;
                 }
                 if cfg.recurrent_decoder {
-                    previous = Some(out.decoder_out);
+                    // Detached, as at run time: no graph kept across the episode.
+                    previous = Some(out.decoder_out.detach());
                 }
             }
         }
