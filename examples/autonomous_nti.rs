@@ -38,6 +38,13 @@ use nti::main_job::{run_main_job_observed, MainJobConfig};
 use nti::observe::RerunArgs;
 use std::process::ExitCode;
 
+/// mimalloc, which keeps freed pages for the next allocation where the system allocator
+/// hands large blocks back to the kernel (feature `mimalloc`, default on;
+/// [`nti_policy::allocator`]).
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: nti_policy::allocator::MiMalloc = nti_policy::allocator::MiMalloc;
+
 #[derive(Parser)]
 #[command(
     name = "autonomous_nti",
@@ -51,6 +58,8 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "mimalloc")]
+    nti_policy::allocator::keep_freed_pages();
     let args = Args::parse();
     if let Err(message) = args.job.check_seeds() {
         Args::command()

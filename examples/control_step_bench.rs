@@ -19,6 +19,13 @@ use clap::Parser;
 use nti::benchmark::{control_step_bench, StepBenchConfig};
 use std::process::ExitCode;
 
+/// mimalloc, which keeps freed pages for the next allocation where the system allocator
+/// hands large blocks back to the kernel (feature `mimalloc`, default on;
+/// [`nti_policy::allocator`]).
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: nti_policy::allocator::MiMalloc = nti_policy::allocator::MiMalloc;
+
 #[derive(Parser)]
 #[command(about = "Time the full control step (frame -> segmentation -> policy -> command)")]
 struct Args {
@@ -42,6 +49,8 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "mimalloc")]
+    nti_policy::allocator::keep_freed_pages();
     let args = Args::parse();
     let config = StepBenchConfig {
         small_steps: args.small_steps,

@@ -29,6 +29,13 @@ use nti_policy::Variant;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// mimalloc, which keeps freed pages for the next allocation where the system allocator
+/// hands large blocks back to the kernel (feature `mimalloc`, default on;
+/// [`nti_policy::allocator`]).
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: nti_policy::allocator::MiMalloc = nti_policy::allocator::MiMalloc;
+
 #[derive(Parser)]
 #[command(about = "The paper's evaluation on the phantom: operators and ACT/ACCT/RACT/RACCT")]
 struct Args {
@@ -75,6 +82,8 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "mimalloc")]
+    nti_policy::allocator::keep_freed_pages();
     let args = Args::parse();
     let result = Recipe::by_name(&args.recipe).and_then(|recipe| {
         let config = EvaluationConfig {

@@ -14,6 +14,13 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// mimalloc, which keeps freed pages for the next allocation where the system allocator
+/// hands large blocks back to the kernel (feature `mimalloc`, default on;
+/// [`nti_policy::allocator`]).
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: nti_policy::allocator::MiMalloc = nti_policy::allocator::MiMalloc;
+
 use candle_core::Device;
 use clap::Parser;
 use nti_policy::{load_lerobot_on, ChunkingPolicy, DeviceChoice, PolicyError};
@@ -73,6 +80,8 @@ fn run(args: &Args) -> Result<(), PolicyError> {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "mimalloc")]
+    nti_policy::allocator::keep_freed_pages();
     match run(&Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -10,6 +10,13 @@ use nti_policy::Variant;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// mimalloc, which keeps freed pages for the next allocation where the system allocator
+/// hands large blocks back to the kernel (feature `mimalloc`, default on;
+/// [`nti_policy::allocator`]).
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: nti_policy::allocator::MiMalloc = nti_policy::allocator::MiMalloc;
+
 #[derive(Parser)]
 #[command(about = "Train one recipe and score it in closed loop on the validation seeds")]
 struct Args {
@@ -133,6 +140,8 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "mimalloc")]
+    nti_policy::allocator::keep_freed_pages();
     match config(Args::parse()).and_then(|c| run_policy_study(&c, &mut std::io::stdout())) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

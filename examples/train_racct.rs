@@ -16,6 +16,13 @@ use nti::training::{train_on_dataset, DatasetTraining};
 use nti_policy::Variant;
 use std::process::ExitCode;
 
+/// mimalloc, which keeps freed pages for the next allocation where the system allocator
+/// hands large blocks back to the kernel (feature `mimalloc`, default on;
+/// [`nti_policy::allocator`]).
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: nti_policy::allocator::MiMalloc = nti_policy::allocator::MiMalloc;
+
 #[derive(Parser)]
 #[command(about = "Train ACT / ACCT / RACT / RACCT on an nti dataset")]
 struct Args {
@@ -72,6 +79,8 @@ fn run(args: Args) -> Result<(), nti::Error> {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "mimalloc")]
+    nti_policy::allocator::keep_freed_pages();
     match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -9,8 +9,13 @@
 //!
 //! `--json` prints one object instead of text: `small_infer_ms`, `small_train_ms`,
 //! `paper_infer_ms`, `paper_train_ms` (null where not run), the same with `_cpu_ms`
-//! (CPU time of the process per step, both cores together), `threads`, `loadavg`,
-//! `device`, `kernels`. The timing itself is [`nti_policy::bench`].
+//! (CPU time of the process per step, both cores together) and `_faults` (minor page
+//! faults per step), `threads`, `loadavg`, `device`, `kernels`, `allocator`. The timing
+//! itself is [`nti_policy::bench`].
+//!
+//! The binary runs on mimalloc (feature `mimalloc`, default on; `--no-default-features`
+//! for the system allocator): it keeps freed pages for the next allocation, where glibc
+//! hands large blocks back to the kernel and each training step faults them in again.
 //!
 //! `--device cuda` needs a build with `--features cuda` (scripts/cuda_env.sh sets up
 //! the toolkit; scripts/gpu_check.sh builds and runs this on a GPU); without it, or
@@ -18,6 +23,14 @@
 //! ops on the CPU too (what a GPU runs), for comparison with the fast CPU kernels.
 
 use nti_policy::bench::{load_average, time_preset, BenchReport};
+
+/// mimalloc keeps the pages of freed blocks for the next allocation; the system
+/// allocator hands large ones back to the kernel, and every training step then faults
+/// its op outputs, gradients and gemm's packing buffers in again (feature `mimalloc`,
+/// default on; [`nti_policy::allocator`]).
+#[cfg(feature = "mimalloc")]
+#[global_allocator]
+static GLOBAL: nti_policy::allocator::MiMalloc = nti_policy::allocator::MiMalloc;
 use nti_policy::device::{device_name, with_stock_kernels, DeviceChoice};
 use nti_policy::{PolicyConfig, Variant};
 use std::process::ExitCode;
@@ -53,6 +66,8 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    #[cfg(feature = "mimalloc")]
+    nti_policy::allocator::keep_freed_pages();
     let a = <Args as clap::Parser>::parse();
     let stock = a.kernels == "stock";
     let result = if stock {
@@ -101,6 +116,11 @@ fn run(a: &Args) -> Result<(), nti_policy::PolicyError> {
                 "stock"
             } else {
                 "fast"
+            },
+            allocator: if cfg!(feature = "mimalloc") {
+                "mimalloc"
+            } else {
+                "system"
             },
         };
         println!("{}", report.to_json());

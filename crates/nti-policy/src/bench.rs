@@ -20,6 +20,7 @@
 //!     loadavg: None,
 //!     device: "cpu".into(),
 //!     kernels: "fast",
+//!     allocator: "system",
 //! };
 //! assert!(report.to_json().contains("\"paper_infer_ms\": null"));
 //! assert!(report.to_json().contains("\"device\": \"cpu\""));
@@ -74,18 +75,38 @@ pub fn process_cpu_ms() -> f64 {
     f.iter().sum::<f64>() * 10.0
 }
 
+/// Minor page faults of this process so far (all threads): each is a page the kernel
+/// zeroed and mapped on first touch, typically a fresh allocation's; 0 where `/proc` is
+/// absent.
+pub fn process_minor_faults() -> u64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0;
+    };
+    // Fields after the command name: minflt is the 10th field of the line.
+    let rest = stat.rsplit(')').next().unwrap_or("");
+    rest.split_whitespace()
+        .nth(7)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
 /// Milliseconds per control step (batch 1, `act` with its ensemble) and per training
-/// step (`None` when not run), wall clock and CPU time of the process (all cores).
+/// step (`None` when not run), wall clock and CPU time of the process (all cores), and
+/// the minor page faults per step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PresetTimings {
     /// Wall time per control step, ms.
     pub infer_ms: f64,
     /// CPU time per control step, ms.
     pub infer_cpu_ms: f64,
+    /// Minor page faults per control step ([`process_minor_faults`]).
+    pub infer_faults: f64,
     /// Wall time per training step, ms.
     pub train_ms: Option<f64>,
     /// CPU time per training step, ms.
     pub train_cpu_ms: Option<f64>,
+    /// Minor page faults per training step.
+    pub train_faults: Option<f64>,
 }
 
 /// Times preset `cfg` (named `name` in the progress lines) on `device`: builds the
@@ -125,21 +146,24 @@ pub fn time_preset(
     };
     policy.act(&obs)?; // warm-up
     let n = steps.max(1) * 2;
-    let (c, t) = (process_cpu_ms(), Instant::now());
+    let (f, c, t) = (process_minor_faults(), process_cpu_ms(), Instant::now());
     for _ in 0..n {
         policy.act(&obs)?;
     }
     device.synchronize()?;
     let infer_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
     let infer_cpu_ms = (process_cpu_ms() - c) / n as f64;
+    let infer_faults = process_minor_faults().saturating_sub(f) as f64 / n as f64;
     say(format!(
         "{name}: inference per control step (batch 1, act + ensemble): {infer_ms:.1} ms"
     ));
     let mut timings = PresetTimings {
         infer_ms,
         infer_cpu_ms,
+        infer_faults,
         train_ms: None,
         train_cpu_ms: None,
+        train_faults: None,
     };
     if !train_too {
         return Ok(timings);
@@ -157,7 +181,7 @@ pub fn time_preset(
     let mut trainer = Trainer::new_on(&tcfg, &train, episodes, device)?;
     trainer.step()?; // warm-up
     device.synchronize()?;
-    let (c, t) = (process_cpu_ms(), Instant::now());
+    let (f, c, t) = (process_minor_faults(), process_cpu_ms(), Instant::now());
     for _ in 0..steps {
         trainer.step()?;
     }
@@ -165,6 +189,7 @@ pub fn time_preset(
     let train_ms = t.elapsed().as_secs_f64() * 1e3 / steps as f64;
     timings.train_ms = Some(train_ms);
     timings.train_cpu_ms = Some((process_cpu_ms() - c) / steps as f64);
+    timings.train_faults = Some(process_minor_faults().saturating_sub(f) as f64 / steps as f64);
     say(format!(
         "{name}: training step (batch {batch}, one unrolled step): {train_ms:.1} ms"
     ));
@@ -189,34 +214,40 @@ pub struct BenchReport {
     /// `fast` (the crate's CPU kernels where they apply) or `stock` (Candle's ops
     /// throughout, [`crate::device::with_stock_kernels`]).
     pub kernels: &'static str,
+    /// The binary's global allocator (`mimalloc`, `system`).
+    pub allocator: &'static str,
 }
 
 impl BenchReport {
     /// One JSON object: `small_infer_ms`, `small_train_ms`, `small_infer_cpu_ms`,
-    /// `small_train_cpu_ms`, the same for `paper` (null where not run), `paper_batch`,
-    /// `threads`, `loadavg`, `device` and `kernels`.
+    /// `small_train_cpu_ms`, `small_infer_faults`, `small_train_faults`, the same for
+    /// `paper` (null where not run), `paper_batch`, `threads`, `loadavg`, `device`,
+    /// `kernels` and `allocator`.
     pub fn to_json(&self) -> String {
         let number = |v: Option<f64>| v.map_or_else(|| "null".to_string(), |v| format!("{v:.3}"));
         let fields: Vec<String> = [("small", self.small), ("paper", self.paper)]
             .iter()
             .map(|(name, t)| {
                 format!(
-                    "\"{name}_infer_ms\": {}, \"{name}_train_ms\": {}, \"{name}_infer_cpu_ms\": {}, \"{name}_train_cpu_ms\": {}",
+                    "\"{name}_infer_ms\": {}, \"{name}_train_ms\": {}, \"{name}_infer_cpu_ms\": {}, \"{name}_train_cpu_ms\": {}, \"{name}_infer_faults\": {}, \"{name}_train_faults\": {}",
                     number(t.map(|t| t.infer_ms)),
                     number(t.and_then(|t| t.train_ms)),
                     number(t.map(|t| t.infer_cpu_ms)),
                     number(t.and_then(|t| t.train_cpu_ms)),
+                    number(t.map(|t| t.infer_faults)),
+                    number(t.and_then(|t| t.train_faults)),
                 )
             })
             .collect();
         format!(
-            "{{{}, \"paper_batch\": {}, \"threads\": {}, \"loadavg\": {}, \"device\": {}, \"kernels\": {}}}",
+            "{{{}, \"paper_batch\": {}, \"threads\": {}, \"loadavg\": {}, \"device\": {}, \"kernels\": {}, \"allocator\": {}}}",
             fields.join(", "),
             self.paper_batch,
             self.threads,
             number(self.loadavg),
             serde_json::Value::from(self.device.as_str()),
             serde_json::Value::from(self.kernels),
+            serde_json::Value::from(self.allocator),
         )
     }
 }
@@ -239,8 +270,10 @@ mod tests {
         let t = PresetTimings {
             infer_ms: 1.25,
             infer_cpu_ms: 2.5,
+            infer_faults: 12.0,
             train_ms: Some(30.0),
             train_cpu_ms: None,
+            train_faults: Some(700.5),
         };
         let report = BenchReport {
             small: Some(t),
@@ -250,6 +283,7 @@ mod tests {
             loadavg: Some(0.5),
             device: "cuda:1".into(),
             kernels: "stock",
+            allocator: "mimalloc",
         };
         let v: serde_json::Value = serde_json::from_str(&report.to_json()).unwrap();
         assert_eq!(v["small_infer_ms"], 1.25);
@@ -264,6 +298,31 @@ mod tests {
             (v["device"].as_str(), v["kernels"].as_str()),
             (Some("cuda:1"), Some("stock"))
         );
+        assert_eq!(v["allocator"].as_str(), Some("mimalloc"));
+        assert_eq!(
+            (
+                v["small_infer_faults"].as_f64(),
+                v["small_train_faults"].as_f64()
+            ),
+            (Some(12.0), Some(700.5))
+        );
+        assert!(v["paper_train_faults"].is_null());
+    }
+
+    #[test]
+    fn this_process_counts_the_pages_it_touches_first() {
+        // 64 MiB of fresh pages, each written once: at least one fault per 2 MiB (the
+        // largest page a fault maps) wherever /proc is there.
+        if !std::path::Path::new("/proc/self/stat").exists() {
+            return;
+        }
+        let before = process_minor_faults();
+        let mut block = vec![0u8; 64 << 20];
+        for i in (0..block.len()).step_by(4096) {
+            block[i] = 1;
+        }
+        std::hint::black_box(&block);
+        assert!(process_minor_faults() >= before + 32);
     }
 
     #[test]

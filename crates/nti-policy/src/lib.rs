@@ -50,6 +50,8 @@
 
 use std::path::PathBuf;
 
+#[cfg(feature = "mimalloc")]
+pub mod allocator;
 mod backbone;
 pub mod bench;
 pub mod checkpoint;
