@@ -83,6 +83,10 @@ struct Args {
     /// trainings only, not with --oracle or takeover rounds)
     #[arg(long, default_value_t = 0)]
     history: usize,
+    /// Diagnostic: train and run an oracle that also sees the tube's hidden state (true
+    /// inserted length, tip progress and position; privileged; never shipped)
+    #[arg(long)]
+    tip_oracle: bool,
     /// Score this checkpoint instead of training one (the recipe flags are then ignored;
     /// not with --takeover-rounds, which trains its own first policy).
     #[arg(long)]
@@ -133,6 +137,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         score_checkpoints: a.score_checkpoints,
         oracle: a.oracle,
         history: a.history,
+        tip_oracle: a.tip_oracle,
         committee: a.committee,
         checkpoint: a.checkpoint,
         takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?,

@@ -483,6 +483,134 @@ pub fn run_oracle_trials(
     Ok(out)
 }
 
+/// What a [`TipOracle`] adds to the state: the true inserted length, the tip's progress
+/// along the airway's centreline, and the tip's position (x, z) in the phantom frame,
+/// all metres.
+pub const TIP_ORACLE_EXTRA_STATE: usize = 4;
+
+/// The [`TIP_ORACLE_EXTRA_STATE`] values of `phantom` now.
+fn tip_state(phantom: &Phantom) -> [f32; TIP_ORACLE_EXTRA_STATE] {
+    let p = phantom.privileged();
+    let tip = p.nodes.last().copied().unwrap_or([0.0, 0.0]);
+    [
+        phantom.inserted_length_m() as f32,
+        p.tip_progress_m as f32,
+        tip[0] as f32,
+        tip[1] as f32,
+    ]
+}
+
+/// **Diagnostic only, never shipped**: a policy that is also given the tube's hidden
+/// state (the true inserted length, the tip's progress along the airway and its
+/// position; [`TIP_ORACLE_EXTRA_STATE`]), which the scripted operators act on and no
+/// camera outside the nose shows. Trained on [`tip_oracle_training_episodes`] and run by
+/// [`run_tip_oracle_trials`], it measures how much the missing tip state costs.
+pub struct TipOracle<'a> {
+    inner: &'a mut dyn Policy,
+    phantom: nti_sim::SharedPhantom,
+}
+
+impl<'a> TipOracle<'a> {
+    /// Wraps `inner`, reading the tube of `phantom` at every step.
+    pub fn new(inner: &'a mut dyn Policy, phantom: nti_sim::SharedPhantom) -> Self {
+        TipOracle { inner, phantom }
+    }
+}
+
+impl Policy for TipOracle<'_> {
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    fn act(
+        &mut self,
+        observation: &nti_policy::Observation,
+    ) -> Result<nti_policy::PolicyAction, nti_policy::PolicyError> {
+        let mut seen = observation.clone();
+        seen.state.extend(tip_state(&self.phantom.borrow()));
+        self.inner.act(&seen)
+    }
+}
+
+/// [`training_episodes`] with the tube's hidden state appended to each step's state, as a
+/// [`TipOracle`] sees it. The recordings do not keep it, so each episode is replayed on
+/// a fresh phantom of its seed with its recorded increments (the phantom is
+/// deterministic given both); a replay whose pose leaves the recorded one by more than
+/// 10 µm / 10 µrad (a recording with DART noise, another phantom) is an error.
+pub fn tip_oracle_training_episodes(
+    dataset: &Dataset,
+    positions: &[usize],
+    perception: &Perception,
+    phantom: &PhantomConfig,
+) -> Result<Vec<TrainingEpisode>, Error> {
+    let plain = training_episodes(dataset, positions, perception)?;
+    plain
+        .into_iter()
+        .zip(positions)
+        .map(|(ep, &p)| {
+            let entry = dataset.episode(p)?;
+            let seed = entry.meta.source.seed.ok_or_else(|| {
+                Error::Config(format!("tip oracle: episode {p} has no phantom seed to replay"))
+            })?;
+            let mut sim = Phantom::new(*phantom, seed)?;
+            let d = ep.state_dim();
+            let mut states = Vec::with_capacity(ep.len() * (d + TIP_ORACLE_EXTRA_STATE));
+            for (t, v) in entry.values.iter().enumerate().take(ep.len()) {
+                let (now, rec) = (sim.pose(), v.pose);
+                let off = (now.x_m - rec.x_m)
+                    .abs()
+                    .max((now.z_m - rec.z_m).abs())
+                    .max((now.theta_rad - rec.theta_rad).abs());
+                if off.is_nan() || off > 1e-5 {
+                    return Err(Error::Config(format!(
+                        "tip oracle: the replay of episode {p} (seed {seed}) left the recorded pose at step {t} by {off:.2e}"
+                    )));
+                }
+                states.extend_from_slice(ep.state(t));
+                states.extend(tip_state(&sim));
+                sim.ee_force();
+                sim.step(v.action)?;
+                sim.drain_samples();
+            }
+            Ok(TrainingEpisode::new(
+                ep.image_shape(),
+                ep.images().to_vec(),
+                d + TIP_ORACLE_EXTRA_STATE,
+                states,
+                ep.action_dim(),
+                ep.actions().to_vec(),
+            )?)
+        })
+        .collect()
+}
+
+/// [`run_trials`] for a policy trained on [`tip_oracle_training_episodes`]: each
+/// trial's policy sees the phantom's hidden tube state too.
+pub fn run_tip_oracle_trials(
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seeds: Range<u64>,
+    config: &TrialConfig,
+) -> Result<Vec<(u64, TrialLog)>, Error> {
+    let mut out = Vec::new();
+    for seed in seeds {
+        let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
+        let mut oracle = TipOracle::new(&mut *policy, shared.clone());
+        let log = crate::system::run_shared_phantom_trial(
+            shared,
+            &mut oracle,
+            perception,
+            camera,
+            config,
+            &mut |_, _, _| {},
+        )?;
+        out.push((seed, log));
+    }
+    Ok(out)
+}
+
 /// Components of one executed increment `[dx, dz, dθ]` in an [`ActionHistory`]'s state.
 pub const HISTORY_ACTION_DIM: usize = 3;
 

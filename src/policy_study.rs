@@ -19,9 +19,10 @@
 
 use crate::experiment::{
     finished_steps, history_training_episodes, kept_demonstrations, oracle_training_episodes,
-    run_history_trials, run_oracle_trials, run_trials, train_with_takeovers, Demonstrator,
-    KeptDemonstrations, Recipe, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule,
-    HISTORY_ACTION_DIM, ORACLE_EXTRA_STATE,
+    run_history_trials, run_oracle_trials, run_tip_oracle_trials, run_trials,
+    tip_oracle_training_episodes, train_with_takeovers, Demonstrator, KeptDemonstrations, Recipe,
+    SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, HISTORY_ACTION_DIM, ORACLE_EXTRA_STATE,
+    TIP_ORACLE_EXTRA_STATE,
 };
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
@@ -87,6 +88,9 @@ pub struct PolicyStudyConfig {
     /// Diagnostic: a policy that also sees the five prosthesis channels (privileged
     /// information; never shipped).
     pub oracle: bool,
+    /// Diagnostic: a policy that also sees the tube's hidden state (true inserted length,
+    /// tip progress and position; privileged, never shipped). First trainings only.
+    pub tip_oracle: bool,
     /// The policy also sees its own last `history` executed increments
     /// ([`nti::experiment::ActionHistory`]); 0: off. First trainings only for now.
     pub history: usize,
@@ -118,6 +122,9 @@ impl PolicyStudyConfig {
             cfg.state_dim += ORACLE_EXTRA_STATE;
         }
         cfg.state_dim += self.history * HISTORY_ACTION_DIM;
+        if self.tip_oracle {
+            cfg.state_dim += TIP_ORACLE_EXTRA_STATE;
+        }
         cfg.loss.form = self.loss;
         if let Some(w) = self.window.filter(|_| cfg.recurrent_decoder) {
             cfg.recurrent_window = w;
@@ -365,6 +372,7 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         && (config.checkpoint.is_some()
             || config.takeover_plan().is_some()
             || config.oracle
+            || config.tip_oracle
             || config.history > 0)
     {
         return Err(Error::Config(
@@ -377,6 +385,13 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         return Err(Error::Config(
             "--history runs without --oracle and without takeover rounds (not yet supported)"
                 .into(),
+        ));
+    }
+    if config.tip_oracle
+        && (config.oracle || config.history > 0 || config.takeover_plan().is_some())
+    {
+        return Err(Error::Config(
+            "--tip-oracle runs alone: without --oracle, --history and takeover rounds".into(),
         ));
     }
     if config.history > MAX_HISTORY {
@@ -447,6 +462,8 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     };
     let episodes = if config.oracle {
         oracle_training_episodes(&dataset, &kept, &perception)?
+    } else if config.tip_oracle {
+        tip_oracle_training_episodes(&dataset, &kept, &perception, &phantom)?
     } else if config.history > 0 {
         history_training_episodes(
             training_episodes(&dataset, &kept, &perception)?,
@@ -627,6 +644,8 @@ impl Run<'_> {
             let (seeds, trial) = (set.seeds(a.trials), TrialConfig::default());
             let logs = if a.oracle {
                 run_oracle_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
+            } else if a.tip_oracle {
+                run_tip_oracle_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
             } else if a.history > 0 {
                 let p = self.perception;
                 run_history_trials(policy, a.history, p, &phantom, &camera, seeds, &trial)
@@ -648,7 +667,7 @@ impl Run<'_> {
             let line = json!({
                 "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
                 "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
-                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "committee": a.committee, "seed": a.seed,
+                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "tip_oracle": a.tip_oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "committee": a.committee, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
             });
             writeln!(file, "{line}").map_err(io)?;
@@ -697,6 +716,7 @@ mod tests {
             score_checkpoints: false,
             oracle: true,
             history: 0,
+            tip_oracle: false,
             committee: Vec::new(),
             checkpoint: None,
             takeover: None,
@@ -756,6 +776,7 @@ mod tests {
             variant: Variant::Acct,
             oracle: false,
             history: 0,
+            tip_oracle: false,
             committee: Vec::new(),
             ..config()
         };
