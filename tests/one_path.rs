@@ -168,3 +168,60 @@ fn a_recorded_demonstration_becomes_the_observations_the_loop_would_build() {
         assert_eq!(&training.actions()[3 * k..3 * k + 3], &action, "step {k}");
     }
 }
+
+#[test]
+fn the_tip_oracle_replays_a_recording_to_the_hidden_state_the_live_phantom_had() {
+    use nti::experiment::{tip_oracle_training_episodes, TIP_ORACLE_EXTRA_STATE};
+    let perception = Perception::new(PerceptionConfig::default());
+    let camera = CameraConfig::default();
+    let mut phantom_config = short_phantom();
+    phantom_config.control.timeout_s = 4.0;
+    let mut operator = ScriptedOperator::new(OperatorKind::Experienced, SEED);
+    let record = record_episode(&phantom_config, &camera, &mut operator, SEED).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let mut writer = DatasetWriter::create(
+        dir.path(),
+        DatasetInfo::new(10.0, camera.width, camera.height, "tip oracle"),
+    )
+    .unwrap();
+    write_episode(&mut writer, &record, "experienced", SEED).unwrap();
+    let dataset = Dataset::open(dir.path()).unwrap();
+    let eps = tip_oracle_training_episodes(&dataset, &[0], &perception, &phantom_config).unwrap();
+    let ep = &eps[0];
+    assert_eq!(ep.state_dim(), 6 + TIP_ORACLE_EXTRA_STATE);
+    // The live phantom, driven by the same operator, read at the same moments.
+    let mut live = Phantom::new(phantom_config, SEED).unwrap();
+    let mut operator = ScriptedOperator::new(OperatorKind::Experienced, SEED);
+    for k in 0..ep.len() {
+        let extra = &ep.state(k)[6..];
+        assert_eq!(extra[0], live.inserted_length_m() as f32, "step {k}");
+        assert_eq!(
+            extra[1],
+            live.privileged().tip_progress_m as f32,
+            "step {k}"
+        );
+        live.ee_force();
+        let increment = operator.act(&live);
+        live.step(increment).unwrap();
+        live.drain_samples();
+    }
+    let first = ep.state(0)[6];
+    let last = ep.state(ep.len() - 1)[6];
+    assert!(
+        last > first + 0.01,
+        "four seconds of insertion push the tube in: {first} -> {last} m"
+    );
+    // Another phantom (another seed's anatomy) does not replay: a clear error.
+    let mut other = DatasetWriter::create(
+        dir.path().join("other"),
+        DatasetInfo::new(10.0, camera.width, camera.height, "tip oracle"),
+    )
+    .unwrap();
+    write_episode(&mut other, &record, "experienced", SEED + 1).unwrap();
+    let other = Dataset::open(dir.path().join("other")).unwrap();
+    let e = tip_oracle_training_episodes(&other, &[0], &perception, &phantom_config)
+        .err()
+        .expect("the recording does not replay on another seed's phantom")
+        .to_string();
+    assert!(e.contains("replay"), "{e}");
+}
