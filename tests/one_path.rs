@@ -220,8 +220,8 @@ fn the_tip_oracle_replays_a_recording_to_the_hidden_state_the_live_phantom_had()
     write_episode(&mut other, &record, "experienced", SEED + 1).unwrap();
     let other = Dataset::open(dir.path().join("other")).unwrap();
     let e = tip_oracle_training_episodes(&other, &[0], &perception, &phantom_config)
-        .err()
-        .expect("the recording does not replay on another seed's phantom")
+        .map(|eps| eps.len())
+        .expect_err("the recording does not replay on another seed's phantom")
         .to_string();
     assert!(e.contains("replay"), "{e}");
 }
