@@ -272,14 +272,17 @@ fn carry_stock<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
     move || with_stock(on, f)
 }
 
-/// `f`, run under the caller's test Winograd switches (mode, weight gradient).
+/// `f`, run under the caller's test Winograd switches (mode, weight gradient, blocks).
 #[cfg(test)]
 fn carry_winograd_mode<R>(f: impl FnOnce() -> R + Send) -> impl FnOnce() -> R + Send {
     let mode = winograd::TEST_MODE.get();
     let weight_grad = winograd::TEST_WEIGHT_GRAD.get();
+    let block_rows = winograd::TEST_BLOCK_ROWS.get();
     move || {
         with_flag(&winograd::TEST_MODE, mode, || {
-            with_flag(&winograd::TEST_WEIGHT_GRAD, weight_grad, f)
+            with_flag(&winograd::TEST_WEIGHT_GRAD, weight_grad, || {
+                with_flag(&winograd::TEST_BLOCK_ROWS, block_rows, f)
+            })
         })
     }
 }

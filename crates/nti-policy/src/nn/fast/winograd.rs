@@ -140,7 +140,7 @@ fn env_mode() -> Mode {
 #[cfg(test)]
 thread_local! {
     /// Test override of [`env_mode`] for this thread (and the steps it hands to the
-    /// pool: `super::carry_test_switches`).
+    /// pool: `super::carry_winograd_mode`).
     pub(super) static TEST_MODE: Cell<Option<Mode>> = const { Cell::new(None) };
 }
 
@@ -666,6 +666,9 @@ fn conv_with<const M: usize, const A: usize, T: Tile<M, A>>(
     out: &mut [f32],
     epi: &Epilogue,
 ) {
+    if let Some(rows) = block_rows::<M, A>(g) {
+        return conv_in_blocks::<M, A, T>(g, f, x, out, epi, rows);
+    }
     let (_, _, tt) = tiles::<M>(g);
     let nt = g.b * tt;
     with_buffer(&V_SCRATCH, g.c * A * A * nt, |v| {
@@ -701,6 +704,135 @@ fn conv_with<const M: usize, const A: usize, T: Tile<M, A>>(
     });
 }
 
+/// From this many values of the transformed input V (C·α²·T over the batch, 4 bytes
+/// each) on, [`conv_in_blocks`] runs the convolution block by block of tile rows: the
+/// paper preset's 64-channel layers at 120x160 (2.8 M values, 11 MB, and as many for M;
+/// together with the activations more than the 32 MB L3 cache). The small preset's
+/// convolutions never come near.
+const BLOCKS_FROM: usize = 1 << 21;
+
+/// The largest kernel transform U (C_out·α²·C values) for [`conv_in_blocks`]: every
+/// block multiplies (and gemm packs) the whole of U again, which pays only while U
+/// stays in cache (64 x 64 channels: 147 k values, 590 kB).
+const BLOCK_FILTER_MAX: usize = 1 << 18;
+
+/// At most this many values of V and M together per block of [`conv_in_blocks`] (2 MB,
+/// a small part of the L3 cache): two tile rows of the 64-channel layers at 120x160
+/// (1.5 MB). Timed (`winograd_block_timings`, 2 threads, load 7), blocks of one, two
+/// and four tile rows took 0.6–0.7, 0.6–0.65 and 0.7–0.8 of the whole-batch passes'
+/// time there; the 128-channel layers at 60x80 (whose V and M, 5.5 MB each, L3 holds)
+/// gained nothing and stay whole ([`BLOCK_FILTER_MAX`]).
+const BLOCK_VALUES: usize = 1 << 19;
+
+/// `NTI_WINOGRAD_BLOCKS=0` (read once per process) turns the blocks of tile rows off:
+/// whole-batch V and M as in the sixth pass.
+fn blocks_on() -> bool {
+    static ON: OnceLock<bool> = OnceLock::new();
+    *ON.get_or_init(|| std::env::var("NTI_WINOGRAD_BLOCKS").as_deref() != Ok("0"))
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Test override of the blocks of tile rows on this thread: `Some(0)` off, `Some(r)`
+    /// blocks of r tile rows for every convolution (and the steps it hands to the pool:
+    /// `super::carry_winograd_mode`).
+    pub(super) static TEST_BLOCK_ROWS: Cell<Option<usize>> = const { Cell::new(None) };
+}
+
+/// Runs `f` with the blocks of tile rows at `rows` on this thread (tests): 0 off, else
+/// blocks of `rows` tile rows for every Winograd convolution.
+#[cfg(test)]
+pub(crate) fn with_block_rows<R>(rows: usize, f: impl FnOnce() -> R) -> R {
+    super::with_flag(&TEST_BLOCK_ROWS, Some(rows), f)
+}
+
+/// Tile rows per block of [`conv_in_blocks`] for `g`, or `None` for the whole-batch
+/// passes (V below [`BLOCKS_FROM`], U above [`BLOCK_FILTER_MAX`], or switched off).
+fn block_rows<const M: usize, const A: usize>(g: &Geom) -> Option<usize> {
+    let (th, tw, tt) = tiles::<M>(g);
+    #[cfg(test)]
+    if let Some(r) = TEST_BLOCK_ROWS.get() {
+        return (r > 0).then(|| r.min(th));
+    }
+    if !blocks_on() || g.c * A * A * g.b * tt < BLOCKS_FROM || g.co * A * A * g.c > BLOCK_FILTER_MAX
+    {
+        return None;
+    }
+    Some((BLOCK_VALUES / ((g.c + g.co) * A * A * tw).max(1)).clamp(1, th))
+}
+
+/// [`conv_with`] block by block of `rows` tile rows of one image: one rayon task per
+/// block transforms its tiles of every input channel into a thread-local V (C, α², T_b),
+/// runs the α² gemms single-threaded into a thread-local M (C_out, α², T_b) and
+/// transforms them into its rows of every output plane, while V and M are still in
+/// cache; no whole-batch V or M, no joins between the passes. Each tile's transforms
+/// are the same arithmetic as in the whole-batch passes, and each gemm element sums
+/// over the C channels in the same order whatever the number of columns (gemm 0.19
+/// splits the depth by C alone, and not at all up to 512), so the results are the same
+/// bits (tested).
+fn conv_in_blocks<const M: usize, const A: usize, T: Tile<M, A>>(
+    g: &Geom,
+    f: &Filter,
+    x: &[f32],
+    out: &mut [f32],
+    epi: &Epilogue,
+    rows: usize,
+) {
+    let (th, tw, _) = tiles::<M>(g);
+    let per_image = th.div_ceil(rows);
+    let plane = g.h * g.w;
+    assert!(out.len() >= g.b * g.co * plane && x.len() >= g.b * g.in_len());
+    let op = Shared(out.as_mut_ptr());
+    (0..g.b * per_image).into_par_iter().for_each(|bi| {
+        let (b, k) = (bi / per_image, bi % per_image);
+        let tys = k * rows..((k + 1) * rows).min(th);
+        let nb = tys.len() * tw;
+        with_buffer(&V_SCRATCH, g.c * A * A * nb, |v| {
+            let mut bufs = InputBuffers::default();
+            for (c, vc) in v.chunks_mut(A * A * nb).enumerate() {
+                let src = &x[b * g.in_len() + c * plane..][..plane];
+                input_tiles::<M, A, T>(g, src, tys.clone(), &mut bufs, vc, nb, 0);
+            }
+            with_buffer(&M_SCRATCH, g.co * A * A * nb, |prod| {
+                for xi in 0..A * A {
+                    // SAFETY: U_ξ, V_ξ and M_ξ are the (C_out, C), (C, T_b) and
+                    // (C_out, T_b) matrices at offset ξ of rows of α²·C and α²·T_b
+                    // values, inside `f.u`, `v` and `prod`, all owned by this task or
+                    // only read.
+                    unsafe {
+                        gemm_block(
+                            (g.co, nb, g.c),
+                            prod.as_mut_ptr().add(xi * nb),
+                            A * A * nb,
+                            false,
+                            f.u.as_ptr().add(xi * g.c),
+                            (A * A * g.c, 1),
+                            v.as_ptr().add(xi * nb),
+                            (A * A * nb, 1),
+                            Parallelism::None,
+                        )
+                    }
+                }
+                let (y0, y1) = (tys.start * M, (tys.end * M).min(g.h));
+                let mut bufs = OutputBuffers::default();
+                for o in 0..g.co {
+                    // SAFETY: rows y0..y1 of output plane (b, o), inside `out`
+                    // (asserted above); no other block writes them, and `out` outlives
+                    // the loop.
+                    let dst = unsafe {
+                        std::slice::from_raw_parts_mut(
+                            op.get().add((b * g.co + o) * plane + y0 * g.w),
+                            (y1 - y0) * g.w,
+                        )
+                    };
+                    let mo = &prod[o * A * A * nb..][..A * A * nb];
+                    output_tiles::<M, A, T>(g, mo, nb, 0, tys.clone(), &mut bufs, dst, o, epi);
+                }
+            });
+        });
+    });
+}
+
 /// V = Bᵀ d B of every tile `d` of every channel, into `v` (C, α², T) with tile index
 /// `b·TT + ty·TW + tx`; one task per channel (its rows of every V_ξ).
 fn transform_input<const M: usize, const A: usize, T: Tile<M, A>>(
@@ -708,54 +840,82 @@ fn transform_input<const M: usize, const A: usize, T: Tile<M, A>>(
     x: &[f32],
     v: &mut [f32],
 ) {
-    let (th, tw, tt) = tiles::<M>(g);
+    let (th, _, tt) = tiles::<M>(g);
     let nt = g.b * tt;
-    // The plane split by column phase: padded column x' = u·M + r (input column x' − 1)
-    // is `d[(py·M + r)·ul + u]` for padded row py (input row py − 1), u in 0..=TW. Tile
-    // tx reads x' = tx·M + k, k < A: phase k % M at u = tx + k / M.
-    let ul = tw + 1;
-    let rows = th * M + 2;
     v.par_chunks_mut(A * A * nt)
         .enumerate()
         .with_min_len(rows_per_task(g.b * g.h * g.w * A * A / (M * M)))
         .for_each(|(c, vc)| {
-            let mut d = vec![0f32; rows * M * ul];
-            let mut padded = vec![0f32; ul * M];
-            // p[i][r·ul + u] = Σ_k Bᵀ[i][k] d[ty·M + k] (the vertical transform).
-            let mut p = vec![0f32; A * M * ul];
+            let mut bufs = InputBuffers::default();
             for b in 0..g.b {
                 let plane = &x[b * g.in_len() + c * g.h * g.w..][..g.h * g.w];
-                for (py, dr) in d.chunks_mut(M * ul).enumerate() {
-                    if py == 0 || py > g.h {
-                        dr.fill(0.0);
-                        continue;
-                    }
-                    padded[1..=g.w].copy_from_slice(&plane[(py - 1) * g.w..][..g.w]);
-                    for (r, phase) in dr.chunks_mut(ul).enumerate() {
-                        for (u, o) in phase.iter_mut().enumerate() {
-                            *o = padded[u * M + r];
-                        }
-                    }
-                }
-                for ty in 0..th {
-                    let src = &d[ty * M * M * ul..][..A * M * ul];
-                    let src: [&[f32]; A] = std::array::from_fn(|k| &src[k * M * ul..][..M * ul]);
-                    let mut dst = p.chunks_mut(M * ul);
-                    let dst: [&mut [f32]; A] = std::array::from_fn(|_| dst.next().unwrap());
-                    transform_rows(&T::T.bt, src, dst);
-                    let t0 = b * tt + ty * tw;
-                    for i in 0..A {
-                        let pi = &p[i * M * ul..][..M * ul];
-                        let src: [&[f32]; A] =
-                            std::array::from_fn(|k| &pi[(k % M) * ul + k / M..][..tw]);
-                        let mut dst = vc[i * A * nt..][..A * nt].chunks_mut(nt);
-                        let dst: [&mut [f32]; A] =
-                            std::array::from_fn(|_| &mut dst.next().unwrap()[t0..t0 + tw]);
-                        transform_rows(&T::T.bt, src, dst);
-                    }
-                }
+                input_tiles::<M, A, T>(g, plane, 0..th, &mut bufs, vc, nt, b * tt);
             }
         });
+}
+
+/// The work buffers of [`input_tiles`], kept across its calls.
+#[derive(Default)]
+struct InputBuffers {
+    d: Vec<f32>,
+    padded: Vec<f32>,
+    p: Vec<f32>,
+}
+
+/// V = Bᵀ d B of the tiles of tile rows `tys` of one input plane, into the α² rows
+/// of `vc` (row ξ starts at ξ·`nt`), tile (ty, tx) at column `t0 + (ty − tys.start)·TW
+/// + tx`. Each tile's values do not depend on which rows are transformed together.
+fn input_tiles<const M: usize, const A: usize, T: Tile<M, A>>(
+    g: &Geom,
+    plane: &[f32],
+    tys: std::ops::Range<usize>,
+    bufs: &mut InputBuffers,
+    vc: &mut [f32],
+    nt: usize,
+    t0: usize,
+) {
+    let (_, tw, _) = tiles::<M>(g);
+    // The plane split by column phase: padded column x' = u·M + r (input column x' − 1)
+    // is `d[(py·M + r)·ul + u]` for padded row py (input row py − 1, counted here from
+    // the block's first, tys.start·M), u in 0..=TW. Tile tx reads x' = tx·M + k, k < A:
+    // phase k % M at u = tx + k / M.
+    let ul = tw + 1;
+    let rows = tys.len() * M + 2;
+    let y0 = tys.start * M;
+    bufs.d.resize(rows * M * ul, 0.0);
+    // The padding columns stay zero: only 1..=W is ever written.
+    bufs.padded.resize(ul * M, 0.0);
+    // p[i][r·ul + u] = Σ_k Bᵀ[i][k] d[ty·M + k] (the vertical transform).
+    bufs.p.resize(A * M * ul, 0.0);
+    let InputBuffers { d, padded, p } = bufs;
+    for (ly, dr) in d[..rows * M * ul].chunks_mut(M * ul).enumerate() {
+        let py = y0 + ly;
+        if py == 0 || py > g.h {
+            dr.fill(0.0);
+            continue;
+        }
+        padded[1..=g.w].copy_from_slice(&plane[(py - 1) * g.w..][..g.w]);
+        for (r, phase) in dr.chunks_mut(ul).enumerate() {
+            for (u, o) in phase.iter_mut().enumerate() {
+                *o = padded[u * M + r];
+            }
+        }
+    }
+    for (lt, _) in tys.enumerate() {
+        let src = &d[lt * M * M * ul..][..A * M * ul];
+        let src: [&[f32]; A] = std::array::from_fn(|k| &src[k * M * ul..][..M * ul]);
+        let mut dst = p.chunks_mut(M * ul);
+        let dst: [&mut [f32]; A] = std::array::from_fn(|_| dst.next().unwrap());
+        transform_rows(&T::T.bt, src, dst);
+        let t = t0 + lt * tw;
+        for i in 0..A {
+            let pi = &p[i * M * ul..][..M * ul];
+            let src: [&[f32]; A] = std::array::from_fn(|k| &pi[(k % M) * ul + k / M..][..tw]);
+            let mut dst = vc[i * A * nt..][..A * nt].chunks_mut(nt);
+            let dst: [&mut [f32]; A] = std::array::from_fn(|_| &mut dst.next().unwrap()[t..t + tw]);
+            transform_rows(&T::T.bt, src, dst);
+        }
+    }
 }
 
 /// `dst[o][e] = Σ_k coef[o][k] · src[k][e]` for every e of `dst[0]` (all as long or
@@ -819,7 +979,7 @@ fn transform_output<const M: usize, const A: usize, T: Tile<M, A>>(
     out: &mut [f32],
     epi: &Epilogue,
 ) {
-    let (th, tw, tt) = tiles::<M>(g);
+    let (th, _, tt) = tiles::<M>(g);
     let nt = g.b * tt;
     out.par_chunks_mut(g.h * g.w)
         .enumerate()
@@ -827,36 +987,65 @@ fn transform_output<const M: usize, const A: usize, T: Tile<M, A>>(
         .for_each(|(idx, plane)| {
             let (b, o) = (idx / g.co, idx % g.co);
             let mo = &prod[o * A * A * nt..][..A * A * nt];
-            // q[i][r·TW + tx] = Σ_j Aᵀ[r][j] M[(i, j)] (the horizontal transform), then
-            // z[s][r·TW + tx] = Σ_i Aᵀ[s][i] q[i] (the vertical one).
-            let mut q = vec![0f32; A * M * tw];
-            let mut z = vec![0f32; M * M * tw];
-            for ty in 0..th {
-                let t0 = b * tt + ty * tw;
-                for (i, qi) in q.chunks_mut(M * tw).enumerate() {
-                    let src: [&[f32]; A] =
-                        std::array::from_fn(|j| &mo[(i * A + j) * nt + t0..][..tw]);
-                    let mut dst = qi.chunks_mut(tw);
-                    let dst: [&mut [f32]; M] = std::array::from_fn(|_| dst.next().unwrap());
-                    transform_rows(&T::T.at, src, dst);
-                }
-                let src: [&[f32]; A] = std::array::from_fn(|i| &q[i * M * tw..][..M * tw]);
-                let mut dst = z.chunks_mut(M * tw);
-                let dst: [&mut [f32]; M] = std::array::from_fn(|_| dst.next().unwrap());
-                transform_rows(&T::T.at, src, dst);
-                for (s, zs) in z.chunks(M * tw).enumerate() {
-                    let y = ty * M + s;
-                    if y >= g.h {
-                        break;
-                    }
-                    let row = &mut plane[y * g.w..][..g.w];
-                    for (xo, v) in row.iter_mut().enumerate() {
-                        *v = zs[(xo % M) * tw + xo / M];
-                    }
-                    epi.apply(row, o);
-                }
-            }
+            let mut bufs = OutputBuffers::default();
+            output_tiles::<M, A, T>(g, mo, nt, b * tt, 0..th, &mut bufs, plane, o, epi);
         });
+}
+
+/// The work buffers of [`output_tiles`], kept across its calls.
+#[derive(Default)]
+struct OutputBuffers {
+    q: Vec<f32>,
+    z: Vec<f32>,
+}
+
+/// Y = Aᵀ M A of the tiles of tile rows `tys` of output channel `o` from the α² rows
+/// of `mo` (row ξ starts at ξ·`nt`, tile (ty, tx) at column `t0 + (ty − tys.start)·TW +
+/// tx`), written into `rows` (the plane's rows from tys.start·M on, cropped at the
+/// right and bottom edges) and passed through the epilogue row by row.
+#[allow(clippy::too_many_arguments)]
+fn output_tiles<const M: usize, const A: usize, T: Tile<M, A>>(
+    g: &Geom,
+    mo: &[f32],
+    nt: usize,
+    t0: usize,
+    tys: std::ops::Range<usize>,
+    bufs: &mut OutputBuffers,
+    rows: &mut [f32],
+    o: usize,
+    epi: &Epilogue,
+) {
+    let (_, tw, _) = tiles::<M>(g);
+    // q[i][r·TW + tx] = Σ_j Aᵀ[r][j] M[(i, j)] (the horizontal transform), then
+    // z[s][r·TW + tx] = Σ_i Aᵀ[s][i] q[i] (the vertical one).
+    bufs.q.resize(A * M * tw, 0.0);
+    bufs.z.resize(M * M * tw, 0.0);
+    let OutputBuffers { q, z } = bufs;
+    let y0 = tys.start * M;
+    for (lt, ty) in tys.enumerate() {
+        let t = t0 + lt * tw;
+        for (i, qi) in q.chunks_mut(M * tw).enumerate() {
+            let src: [&[f32]; A] = std::array::from_fn(|j| &mo[(i * A + j) * nt + t..][..tw]);
+            let mut dst = qi.chunks_mut(tw);
+            let dst: [&mut [f32]; M] = std::array::from_fn(|_| dst.next().unwrap());
+            transform_rows(&T::T.at, src, dst);
+        }
+        let src: [&[f32]; A] = std::array::from_fn(|i| &q[i * M * tw..][..M * tw]);
+        let mut dst = z.chunks_mut(M * tw);
+        let dst: [&mut [f32]; M] = std::array::from_fn(|_| dst.next().unwrap());
+        transform_rows(&T::T.at, src, dst);
+        for (s, zs) in z.chunks(M * tw).enumerate() {
+            let y = ty * M + s;
+            if y >= g.h {
+                break;
+            }
+            let row = &mut rows[(y - y0) * g.w..][..g.w];
+            for (xo, v) in row.iter_mut().enumerate() {
+                *v = zs[(xo % M) * tw + xo / M];
+            }
+            epi.apply(row, o);
+        }
+    }
 }
 
 #[cfg(test)]
@@ -1216,6 +1405,60 @@ mod tests {
         }
     }
 
+    /// Blocks of tile rows ([`conv_in_blocks`]) give the whole-batch passes' bits: odd
+    /// sizes, batches of 1 to 3, blocks of one tile row, of rows that do not divide the
+    /// image's and of whole images, F(2x2) and F(4x4), the folded batch norm and ReLU,
+    /// the input gradient (itself such a convolution) too; on a one-thread pool as well.
+    #[test]
+    fn blocks_of_tile_rows_give_the_whole_batch_bits() {
+        let bits = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (bn, c, h, w, co) in [(2, 5, 13, 11, 7), (3, 17, 9, 23, 16), (1, 8, 30, 6, 3)] {
+            let x = Var::from_tensor(&seeded(&[bn, c, h, w], 1)).unwrap();
+            let wt = Var::from_tensor(&(seeded(&[co, c, 3, 3], 2) * 0.3).unwrap()).unwrap();
+            let (scale, shift) = (seeded(&[co], 3), seeded(&[co], 4));
+            let up = seeded(&[bn, co, h, w], 5);
+            for m in [2, 4] {
+                let run = |rows| {
+                    with_mode(Mode::Always(m), || {
+                        with_block_rows(rows, || {
+                            let y =
+                                conv2d_bn_act(&x, &wt, &scale, &shift, 1, 1, true, None).unwrap();
+                            let g = weighted_sum_grads(&y, &up);
+                            (bits(&y), bits(g.get(&x).unwrap()))
+                        })
+                    })
+                };
+                let whole = run(0);
+                for rows in [1, 2, 3, 100] {
+                    assert_eq!(
+                        whole,
+                        run(rows),
+                        "F({m}) {bn}x{c}x{h}x{w} -> {co}, {rows} rows"
+                    );
+                }
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .build()
+                    .unwrap();
+                assert_eq!(whole, pool.install(|| run(2)), "F({m}), one thread");
+            }
+        }
+    }
+
+    /// By default only the paper's 64-channel layers at 120x160 run in blocks (two tile
+    /// rows each); the deeper layers' transforms are too large, the small preset's
+    /// convolutions too small.
+    #[test]
+    fn only_wide_images_with_small_kernels_run_in_blocks() {
+        let g = |b, c, h, w| Geom::new(&[b, c, h, w], &[c, c, 3, 3], 1, 1).unwrap();
+        assert_eq!(block_rows::<4, 6>(&g(1, 64, 120, 160)), Some(2));
+        assert_eq!(block_rows::<4, 6>(&g(2, 64, 120, 160)), Some(2));
+        assert_eq!(block_rows::<4, 6>(&g(1, 128, 60, 80)), None);
+        assert_eq!(block_rows::<4, 6>(&g(1, 512, 15, 20)), None);
+        assert_eq!(block_rows::<4, 6>(&g(1, 32, 60, 80)), None);
+        assert_eq!(block_rows::<4, 6>(&g(4, 16, 48, 64)), None);
+    }
+
     /// Only 3x3 stride-1 padding-1 convolutions, and in the default mode only large
     /// ones: the small preset's stride-2 convolutions and the parity model's 8-channel
     /// ones never take this path.
@@ -1239,6 +1482,46 @@ mod tests {
         with_mode(Mode::Always(2), || {
             assert_eq!(tile_for(&g(1, 1, 1, 1, 3, 1, 1)), Some(2))
         });
+    }
+
+    /// Timings of the paper's 64- and 128-channel Winograd layers (F(4x4)), whole-batch
+    /// passes against blocks of one, two and four tile rows, interleaved, best of 7 (`cargo
+    /// test --release -p nti-policy --lib winograd_block_timings -- --ignored
+    /// --nocapture`).
+    #[test]
+    #[ignore = "timing, not a check"]
+    fn winograd_block_timings() {
+        use std::time::Instant;
+        for (c, h, w) in [(64, 120, 160), (128, 60, 80)] {
+            let x = seeded(&[1, c, h, w], 1);
+            let wt = (seeded(&[c, c, 3, 3], 2) * 0.1).unwrap();
+            let (scale, shift) = (seeded(&[c], 3), seeded(&[c], 4));
+            let cache = Arc::new(WinogradFilters::new());
+            let mut best = [f64::MAX; 4];
+            for _ in 0..7 {
+                for (k, rows) in [0, 1, 2, 4].into_iter().enumerate() {
+                    let t = super::super::in_pool(true, || {
+                        with_mode(Mode::Always(4), || {
+                            with_block_rows(rows, || {
+                                let run = || {
+                                    conv2d_bn_act(&x, &wt, &scale, &shift, 1, 1, true, Some(&cache))
+                                        .unwrap()
+                                };
+                                let _ = run();
+                                let start = Instant::now();
+                                let _ = run();
+                                start.elapsed().as_secs_f64() * 1e3
+                            })
+                        })
+                    });
+                    best[k] = best[k].min(t);
+                }
+            }
+            println!(
+                "C {c:3} {h:3}x{w:3}: whole {:6.2} ms, blocks of 1, 2, 4 tile rows {:6.2}, {:6.2}, {:6.2} ms",
+                best[0], best[1], best[2], best[3]
+            );
+        }
     }
 
     /// Timings of the paper preset's convolution shapes and smaller ones, im2col against
