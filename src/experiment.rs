@@ -765,32 +765,34 @@ pub struct TakeoverRule {
 }
 
 impl TakeoverRule {
-    /// Refuses a rule no rollout could follow: force levels that are not finite and
-    /// positive (a NaN level would never hand over, a negative one always), or a latest
-    /// step of 0 or above a million.
+    /// Refuses a rule no rollout could follow: a force level that is NaN or not positive
+    /// (a NaN level would silently never hand over, a negative one always; an infinite
+    /// level is allowed and turns that trigger off), or a latest step of 0.
     ///
     /// ```
     /// use nti::experiment::TakeoverRule;
     /// assert!(TakeoverRule::default().validate().is_ok());
     /// let nan = TakeoverRule { ee_force_n: f64::NAN, ..Default::default() };
     /// assert!(nan.validate().unwrap_err().to_string().contains("ee_force_n"));
+    /// let never = TakeoverRule { ee_force_n: f64::INFINITY, ..Default::default() };
+    /// assert!(never.validate().is_ok());
     /// ```
     pub fn validate(&self) -> Result<(), Error> {
         for (name, level) in [
             ("ee_force_n", self.ee_force_n),
             ("prosthesis_n", self.prosthesis_n),
         ] {
-            if !(level.is_finite() && level > 0.0) {
+            if level.is_nan() || level <= 0.0 {
                 return Err(Error::Config(format!(
-                    "takeover rule: {name} must be a positive number of newtons, got {level}"
+                    "takeover rule: {name} must be a positive number of newtons (inf: never), got {level}"
                 )));
             }
         }
-        if !(1..=1_000_000).contains(&self.latest_step) {
-            return Err(Error::Config(format!(
-                "takeover rule: latest_step must be in [1, 1000000], got {}",
-                self.latest_step
-            )));
+        if self.latest_step == 0 {
+            return Err(Error::Config(
+                "takeover rule: latest_step must be at least 1 (usize::MAX: never at random)"
+                    .into(),
+            ));
         }
         Ok(())
     }

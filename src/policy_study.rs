@@ -846,7 +846,6 @@ mod tests {
             [4.0, -1.0, 150.0],
             [4.0, 1.5, 0.5],
             [4.0, 1.5, f64::INFINITY],
-            [4.0, 1.5, 2e6],
         ] {
             let e = takeover_rule(&bad).unwrap_err().to_string();
             assert!(e.contains("takeover"), "{bad:?}: {e}");
