@@ -92,7 +92,7 @@ pub struct PolicyStudyConfig {
     /// tip progress and position; privileged, never shipped). First trainings only.
     pub tip_oracle: bool,
     /// The policy also sees its own last `history` executed increments
-    /// ([`nti::experiment::ActionHistory`]); 0: off. First trainings only for now.
+    /// ([`crate::experiment::ActionHistory`]); 0: off. First trainings only for now.
     pub history: usize,
     /// Score this checkpoint instead of training one.
     pub checkpoint: Option<PathBuf>,
