@@ -438,22 +438,36 @@ pub fn oracle_training_episodes(
         .zip(positions)
         .map(|(ep, &p)| {
             let entry = dataset.episode(p)?;
-            let d = ep.state_dim();
-            let mut states = Vec::with_capacity(ep.len() * (d + ORACLE_EXTRA_STATE));
-            for (t, v) in entry.values.iter().enumerate().take(ep.len()) {
-                states.extend_from_slice(ep.state(t));
-                states.extend(v.prosthesis.forces_n.iter().map(|&f| f as f32));
-            }
-            Ok(TrainingEpisode::new(
-                ep.image_shape(),
-                ep.images().to_vec(),
-                d + ORACLE_EXTRA_STATE,
-                states,
-                ep.action_dim(),
-                ep.actions().to_vec(),
-            )?)
+            with_extra_state(&ep, ORACLE_EXTRA_STATE, |t, states| {
+                let forces = entry.values[t].prosthesis.forces_n;
+                states.extend(forces.iter().map(|&f| f as f32));
+                Ok(())
+            })
         })
         .collect()
+}
+
+/// `ep` with `extra` values appended to every step's state, the ones `per_step(t,
+/// states)` pushes after step `t`'s own state; images and actions unchanged.
+fn with_extra_state(
+    ep: &TrainingEpisode,
+    extra: usize,
+    mut per_step: impl FnMut(usize, &mut Vec<f32>) -> Result<(), Error>,
+) -> Result<TrainingEpisode, Error> {
+    let d = ep.state_dim();
+    let mut states = Vec::with_capacity(ep.len() * (d + extra));
+    for t in 0..ep.len() {
+        states.extend_from_slice(ep.state(t));
+        per_step(t, &mut states)?;
+    }
+    Ok(TrainingEpisode::new(
+        ep.image_shape(),
+        ep.images().to_vec(),
+        d + extra,
+        states,
+        ep.action_dim(),
+        ep.actions().to_vec(),
+    )?)
 }
 
 /// [`run_trials`] for a policy trained on [`oracle_training_episodes`]: each trial's
@@ -466,13 +480,35 @@ pub fn run_oracle_trials(
     seeds: Range<u64>,
     config: &TrialConfig,
 ) -> Result<Vec<(u64, TrialLog)>, Error> {
+    run_wrapped_trials(
+        policy,
+        perception,
+        phantom,
+        camera,
+        seeds,
+        config,
+        |p, ph| Box::new(ProsthesisOracle::new(p, ph)),
+    )
+}
+
+/// Runs one trial per seed on a fresh shared phantom with the policy wrapped by `wrap`
+/// (which may read that phantom): [`run_trials`] for the oracles and the history.
+fn run_wrapped_trials(
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seeds: Range<u64>,
+    config: &TrialConfig,
+    wrap: impl for<'p> Fn(&'p mut dyn Policy, nti_sim::SharedPhantom) -> Box<dyn Policy + 'p>,
+) -> Result<Vec<(u64, TrialLog)>, Error> {
     let mut out = Vec::new();
     for seed in seeds {
         let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
-        let mut oracle = ProsthesisOracle::new(&mut *policy, shared.clone());
+        let mut wrapped = wrap(&mut *policy, shared.clone());
         let log = crate::system::run_shared_phantom_trial(
             shared,
-            &mut oracle,
+            &mut *wrapped,
             perception,
             camera,
             config,
@@ -553,9 +589,8 @@ pub fn tip_oracle_training_episodes(
                 Error::Config(format!("tip oracle: episode {p} has no phantom seed to replay"))
             })?;
             let mut sim = Phantom::new(*phantom, seed)?;
-            let d = ep.state_dim();
-            let mut states = Vec::with_capacity(ep.len() * (d + TIP_ORACLE_EXTRA_STATE));
-            for (t, v) in entry.values.iter().enumerate().take(ep.len()) {
+            with_extra_state(&ep, TIP_ORACLE_EXTRA_STATE, |t, states| {
+                let v = &entry.values[t];
                 let (now, rec) = (sim.pose(), v.pose);
                 let off = (now.x_m - rec.x_m)
                     .abs()
@@ -566,20 +601,12 @@ pub fn tip_oracle_training_episodes(
                         "tip oracle: the replay of episode {p} (seed {seed}) left the recorded pose at step {t} by {off:.2e}"
                     )));
                 }
-                states.extend_from_slice(ep.state(t));
                 states.extend(tip_state(&sim));
                 sim.ee_force();
                 sim.step(v.action)?;
                 sim.drain_samples();
-            }
-            Ok(TrainingEpisode::new(
-                ep.image_shape(),
-                ep.images().to_vec(),
-                d + TIP_ORACLE_EXTRA_STATE,
-                states,
-                ep.action_dim(),
-                ep.actions().to_vec(),
-            )?)
+                Ok(())
+            })
         })
         .collect()
 }
@@ -594,21 +621,15 @@ pub fn run_tip_oracle_trials(
     seeds: Range<u64>,
     config: &TrialConfig,
 ) -> Result<Vec<(u64, TrialLog)>, Error> {
-    let mut out = Vec::new();
-    for seed in seeds {
-        let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
-        let mut oracle = TipOracle::new(&mut *policy, shared.clone());
-        let log = crate::system::run_shared_phantom_trial(
-            shared,
-            &mut oracle,
-            perception,
-            camera,
-            config,
-            &mut |_, _, _| {},
-        )?;
-        out.push((seed, log));
-    }
-    Ok(out)
+    run_wrapped_trials(
+        policy,
+        perception,
+        phantom,
+        camera,
+        seeds,
+        config,
+        |p, ph| Box::new(TipOracle::new(p, ph)),
+    )
 }
 
 /// Components of one executed increment `[dx, dz, dθ]` in an [`ActionHistory`]'s state.
@@ -693,30 +714,21 @@ pub fn history_training_episodes(
     episodes
         .into_iter()
         .map(|ep| {
-            let (d, a) = (ep.state_dim(), ep.action_dim());
+            let a = ep.action_dim();
             if a != HISTORY_ACTION_DIM {
                 return Err(Error::Config(format!(
                     "action history: episodes have {a} action components, expected {HISTORY_ACTION_DIM}"
                 )));
             }
-            let mut states = Vec::with_capacity(ep.len() * (d + steps * a));
-            for t in 0..ep.len() {
-                states.extend_from_slice(ep.state(t));
+            with_extra_state(&ep, steps * a, |t, states| {
                 for back in (1..=steps).rev() {
                     match t.checked_sub(back) {
                         Some(u) => states.extend_from_slice(&ep.actions()[u * a..(u + 1) * a]),
                         None => states.extend(std::iter::repeat_n(0.0, a)),
                     }
                 }
-            }
-            Ok(TrainingEpisode::new(
-                ep.image_shape(),
-                ep.images().to_vec(),
-                d + steps * a,
-                states,
-                a,
-                ep.actions().to_vec(),
-            )?)
+                Ok(())
+            })
         })
         .collect()
 }
@@ -732,21 +744,15 @@ pub fn run_history_trials(
     seeds: Range<u64>,
     config: &TrialConfig,
 ) -> Result<Vec<(u64, TrialLog)>, Error> {
-    let mut out = Vec::new();
-    for seed in seeds {
-        let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
-        let mut wrapped = ActionHistory::new(&mut *policy, steps, config.limits);
-        let log = crate::system::run_shared_phantom_trial(
-            shared,
-            &mut wrapped,
-            perception,
-            camera,
-            config,
-            &mut |_, _, _| {},
-        )?;
-        out.push((seed, log));
-    }
-    Ok(out)
+    run_wrapped_trials(
+        policy,
+        perception,
+        phantom,
+        camera,
+        seeds,
+        config,
+        |p, _| Box::new(ActionHistory::new(p, steps, config.limits)),
+    )
 }
 
 /// When the expert takes the tube over from the policy in an [`ExpertTakeover`]

@@ -138,6 +138,20 @@ fn the_training_example_of_a_frame_the_loop_saw_is_the_observation_it_fed_the_po
     assert!(seen.iter().any(|o| o.image.iter().any(|&v| v > 0.0)));
 }
 
+/// A dataset in `dir` holding `record` alone, as `operator`'s episode of phantom `seed`.
+fn dataset_of(
+    dir: &std::path::Path,
+    camera: &CameraConfig,
+    record: &nti_sim::EpisodeRecord,
+    operator: &str,
+    seed: u64,
+) -> Dataset {
+    let info = DatasetInfo::new(10.0, camera.width, camera.height, "one path");
+    let mut writer = DatasetWriter::create(dir, info).unwrap();
+    write_episode(&mut writer, record, operator, seed).unwrap();
+    Dataset::open(dir).unwrap()
+}
+
 #[test]
 fn a_recorded_demonstration_becomes_the_observations_the_loop_would_build() {
     let perception = Perception::new(PerceptionConfig::default());
@@ -146,13 +160,7 @@ fn a_recorded_demonstration_becomes_the_observations_the_loop_would_build() {
     let record = record_episode(&short_phantom(), &camera, &mut operator, SEED).unwrap();
     assert!(record.steps.len() >= 3);
     let dir = tempfile::tempdir().unwrap();
-    let mut writer = DatasetWriter::create(
-        dir.path(),
-        DatasetInfo::new(10.0, camera.width, camera.height, "one path"),
-    )
-    .unwrap();
-    write_episode(&mut writer, &record, "novice", SEED).unwrap();
-    let dataset = Dataset::open(dir.path()).unwrap();
+    let dataset = dataset_of(dir.path(), &camera, &record, "novice", SEED);
     let training = training_episode(&dataset, 0, &perception).unwrap();
     assert_eq!(training.len(), record.steps.len());
     for (k, step) in record.steps.iter().enumerate() {
@@ -179,13 +187,7 @@ fn the_tip_oracle_replays_a_recording_to_the_hidden_state_the_live_phantom_had()
     let mut operator = ScriptedOperator::new(OperatorKind::Experienced, SEED);
     let record = record_episode(&phantom_config, &camera, &mut operator, SEED).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let mut writer = DatasetWriter::create(
-        dir.path(),
-        DatasetInfo::new(10.0, camera.width, camera.height, "tip oracle"),
-    )
-    .unwrap();
-    write_episode(&mut writer, &record, "experienced", SEED).unwrap();
-    let dataset = Dataset::open(dir.path()).unwrap();
+    let dataset = dataset_of(dir.path(), &camera, &record, "experienced", SEED);
     let eps = tip_oracle_training_episodes(&dataset, &[0], &perception, &phantom_config).unwrap();
     let ep = &eps[0];
     assert_eq!(ep.state_dim(), 6 + TIP_ORACLE_EXTRA_STATE);
@@ -212,13 +214,13 @@ fn the_tip_oracle_replays_a_recording_to_the_hidden_state_the_live_phantom_had()
         "four seconds of insertion push the tube in: {first} -> {last} m"
     );
     // Another phantom (another seed's anatomy) does not replay: a clear error.
-    let mut other = DatasetWriter::create(
-        dir.path().join("other"),
-        DatasetInfo::new(10.0, camera.width, camera.height, "tip oracle"),
-    )
-    .unwrap();
-    write_episode(&mut other, &record, "experienced", SEED + 1).unwrap();
-    let other = Dataset::open(dir.path().join("other")).unwrap();
+    let other = dataset_of(
+        &dir.path().join("other"),
+        &camera,
+        &record,
+        "experienced",
+        SEED + 1,
+    );
     let e = tip_oracle_training_episodes(&other, &[0], &perception, &phantom_config)
         .map(|eps| eps.len())
         .expect_err("the recording does not replay on another seed's phantom")

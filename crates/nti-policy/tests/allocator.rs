@@ -10,9 +10,9 @@
 
 mod common;
 
-use common::{episode, quick, tiny};
+use common::{episode, quick, tiny, tiny_resnet};
 use nti_policy::allocator::{keep_freed_pages, purge_delay_ms, MiMalloc};
-use nti_policy::{BackboneConfig, PolicyConfig, Trainer, Variant};
+use nti_policy::{PolicyConfig, Trainer, Variant};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicU8, Ordering};
 
@@ -85,14 +85,7 @@ const OUT_VAR: &str = "NTI_TEST_ALLOCATOR_OUT";
 /// A small ResNet-18 RACCT and the tiny one: convolutions (Winograd, im2col, gemm), the
 /// transformer and the optimiser all run.
 fn configs() -> [PolicyConfig; 2] {
-    let resnet = PolicyConfig {
-        image_channels: 3,
-        image_height: 32,
-        image_width: 48,
-        backbone: BackboneConfig::ResNet18 { base_width: 4 },
-        ..tiny(Variant::Racct)
-    };
-    [tiny(Variant::Racct), resnet]
+    [tiny(Variant::Racct), tiny_resnet()]
 }
 
 /// The saved weights and optimiser state of a 3-step training of each config, then the

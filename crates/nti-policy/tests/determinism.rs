@@ -4,8 +4,8 @@
 
 mod common;
 
-use common::{episode, quick, tiny};
-use nti_policy::{BackboneConfig, PolicyConfig, Trainer, Variant};
+use common::{episode, quick, tiny, tiny_resnet};
+use nti_policy::{PolicyConfig, Trainer, Variant};
 
 fn trained_bytes(cfg: &PolicyConfig, steps: usize) -> (Vec<u8>, Vec<f32>) {
     let eps = vec![episode(cfg, 12, 0.0), episode(cfg, 10, 0.4)];
@@ -25,14 +25,7 @@ fn trained_bytes(cfg: &PolicyConfig, steps: usize) -> (Vec<u8>, Vec<f32>) {
 
 #[test]
 fn two_trainings_with_one_seed_give_identical_weights() {
-    let resnet = PolicyConfig {
-        image_channels: 3,
-        image_height: 32,
-        image_width: 48,
-        backbone: BackboneConfig::ResNet18 { base_width: 4 },
-        ..tiny(Variant::Racct)
-    };
-    for cfg in [tiny(Variant::Racct), resnet] {
+    for cfg in [tiny(Variant::Racct), tiny_resnet()] {
         let (a, loss_a) = trained_bytes(&cfg, 3);
         let (b, loss_b) = trained_bytes(&cfg, 3);
         assert_eq!(loss_a, loss_b);

@@ -70,6 +70,18 @@ pub fn episode(cfg: &PolicyConfig, len: usize, phase: f32) -> TrainingEpisode {
     .expect("valid synthetic episode")
 }
 
+/// [`tiny`] RACCT on a 3x32x48 image through a ResNet-18 of width 4: the smallest
+/// model whose training runs the convolution kernels (Winograd, im2col, gemm).
+pub fn tiny_resnet() -> PolicyConfig {
+    PolicyConfig {
+        image_channels: 3,
+        image_height: 32,
+        image_width: 48,
+        backbone: BackboneConfig::ResNet18 { base_width: 4 },
+        ..tiny(Variant::Racct)
+    }
+}
+
 /// The paper preset's structure (RGB, ResNet-18 with frozen batch norm, 4 + 4 + 1
 /// transformer layers, CVAE, RACCT) at a size that runs in a second: a 3x64x96 image,
 /// ResNet width 8, d_model 64, chunk 8. Its 3x3 stride-1 convolutions are large enough
