@@ -3,6 +3,7 @@
 //! (`--help` lists the flags). The study is [`nti::policy_study::run_policy_study`].
 
 use clap::Parser;
+use nti::experiment::RoundKind;
 use nti::policy_study::{
     image_size, loss_form, recipe_ensemble, run_policy_study, takeover_plan, PolicyStudyConfig,
 };
@@ -107,6 +108,11 @@ struct Args {
     /// latest random hand-over step (see nti::experiment::TakeoverRule).
     #[arg(long, value_delimiter = ',', default_value = "5,2.5,150")]
     takeover_rule: Vec<f64>,
+    /// Make the rounds DAgger rounds: the policy drives every whole rollout and a
+    /// steady experienced operator labels each step (nti::experiment::collect_dagger);
+    /// the takeover rule is unused
+    #[arg(long)]
+    dagger: bool,
 }
 
 fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
@@ -140,7 +146,14 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         tip_oracle: a.tip_oracle,
         committee: a.committee,
         checkpoint: a.checkpoint,
-        takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?,
+        takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?.map(
+            |mut plan| {
+                if a.dagger {
+                    plan.kind = RoundKind::Dagger;
+                }
+                plan
+            },
+        ),
     })
 }
 

@@ -166,6 +166,7 @@ impl Recipe {
                 rounds: 2,
                 rollouts: 80,
                 rule: TakeoverRule::default(),
+                kind: RoundKind::Takeover,
             }),
             selection: Selection::BestOnValidation { trials: 20 },
             ..Recipe::paper()
@@ -980,43 +981,23 @@ pub fn collect_takeovers(
             operator: operator.clone(),
             seed: Some(seed),
         })?;
-        let mut first_time_s: Option<f64> = None;
-        let mut failed: Option<Error> = None;
-        let log = {
-            let taken_hook = taken.clone();
-            let hook_phantom = shared.clone();
-            let mut hook = |log: &crate::system::StepLog,
-                            frame: &image::RgbImage,
-                            _: &crate::system::StepDetail<'_>| {
-                if !taken_hook.get() || failed.is_some() {
-                    return;
-                }
-                let t0 = *first_time_s.get_or_insert(log.time_s);
-                let values = nti_data::StepValues {
-                    time_s: log.time_s - t0,
-                    pose: log.pose,
-                    pose6: None,
-                    ee_force: log.ee_force,
-                    action: log.action,
-                    prosthesis: hook_phantom.borrow().last_prosthesis().value,
-                };
-                if let Err(e) = episode.push(values, frame) {
-                    failed = Some(e.into());
-                }
-            };
-            crate::system::run_shared_phantom_trial(
-                shared,
-                &mut wrapper,
-                perception,
-                camera,
-                config,
-                &mut hook,
-            )?
+        let record = |log: &crate::system::StepLog| taken.get().then_some(log.action);
+        let rollout = record_rollout(
+            &mut episode,
+            &mut wrapper,
+            shared,
+            perception,
+            camera,
+            config,
+            &record,
+        );
+        let (log, first_time_s) = match rollout {
+            Ok(r) => r,
+            Err(e) => {
+                episode.abandon()?;
+                return Err(e);
+            }
         };
-        if let Some(e) = failed {
-            episode.abandon()?;
-            return Err(e);
-        }
         if !taken.get() {
             report.policy_finished += 1;
             episode.abandon()?;
@@ -1036,6 +1017,207 @@ pub fn collect_takeovers(
     Ok(report)
 }
 
+/// Runs one trial of `policy` on `shared` and writes to `episode` every step for which
+/// `record` gives an action (the action written for that step), with times from the
+/// first written step. On an error the episode is abandoned. Returns the trial's log and
+/// the trial time of the first written step.
+fn record_rollout(
+    episode: &mut nti_data::EpisodeWriter<'_>,
+    policy: &mut dyn Policy,
+    shared: nti_sim::SharedPhantom,
+    perception: &Perception,
+    camera: &CameraConfig,
+    config: &TrialConfig,
+    record: &dyn Fn(&crate::system::StepLog) -> Option<PoseIncrement>,
+) -> Result<(crate::system::TrialLog, Option<f64>), Error> {
+    let mut first_time_s: Option<f64> = None;
+    let mut failed: Option<Error> = None;
+    let result = {
+        let hook_phantom = shared.clone();
+        let mut hook = |log: &crate::system::StepLog,
+                        frame: &image::RgbImage,
+                        _: &crate::system::StepDetail<'_>| {
+            if failed.is_some() {
+                return;
+            }
+            let Some(action) = record(log) else {
+                return;
+            };
+            let t0 = *first_time_s.get_or_insert(log.time_s);
+            let values = nti_data::StepValues {
+                time_s: log.time_s - t0,
+                pose: log.pose,
+                pose6: None,
+                ee_force: log.ee_force,
+                action,
+                prosthesis: hook_phantom.borrow().last_prosthesis().value,
+            };
+            if let Err(e) = episode.push(values, frame) {
+                failed = Some(e.into());
+            }
+        };
+        crate::system::run_shared_phantom_trial(
+            shared, policy, perception, camera, config, &mut hook,
+        )
+    };
+    match (result, failed) {
+        (Ok(log), None) => Ok((log, first_time_s)),
+        (Err(e), _) | (Ok(_), Some(e)) => Err(e),
+    }
+}
+
+/// The DAgger expert (Ross, Gordon and Bagnell 2011, with the scripted operator as
+/// the expert): the policy drives the whole rollout, and a scripted operator watching
+/// the same phantom says at every step which increment it would send from there
+/// ([`DaggerLabeller::label`]). Unlike [`ExpertTakeover`], nothing the expert says
+/// is executed: its labels cover the states the policy itself reaches, to the end of
+/// the rollout, including the slow build-up of the jams that end in the safety
+/// layer's halts, which a hand-over early in the rollout never reaches.
+///
+/// The watching operator keeps its plan at or past the tube's actual insertion
+/// ([`ScriptedOperator::keep_up_with`]), so that its label is what it would do from
+/// the current state rather than a pull back to its own plan; its labels are clamped
+/// to `limits`, as the loop clamps any increment.
+pub struct DaggerLabeller<'a> {
+    inner: &'a mut dyn Policy,
+    phantom: nti_sim::SharedPhantom,
+    fresh: ScriptedOperator,
+    operator: ScriptedOperator,
+    limits: nti_core::IncrementLimits,
+    label: Rc<Cell<Option<PoseIncrement>>>,
+}
+
+impl<'a> DaggerLabeller<'a> {
+    /// Wraps `inner` on `phantom` (the trial's own), labelled by `expert`.
+    pub fn new(
+        inner: &'a mut dyn Policy,
+        phantom: nti_sim::SharedPhantom,
+        expert: ScriptedOperator,
+        limits: nti_core::IncrementLimits,
+    ) -> Self {
+        DaggerLabeller {
+            inner,
+            phantom,
+            operator: expert.clone(),
+            fresh: expert,
+            limits,
+            label: Rc::new(Cell::new(None)),
+        }
+    }
+
+    /// The expert's label of the latest step: the increment it would have sent from
+    /// the state the policy acted on (`None` before the first step). Readable while a
+    /// trial holds the labeller, by a step hook.
+    pub fn label(&self) -> Rc<Cell<Option<PoseIncrement>>> {
+        self.label.clone()
+    }
+}
+
+impl Policy for DaggerLabeller<'_> {
+    fn reset(&mut self) {
+        self.inner.reset();
+        self.operator = self.fresh.clone();
+        self.label.set(None);
+    }
+
+    fn act(
+        &mut self,
+        observation: &nti_policy::Observation,
+    ) -> Result<nti_policy::PolicyAction, nti_policy::PolicyError> {
+        {
+            let phantom = self.phantom.borrow();
+            self.operator.keep_up_with(phantom.inserted_length_m());
+            let label = self.operator.act(&phantom).clamped(&self.limits);
+            self.label.set(Some(label));
+        }
+        self.inner.act(observation)
+    }
+}
+
+/// The expert of a DAgger round: the `experienced` operator without its random
+/// terms ([`nti_sim::OperatorProfile::steady`]: no speed noise, hesitations or
+/// drifts; its reactions stay), seeded by the rollout's phantom seed. A label is the
+/// expert's answer to "what now?"; a random pause or drift in it would be noise the
+/// policy cannot predict from the state.
+pub fn dagger_expert(seed: u64) -> ScriptedOperator {
+    let kind = OperatorKind::Experienced;
+    ScriptedOperator::with_profile(kind, kind.profile().steady(), seed ^ 0xDA66_0000_0000_0001)
+}
+
+/// Runs one [`DaggerLabeller`] rollout of `policy` per seed, labelled by
+/// [`dagger_expert`], and appends each whole rollout to `writer` with the expert's
+/// labels as the actions (operator name `experienced+dagger`): Camera-1 frames, poses,
+/// end-effector forces and prosthesis channels of the states the policy reached.
+/// Every rollout is kept, whatever its end (success, failure, halt, step limit),
+/// except one the phantom's solver gave up on (its last states are not physical).
+/// The report counts, for a DAgger round: `rollouts`; `recorded`; `policy_finished`,
+/// the recorded rollouts the policy itself brought to success; `by_force`, the
+/// recorded rollouts the safety layer halted; `expert_failed`, those not kept.
+#[allow(clippy::too_many_arguments)]
+pub fn collect_dagger(
+    writer: &mut DatasetWriter,
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seeds: Range<u64>,
+    config: &TrialConfig,
+) -> Result<TakeoverReport, Error> {
+    let mut report = TakeoverReport::default();
+    for seed in seeds {
+        report.rollouts += 1;
+        let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
+        let mut wrapper = DaggerLabeller::new(
+            &mut *policy,
+            shared.clone(),
+            dagger_expert(seed),
+            config.limits,
+        );
+        let label = wrapper.label();
+        let mut episode = writer.begin_episode(nti_data::EpisodeSource {
+            operator: "experienced+dagger".into(),
+            seed: Some(seed),
+        })?;
+        let record = |_: &crate::system::StepLog| label.get();
+        let rollout = record_rollout(
+            &mut episode,
+            &mut wrapper,
+            shared.clone(),
+            perception,
+            camera,
+            config,
+            &record,
+        );
+        let log = match rollout {
+            Ok((log, _)) => log,
+            Err(e) => {
+                episode.abandon()?;
+                return Err(e);
+            }
+        };
+        let solver_failed = shared.borrow().failure().is_some();
+        if solver_failed || episode.len() < 2 {
+            report.expert_failed += 1;
+            episode.abandon()?;
+            continue;
+        }
+        report.recorded += 1;
+        let outcome = match &log.end {
+            crate::system::TrialEnd::Success => {
+                report.policy_finished += 1;
+                nti_data::Outcome::Success
+            }
+            crate::system::TrialEnd::Halted(_) => {
+                report.by_force += 1;
+                nti_data::Outcome::Aborted
+            }
+            _ => nti_data::Outcome::Failure,
+        };
+        episode.finish(outcome)?;
+    }
+    Ok(report)
+}
+
 /// The phantoms of takeover round `round` (1, 2, …): `n` seeds of the demonstration
 /// set, 10 000 + 1 000 × (round − 1) past its start, so they never meet the recorded
 /// demonstrations (fewer than 10 000), the validation or the test seeds.
@@ -1051,15 +1233,20 @@ pub fn takeover_seeds(round: usize, n: usize) -> Range<u64> {
     first..first + n
 }
 
-/// One expert-takeover round kept in `dir`: the recoveries of `policy` on `seeds`
-/// (collected there by [`collect_takeovers`] with the experienced operator and `rule`,
-/// unless `dir` already holds a finished round), force-filtered by
-/// `filter` as any demonstration, as training episodes through the same perception.
+/// One round after a training, kept in `dir`, as training episodes through the same
+/// perception (collected there unless `dir` already holds a finished round):
+/// - [`RoundKind::Takeover`]: the recoveries of `policy` on `seeds`, collected by
+///   [`collect_takeovers`] with the experienced operator and `rule`, force-filtered by
+///   `filter` as any demonstration;
+/// - [`RoundKind::Dagger`]: the whole rollouts of `policy` on `seeds` with the
+///   expert's labels, collected by [`collect_dagger`], unfiltered (`rule` and
+///   `filter` unused): their forces are the policy's, the labels the expert's.
 pub fn takeover_round(
     dir: &Path,
     policy: &mut dyn Policy,
     perception: &Perception,
     seeds: Range<u64>,
+    plan_kind: RoundKind,
     rule: TakeoverRule,
     filter: &ForceFilterConfig,
 ) -> Result<(Vec<TrainingEpisode>, TakeoverReport), Error> {
@@ -1071,38 +1258,72 @@ pub fn takeover_round(
             .map_err(|e| Error::Config(format!("{}: {e}", report_path.display())))?
     } else {
         let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
-        let mut writer = fresh_dataset(&data, &phantom, &camera, "nti expert takeover")?;
-        let report = collect_takeovers(
-            &mut writer,
-            policy,
-            perception,
-            &phantom,
-            &camera,
-            seeds,
-            &TrialConfig::default(),
-            OperatorKind::Experienced,
-            rule,
-        )?;
+        let report = match plan_kind {
+            RoundKind::Takeover => {
+                let mut writer = fresh_dataset(&data, &phantom, &camera, "nti expert takeover")?;
+                collect_takeovers(
+                    &mut writer,
+                    policy,
+                    perception,
+                    &phantom,
+                    &camera,
+                    seeds,
+                    &TrialConfig::default(),
+                    OperatorKind::Experienced,
+                    rule,
+                )?
+            }
+            RoundKind::Dagger => {
+                let mut writer = fresh_dataset(&data, &phantom, &camera, "nti DAgger")?;
+                collect_dagger(
+                    &mut writer,
+                    policy,
+                    perception,
+                    &phantom,
+                    &camera,
+                    seeds,
+                    &TrialConfig::default(),
+                )?
+            }
+        };
         let text =
             serde_json::to_string_pretty(&report).map_err(|e| Error::Config(e.to_string()))?;
         std::fs::write(&report_path, text).map_err(io(&report_path))?;
         report
     };
     let dataset = Dataset::open(&data)?;
-    let kept = filter_dataset(&dataset, filter).kept_positions();
+    let kept = match plan_kind {
+        RoundKind::Takeover => filter_dataset(&dataset, filter).kept_positions(),
+        RoundKind::Dagger => (0..dataset.len()).collect(),
+    };
     Ok((training_episodes(&dataset, &kept, perception)?, report))
 }
 
-/// The expert-takeover part of a recipe: how many rounds, how many rollouts each, and
-/// when the expert takes over.
+/// What each round after the first training collects from the latest policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum RoundKind {
+    /// Expert takeover ([`collect_takeovers`]): the expert finishes from where a
+    /// [`TakeoverRule`] handed over; the recoveries are recorded.
+    #[default]
+    Takeover,
+    /// DAgger ([`collect_dagger`]): the policy drives every whole rollout, the expert
+    /// labels every step.
+    Dagger,
+}
+
+/// The rounds part of a recipe: how many rounds, how many rollouts each, what they
+/// collect and (for takeover) when the expert takes over.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TakeoverPlan {
     /// Rounds after the first training (each collects, retrains from scratch).
     pub rounds: usize,
     /// Rollouts per round (on [`takeover_seeds`]).
     pub rollouts: usize,
-    /// When the expert takes over.
+    /// When the expert takes over (takeover rounds only).
     pub rule: TakeoverRule,
+    /// What the rounds collect (takeover when absent from a file).
+    #[serde(default)]
+    pub kind: RoundKind,
 }
 
 /// Trains with `config` and `train` on `episodes` in `dir`, then runs the takeover
@@ -1128,12 +1349,17 @@ pub fn train_with_takeovers(
     };
     for k in 1..=plan.rounds {
         let seeds = takeover_seeds(k, plan.rollouts);
-        let round_dir = dir.join("takeovers").join(format!("r{k}"));
+        let collected = match plan.kind {
+            RoundKind::Takeover => "takeovers",
+            RoundKind::Dagger => "dagger",
+        };
+        let round_dir = dir.join(collected).join(format!("r{k}"));
         let (recoveries, report) = takeover_round(
             &round_dir,
             &mut policy,
             perception,
             seeds,
+            plan.kind,
             plan.rule,
             filter,
         )?;

@@ -21,8 +21,8 @@ use crate::experiment::{
     finished_steps, history_training_episodes, kept_demonstrations, oracle_training_episodes,
     run_history_trials, run_oracle_trials, run_tip_oracle_trials, run_trials,
     tip_oracle_training_episodes, train_with_takeovers, Demonstrator, KeptDemonstrations, Recipe,
-    SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, HISTORY_ACTION_DIM, ORACLE_EXTRA_STATE,
-    TIP_ORACLE_EXTRA_STATE,
+    RoundKind, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, HISTORY_ACTION_DIM,
+    ORACLE_EXTRA_STATE, TIP_ORACLE_EXTRA_STATE,
 };
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
@@ -353,6 +353,7 @@ pub fn takeover_plan(
         rounds,
         rollouts,
         rule: takeover_rule(rule)?,
+        kind: RoundKind::Takeover,
     }))
 }
 
@@ -862,6 +863,7 @@ mod tests {
                 rounds: 1,
                 rollouts: 2,
                 rule: TakeoverRule::default(),
+                kind: RoundKind::Takeover,
             }),
             ..config()
         };
@@ -910,6 +912,7 @@ mod tests {
             rounds: 1,
             rollouts: 2,
             rule: TakeoverRule::default(),
+            kind: RoundKind::Takeover,
         };
         let c = PolicyStudyConfig {
             out: dir.path().join("study"),

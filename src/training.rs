@@ -110,6 +110,7 @@ impl DatasetTraining {
                 rounds,
                 rollouts: 40,
                 rule: Default::default(),
+                kind: Default::default(),
             });
             plan.rounds = rounds;
         }

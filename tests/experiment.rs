@@ -3,8 +3,8 @@
 //! with other settings.
 
 use nti::experiment::{
-    select_round, ActionHistory, Group, ProsthesisOracle, Recipe, SeedSet, Selection, Study,
-    TakeoverPlan, TakeoverRule,
+    select_round, ActionHistory, Group, ProsthesisOracle, Recipe, RoundKind, SeedSet, Selection,
+    Study, TakeoverPlan, TakeoverRule,
 };
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_policy::{TrainConfig, Variant};
@@ -29,6 +29,7 @@ fn tiny() -> Recipe {
                 prosthesis_n: f64::INFINITY,
                 latest_step: 1,
             },
+            kind: RoundKind::Takeover,
         }),
         // Each round's model is scored on one validation trial and the best one chosen.
         selection: Selection::BestOnValidation { trials: 1 },
@@ -353,4 +354,122 @@ fn the_expert_takes_over_and_only_its_steps_are_recorded() {
         "{report:?}"
     );
     assert_eq!(nti_data::Dataset::open(&data).unwrap().len(), 1);
+}
+
+#[test]
+fn dagger_records_every_step_the_policy_drove_with_the_experts_labels() {
+    use nti::experiment::{collect_dagger, dagger_expert};
+    use nti_sim::Controller;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("dagger");
+    let mut writer = takeover_writer(&data);
+    let perception = nti::perception::Perception::new(Default::default());
+    let (phantom, camera) = (
+        nti_sim::PhantomConfig::default(),
+        nti_sim::CameraConfig::default(),
+    );
+    // A policy that holds still for 12 steps: the rollout ends at the step limit, the
+    // policy drove all of it, and every step is kept with the expert's label.
+    let mut still = Recorder(Vec::new());
+    let config = nti::system::TrialConfig {
+        max_steps: 12,
+        ..Default::default()
+    };
+    let report = collect_dagger(
+        &mut writer,
+        &mut still,
+        &perception,
+        &phantom,
+        &camera,
+        3..4,
+        &config,
+    )
+    .unwrap();
+    assert_eq!(
+        (report.rollouts, report.recorded, report.policy_finished),
+        (1, 1, 0),
+        "{report:?}"
+    );
+    let dataset = nti_data::Dataset::open(&data).unwrap();
+    let entry = dataset.episode(0).unwrap();
+    assert_eq!(entry.meta.source.operator, "experienced+dagger");
+    assert_eq!(entry.meta.outcome, nti_data::Outcome::Failure);
+    assert_eq!(
+        entry.values.len(),
+        still.0.len(),
+        "one recorded step per action"
+    );
+    assert_eq!(entry.values.len(), 12);
+    // The pose never moved (the policy held still), yet the labels ask to move: they
+    // are the expert's, within the loop's limits.
+    let first_pose = entry.values[0].pose;
+    assert!(entry
+        .values
+        .iter()
+        .all(|v| (v.pose.x_m - first_pose.x_m).abs() < 1e-3));
+    assert!(entry.values.iter().all(|v| v.action.within(&config.limits)));
+    let moving = entry
+        .values
+        .iter()
+        .filter(|v| v.action.to_array().iter().any(|c| c.abs() > 1e-6))
+        .count();
+    assert!(moving >= 10, "{moving} of 12 labels move");
+    // The first label is what the expert says of the untouched phantom of that seed.
+    let fresh = nti_sim::Phantom::new(phantom, 3).unwrap();
+    let mut expert = dagger_expert(3);
+    expert.keep_up_with(fresh.inserted_length_m());
+    let want = expert.act(&fresh).clamped(&config.limits);
+    let got = entry.values[0].action;
+    for (g, w) in got.to_array().iter().zip(want.to_array()) {
+        assert!((g - w).abs() < 1e-9, "first label {got:?}, expert {want:?}");
+    }
+}
+
+#[test]
+fn a_watching_operator_plans_from_a_tube_pushed_further_in_than_it_planned() {
+    use nti_sim::{Controller, OperatorKind, Phantom, PhantomConfig, ScriptedOperator};
+    // The operator drives for 40 steps; then a copy of it drives on for 20 steps while
+    // the original only watches (no act), so the tube ends further in than it planned.
+    let mut phantom = Phantom::new(PhantomConfig::default(), 5).unwrap();
+    let kind = OperatorKind::Experienced;
+    let mut op = ScriptedOperator::with_profile(kind, kind.profile().steady(), 5);
+    for _ in 0..40 {
+        let inc = op.act(&phantom);
+        phantom.step(inc).unwrap();
+    }
+    let before = phantom.inserted_length_m();
+    let mut other = op.clone();
+    for _ in 0..20 {
+        let inc = other.act(&phantom);
+        phantom.step(inc).unwrap();
+    }
+    let pushed = phantom.inserted_length_m();
+    assert!(pushed > before + 0.01, "{before} -> {pushed}");
+    // Along the feed path at the tube's insertion, +1 mm of insertion:
+    let (a, b) = (phantom.feed_pose(pushed), phantom.feed_pose(pushed + 0.001));
+    let feed = [b.x_m - a.x_m, b.z_m - a.z_m];
+    let along = |inc: nti_core::PoseIncrement| inc.dx_m * feed[0] + inc.dz_m * feed[1];
+    // Left behind, its plan asks to pull the tube back; keeping up, it does not.
+    let behind = op.clone().act(&phantom);
+    let mut watching = op.clone();
+    watching.keep_up_with(pushed);
+    let kept_up = watching.act(&phantom);
+    assert!(along(behind) < 0.0, "{behind:?}");
+    assert!(along(kept_up) > along(behind), "{kept_up:?} vs {behind:?}");
+}
+
+#[test]
+fn a_plan_written_before_dagger_rounds_reads_as_takeover() {
+    let plan = TakeoverPlan {
+        rounds: 2,
+        rollouts: 80,
+        rule: TakeoverRule::default(),
+        kind: RoundKind::Dagger,
+    };
+    let mut value = serde_json::to_value(plan).unwrap();
+    assert_eq!(value["kind"], "Dagger");
+    value.as_object_mut().unwrap().remove("kind");
+    let old: TakeoverPlan = serde_json::from_value(value).unwrap();
+    assert_eq!(old.kind, RoundKind::Takeover);
+    assert_eq!((old.rounds, old.rollouts), (2, 80));
 }

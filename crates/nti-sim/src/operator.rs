@@ -246,6 +246,30 @@ impl ScriptedOperator {
         self.kind
     }
 
+    /// Keeps the operator's planned insertion at or past `inserted_m`, the tube's
+    /// actual inserted length. An operator who only watches another driver (the
+    /// expert that labels a policy's own states in DAgger) continues its plan from a
+    /// tube that is further in than it planned instead of asking to pull it back;
+    /// an operator that drives never needs this (its plan leads the tube). Its
+    /// reactions (backing off above its comfort force, flex, centring, the wiggle
+    /// of a stuck tube) are untouched.
+    ///
+    /// ```
+    /// use nti_sim::{Controller, OperatorKind, Phantom, PhantomConfig, ScriptedOperator};
+    /// let phantom = Phantom::new(PhantomConfig::default(), 1).unwrap();
+    /// let mut op = ScriptedOperator::new(OperatorKind::Experienced, 1);
+    /// op.keep_up_with(0.05); // no plan yet: the next step plans from the tube
+    /// let step = op.act(&phantom);
+    /// assert!(step.dx_m.is_finite());
+    /// ```
+    pub fn keep_up_with(&mut self, inserted_m: f64) {
+        if let Some(planned) = self.commanded_insertion_m.as_mut() {
+            if inserted_m.is_finite() && *planned < inserted_m {
+                *planned = inserted_m;
+            }
+        }
+    }
+
     /// The target pose for the next step.
     fn target(&mut self, phantom: &Phantom) -> PlanarPose {
         let p = self.profile;
