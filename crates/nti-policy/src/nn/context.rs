@@ -44,13 +44,13 @@ impl Ctx {
         )
     }
 
-    /// Inverted dropout with a seeded mask (Candle's CPU generator cannot be seeded).
+    /// Inverted dropout with a seeded mask (Candle's CPU generator cannot be seeded), one
+    /// node of the backward graph ([`super::fast::dropout`]).
     pub(crate) fn dropout(&mut self, x: &Tensor, p: f32) -> candle_core::Result<Tensor> {
         let Some(mask) = self.dropout_mask(x.elem_count(), p) else {
             return Ok(x.clone());
         };
-        let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
-        x.mul(&mask)
+        super::fast::dropout(x, mask)
     }
 
     /// Standard normal noise of the given shape (the CVAE reparameterisation).

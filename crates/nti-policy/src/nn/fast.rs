@@ -904,7 +904,7 @@ impl CustomOp3 for ConvBiasAct {
             None
         };
         let gb = if b.track_op() && !self.scaled {
-            Some(grad.sum((0, 2, 3))?)
+            Some(sum_channels(&grad)?)
         } else {
             None
         };
@@ -1253,11 +1253,7 @@ impl CustomOp2 for Add {
             Some(grad.clone())
         } else {
             let n = b.elem_count();
-            Some(
-                grad.reshape((grad.elem_count() / n, n))?
-                    .sum(0)?
-                    .reshape(b.shape())?,
-            )
+            Some(sum_rows(&grad.reshape((grad.elem_count() / n, n))?)?.reshape(b.shape())?)
         };
         Ok((a.track_op().then(|| grad.clone()), gb))
     }
@@ -1270,6 +1266,149 @@ pub(crate) fn add(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
         return a.broadcast_add(b);
     }
     a.contiguous()?.apply_op2(&b.contiguous()?, Add)
+}
+
+/// Sums of a contiguous `(rows, n)` matrix over its rows, `out[j] = Σ_r m[r, j]`: each
+/// column added in row order from zero, the order of Candle's `sum(0)` (so the same
+/// bits), as whole-row vector adds over blocks of columns instead of Candle's index
+/// arithmetic per element. Used inside backward passes (no backward of its own).
+struct ColumnSum;
+
+impl CustomOp1 for ColumnSum {
+    fn name(&self) -> &'static str {
+        "nti-column-sum"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let m = slice(s, l)?;
+        let &[rows, n] = l.dims() else {
+            candle_core::bail!("column sum wants a matrix, got {:?}", l.dims());
+        };
+        const COLS: usize = 512;
+        let mut out = vec![0f32; n];
+        if n > 0 {
+            let per_task = (SEQUENTIAL_BELOW / (rows * COLS).max(1)).max(1);
+            out.par_chunks_mut(COLS)
+                .enumerate()
+                .with_min_len(per_task)
+                .for_each(|(i, o)| {
+                    let j0 = i * COLS;
+                    for r in 0..rows {
+                        let row = &m[r * n + j0..r * n + j0 + o.len()];
+                        for (o, v) in o.iter_mut().zip(row) {
+                            *o += v;
+                        }
+                    }
+                });
+        }
+        Ok((CpuStorage::F32(out), Shape::from(n)))
+    }
+}
+
+/// Sums of a contiguous (B, C, H, W) tensor over all but its channels, `out[c] =
+/// Σ_{b, y, x} t[b, c, y, x]`, added in Candle's `sum((0, 2, 3))` order (batch, then
+/// pixels, from zero: the same bits), one task per block of channels. Used inside
+/// backward passes (no backward of its own).
+struct ChannelSum;
+
+impl CustomOp1 for ChannelSum {
+    fn name(&self) -> &'static str {
+        "nti-channel-sum"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let t = slice(s, l)?;
+        let &[b, c, h, w] = l.dims() else {
+            candle_core::bail!("channel sum wants a 4-D tensor, got {:?}", l.dims());
+        };
+        let hw = h * w;
+        let mut out = vec![0f32; c];
+        out.par_iter_mut()
+            .enumerate()
+            .with_min_len((SEQUENTIAL_BELOW / (b * hw).max(1)).max(1))
+            .for_each(|(ch, o)| {
+                let mut acc = 0f32;
+                for bi in 0..b {
+                    let start = (bi * c + ch) * hw;
+                    for v in &t[start..start + hw] {
+                        acc += v;
+                    }
+                }
+                *o = acc;
+            });
+        Ok((CpuStorage::F32(out), Shape::from(c)))
+    }
+}
+
+/// `Σ_r m[r, ·]` of a (rows, n) matrix (Candle's `sum(0)`, the same bits on the CPU).
+pub(crate) fn sum_rows(m: &Tensor) -> candle_core::Result<Tensor> {
+    if !applies(m) || m.rank() != 2 {
+        return m.sum(0);
+    }
+    m.contiguous()?.apply_op1_no_bwd(&ColumnSum)
+}
+
+/// `Σ_{b, y, x} t[b, ·, y, x]` of a (B, C, H, W) tensor (Candle's `sum((0, 2, 3))`, the
+/// same bits on the CPU).
+pub(crate) fn sum_channels(t: &Tensor) -> candle_core::Result<Tensor> {
+    if !applies(t) || t.rank() != 4 {
+        return t.sum((0, 2, 3));
+    }
+    t.contiguous()?.apply_op1_no_bwd(&ChannelSum)
+}
+
+/// Inverted dropout as one node: `x · mask` forward, `grad · mask` backward, with the
+/// mask of multipliers (0 or 1 / (1 − p)) drawn by the caller. Candle's `x * mask`
+/// gives the same values but two backward nodes' worth of work: it also computes,
+/// and accumulates into a fresh zero tensor, the gradient of the mask, which nothing
+/// uses.
+struct Dropout {
+    mask: Arc<[f32]>,
+}
+
+impl CustomOp1 for Dropout {
+    fn name(&self) -> &'static str {
+        "nti-dropout"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let x = slice(s, l)?;
+        if x.len() != self.mask.len() {
+            candle_core::bail!(
+                "dropout mask of {} values for {:?}",
+                self.mask.len(),
+                l.dims()
+            );
+        }
+        let out = zip_map(x, &self.mask, |x, m| x * m);
+        Ok((CpuStorage::F32(out), l.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _arg: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<Option<Tensor>> {
+        let mask = Dropout {
+            mask: self.mask.clone(),
+        };
+        Ok(Some(grad.contiguous()?.apply_op1_no_bwd(&mask)?))
+    }
+}
+
+/// `x · mask` (the multipliers of an inverted dropout, one per element of `x` in
+/// row-major order); one node whose backward is `grad · mask`. Elsewhere than on the
+/// CPU in f32, Candle's product with the mask as a tensor.
+pub(crate) fn dropout(x: &Tensor, mask: Vec<f32>) -> candle_core::Result<Tensor> {
+    if mask.len() != x.elem_count() {
+        candle_core::bail!("dropout mask of {} values for {:?}", mask.len(), x.dims());
+    }
+    if !applies(x) {
+        let mask = Tensor::from_vec(mask, x.shape(), x.device())?.to_dtype(x.dtype())?;
+        return x.mul(&mask);
+    }
+    x.contiguous()?.apply_op1(Dropout { mask: mask.into() })
 }
 
 /// `x Wᵀ + b` over rows, then a ReLU when `relu`: `x` (rows, in), `W` (out, in),
@@ -1357,7 +1496,11 @@ impl CustomOp3 for LinearAct {
         } else {
             None
         };
-        let gb = if b.track_op() { Some(g.sum(0)?) } else { None };
+        let gb = if b.track_op() {
+            Some(sum_rows(&g)?)
+        } else {
+            None
+        };
         Ok((gx, gw, gb))
     }
 }
@@ -2727,5 +2870,100 @@ mod tests {
             .to_scalar::<f32>()
             .unwrap();
         assert!((sum_of_squares(&strided).unwrap() - f64::from(want)).abs() < 1e-3);
+    }
+
+    fn bits(t: &Tensor) -> Vec<u32> {
+        t.flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect()
+    }
+
+    /// The row and channel sums of the backward passes (bias gradients) give Candle's
+    /// `sum(0)` and `sum((0, 2, 3))` bit for bit (the same order of additions), on
+    /// ragged column blocks, one row, tiny and large maps, and the same bits on a
+    /// one-thread pool; a wrong rank falls back to Candle's op instead of failing.
+    #[test]
+    fn row_and_channel_sums_give_candles_bits() {
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        for (i, &(rows, n)) in [(1, 1), (1, 700), (3, 5), (64, 513), (2000, 64), (37, 1100)]
+            .iter()
+            .enumerate()
+        {
+            let m = (seeded(&[rows, n], i as u64) * 1e3).unwrap();
+            let want = bits(&m.sum(0).unwrap());
+            let got = sum_rows(&m).unwrap();
+            assert_eq!(got.dims(), &[n]);
+            assert_eq!(bits(&got), want, "({rows}, {n})");
+            assert_eq!(bits(&one.install(|| sum_rows(&m).unwrap())), want);
+            // A transposed (strided) input is made contiguous first.
+            let t = m.t().unwrap();
+            assert_eq!(bits(&sum_rows(&t).unwrap()), bits(&t.sum(0).unwrap()));
+        }
+        for (i, shape) in [
+            [1, 1, 1, 1],
+            [2, 3, 4, 5],
+            [8, 16, 24, 32],
+            [3, 64, 1, 7],
+            [1, 5, 60, 80],
+        ]
+        .iter()
+        .enumerate()
+        {
+            let t = seeded(shape, 10 + i as u64);
+            let want = bits(&t.sum((0, 2, 3)).unwrap());
+            let got = sum_channels(&t).unwrap();
+            assert_eq!(got.dims(), &[shape[1]]);
+            assert_eq!(bits(&got), want, "{shape:?}");
+            assert_eq!(bits(&one.install(|| sum_channels(&t).unwrap())), want);
+        }
+        let v = seeded(&[6], 3);
+        assert_eq!(bits(&sum_rows(&v).unwrap()), bits(&v.sum(0).unwrap()));
+    }
+
+    /// The dropout op gives the product with the mask as a tensor bit for bit, forward
+    /// and backward (the input's gradient), on large and small maps, strided inputs
+    /// and under the stock switch; the mask gets no gradient node, and a mask of the
+    /// wrong length is an error.
+    #[test]
+    fn dropout_gives_the_product_with_its_mask() {
+        for (i, shape) in [vec![3usize, 7], vec![8, 50, 256], vec![2, 3, 4, 5]]
+            .into_iter()
+            .enumerate()
+        {
+            let n: usize = shape.iter().product();
+            let mask: Vec<f32> = (0..n)
+                .map(|j| if (j * 7 + i) % 10 < 1 { 0.0 } else { 1.0 / 0.9 })
+                .collect();
+            let x = Var::from_tensor(&seeded(&shape, 20 + i as u64)).unwrap();
+            let up = seeded(&shape, 30 + i as u64);
+            let m = Tensor::from_vec(mask.clone(), shape.as_slice(), &Device::Cpu).unwrap();
+            let want = x.as_tensor().mul(&m).unwrap();
+            let want_g = weighted_sum_grads(&want, &up);
+            let got = dropout(x.as_tensor(), mask.clone()).unwrap();
+            let got_g = weighted_sum_grads(&got, &up);
+            assert_eq!(bits(&got), bits(&want));
+            assert_eq!(
+                bits(got_g.get(x.as_tensor()).unwrap()),
+                bits(want_g.get(x.as_tensor()).unwrap())
+            );
+            let stock = with_stock_ops(|| dropout(x.as_tensor(), mask.clone()).unwrap());
+            assert_eq!(bits(&stock), bits(&want));
+            if shape.len() == 2 {
+                let t = x.as_tensor().t().unwrap();
+                let mt = Tensor::from_vec(mask.clone(), t.dims(), &Device::Cpu).unwrap();
+                assert_eq!(
+                    bits(&dropout(&t, mask.clone()).unwrap()),
+                    bits(&t.mul(&mt).unwrap())
+                );
+            }
+            assert!(dropout(x.as_tensor(), mask[1..].to_vec()).is_err());
+        }
     }
 }
