@@ -1258,33 +1258,33 @@ pub fn takeover_round(
             .map_err(|e| Error::Config(format!("{}: {e}", report_path.display())))?
     } else {
         let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
+        let description = match plan_kind {
+            RoundKind::Takeover => "nti expert takeover",
+            RoundKind::Dagger => "nti DAgger",
+        };
+        let mut writer = fresh_dataset(&data, &phantom, &camera, description)?;
+        let trial = TrialConfig::default();
         let report = match plan_kind {
-            RoundKind::Takeover => {
-                let mut writer = fresh_dataset(&data, &phantom, &camera, "nti expert takeover")?;
-                collect_takeovers(
-                    &mut writer,
-                    policy,
-                    perception,
-                    &phantom,
-                    &camera,
-                    seeds,
-                    &TrialConfig::default(),
-                    OperatorKind::Experienced,
-                    rule,
-                )?
-            }
-            RoundKind::Dagger => {
-                let mut writer = fresh_dataset(&data, &phantom, &camera, "nti DAgger")?;
-                collect_dagger(
-                    &mut writer,
-                    policy,
-                    perception,
-                    &phantom,
-                    &camera,
-                    seeds,
-                    &TrialConfig::default(),
-                )?
-            }
+            RoundKind::Takeover => collect_takeovers(
+                &mut writer,
+                policy,
+                perception,
+                &phantom,
+                &camera,
+                seeds,
+                &trial,
+                OperatorKind::Experienced,
+                rule,
+            )?,
+            RoundKind::Dagger => collect_dagger(
+                &mut writer,
+                policy,
+                perception,
+                &phantom,
+                &camera,
+                seeds,
+                &trial,
+            )?,
         };
         let text =
             serde_json::to_string_pretty(&report).map_err(|e| Error::Config(e.to_string()))?;
