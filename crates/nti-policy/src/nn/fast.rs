@@ -1439,6 +1439,10 @@ impl CustomOp3 for LinearAct {
             candle_core::bail!("linear: {:?} x {:?} + {}", xl.dims(), wl.dims(), b.len());
         }
         let mut out = vec![0f32; rows * d_out];
+        if linear_in_row_blocks_pays(rows, d_in, d_out) {
+            linear_in_row_blocks((rows, d_in, d_out), x, w, b, self.relu, &mut out);
+            return Ok((CpuStorage::F32(out), (rows, d_out).into()));
+        }
         if d_out > 0 {
             out.par_chunks_mut(d_out)
                 .with_min_len(rows_per_task(d_out))
@@ -1502,6 +1506,132 @@ impl CustomOp3 for LinearAct {
             None
         };
         Ok((gx, gw, gb))
+    }
+}
+
+/// Rows of the input per block of [`linear_in_row_blocks`] are a multiple of this: the
+/// height of gemm's AVX-512 kernel tile (4 vectors of 16), so that only a block's last
+/// tile is partial.
+const LINEAR_ROW_ALIGN: usize = 64;
+
+/// `NTI_LINEAR_ROW_BLOCKS=0` (read once per process) turns [`linear_in_row_blocks`]
+/// off: every linear layer through [`matmul`] as before (the same bits either way).
+fn linear_row_blocks_on() -> bool {
+    #[cfg(test)]
+    if let Some(on) = TEST_LINEAR_ROW_BLOCKS.get() {
+        return on;
+    }
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| std::env::var("NTI_LINEAR_ROW_BLOCKS").as_deref() != Ok("0"))
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Test override of [`linear_row_blocks_on`] on this thread.
+    static TEST_LINEAR_ROW_BLOCKS: Cell<Option<bool>> = const { Cell::new(None) };
+}
+
+/// Runs `f` with [`linear_in_row_blocks`] on or off on this thread (tests).
+#[cfg(test)]
+fn with_linear_row_blocks<R>(on: bool, f: impl FnOnce() -> R) -> R {
+    with_flag(&TEST_LINEAR_ROW_BLOCKS, Some(on), f)
+}
+
+/// Whether a linear layer of `rows` inputs runs as [`linear_in_row_blocks`]: a product
+/// [`matmul`] would cut into blocks (at least [`BLOCKED_GEMM_FROM`] multiply-adds) with
+/// no more input rows than outputs, so that the input (which that path packs) is not
+/// larger than the weight (which [`matmul`] packs): the paper preset's attention
+/// projections and feed-forward layers at batch 1 (302 tokens; 80 in the decoder), and
+/// the first feed-forward layer of its training batch. The small preset's products are
+/// all below the threshold.
+fn linear_in_row_blocks_pays(rows: usize, d_in: usize, d_out: usize) -> bool {
+    rows > 0 && rows <= d_out && rows * d_in * d_out >= BLOCKED_GEMM_FROM && linear_row_blocks_on()
+}
+
+thread_local! {
+    /// The transposed output block of [`linear_in_row_blocks`], kept across calls.
+    static LINEAR_SCRATCH: Scratch = const { Cell::new(Vec::new()) };
+}
+
+/// `out (rows, d_out) = x (rows, d_in) · Wᵀ + b`, then a ReLU when `relu`, in blocks
+/// of whole input rows (a multiple of [`LINEAR_ROW_ALIGN`], about a [`GEMM_PARTS`]th of
+/// them), one rayon task and one single-threaded gemm per block.
+///
+/// Each block computes its output transposed, `(W · x_blockᵀ)` as a (d_out, rows)
+/// matrix in a thread-local buffer seeded with the bias, and writes it back row-major
+/// with the ReLU while it is still in cache. In that orientation gemm packs the block
+/// of inputs (302 x 512 values for the paper encoder) and reads the weight in place
+/// along its rows, where the row-major product makes it pack the weight (1.6 M values
+/// for a feed-forward layer) at every call, a strided gather that was about a tenth
+/// of paper inference's CPU samples. Every output element is the same sum in the same
+/// order as through [`matmul`] (gemm's kernels take the depth in the same chunks and
+/// order whichever operand they pack; the bias is the initial value both ways), so the
+/// bits are the same (tested).
+fn linear_in_row_blocks(
+    (rows, d_in, d_out): (usize, usize, usize),
+    x: &[f32],
+    w: &[f32],
+    b: &[f32],
+    relu: bool,
+    out: &mut [f32],
+) {
+    assert!(x.len() >= rows * d_in && w.len() >= d_out * d_in && b.len() >= d_out);
+    assert!(out.len() >= rows * d_out && rows > 0 && d_out > 0);
+    let block = rows.div_ceil(GEMM_PARTS).next_multiple_of(LINEAR_ROW_ALIGN);
+    out[..rows * d_out]
+        .par_chunks_mut(block * d_out)
+        .enumerate()
+        .for_each(|(i, y)| {
+            let (lo, rb) = (i * block, y.len() / d_out);
+            with_buffer(&LINEAR_SCRATCH, rb * d_out, |yt| {
+                for (row, &bias) in yt.chunks_exact_mut(rb).zip(b) {
+                    row.fill(bias);
+                }
+                // SAFETY: rows lo..lo + rb of `x` (rb·d_in values from lo·d_in) and all
+                // of `w` lie inside the slices (asserted above); `yt` (d_out, rb) is this
+                // task's own buffer, written column-major from gemm's point of view
+                // (row stride 1, column stride rb).
+                unsafe {
+                    gemm(
+                        rb,
+                        d_out,
+                        d_in,
+                        yt.as_mut_ptr(),
+                        rb as isize,
+                        1,
+                        true,
+                        x[lo * d_in..].as_ptr(),
+                        1,
+                        d_in as isize,
+                        w.as_ptr(),
+                        d_in as isize,
+                        1,
+                        1.0,
+                        1.0,
+                        false,
+                        false,
+                        false,
+                        Parallelism::None,
+                    )
+                }
+                transpose_block(yt, rb, y, relu);
+            })
+        });
+}
+
+/// `y (rb, d_out)` = the transpose of `yt (d_out, rb)`, through a ReLU when `relu`;
+/// eight rows of `y` at a time, so that each read of `yt` is a run of eight values and
+/// the writes fill eight rows' cache lines together.
+fn transpose_block(yt: &[f32], rb: usize, y: &mut [f32], relu: bool) {
+    const ROWS: usize = 8;
+    let d_out = y.len() / rb.max(1);
+    for (r8, ys) in y.chunks_mut(ROWS * d_out).enumerate() {
+        let (r0, rn) = (r8 * ROWS, ys.len() / d_out);
+        for (o, col) in yt.chunks_exact(rb).enumerate().take(d_out) {
+            for (i, &v) in col[r0..r0 + rn].iter().enumerate() {
+                ys[i * d_out + o] = if relu { v.max(0.0) } else { v };
+            }
+        }
     }
 }
 
@@ -2311,6 +2441,84 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Linear layers in blocks of transposed rows: the paper preset's shapes (302
+    /// encoder tokens, 80 decoder queries; the attention projections and both
+    /// feed-forward layers) and ragged ones (a two-row last block) give bit for bit the
+    /// output of the row-major product (the switch off), with and without the ReLU, on
+    /// the global pool and on a one-thread pool, and match a direct f64 sum.
+    #[test]
+    fn linear_in_row_blocks_gives_the_row_major_products_bits() {
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let bits = |t: &Tensor| {
+            t.flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .iter()
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        for (seed, (rows, d_in, d_out, relu)) in [
+            (302, 512, 512, false),
+            (302, 512, 3200, true),
+            (302, 3200, 512, false),
+            (80, 512, 512, false),
+            (80, 512, 3200, true),
+            (130, 160, 900, true),
+            (66, 301, 1000, false),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let seed = seed as u64 * 10;
+            assert!(linear_in_row_blocks_pays(rows, d_in, d_out));
+            let x = seeded(&[rows, d_in], seed + 1);
+            let w = (seeded(&[d_out, d_in], seed + 2) * 0.05).unwrap();
+            let b = seeded(&[d_out], seed + 3);
+            let run = |on: bool| with_linear_row_blocks(on, || linear(&x, &w, &b, relu).unwrap());
+            let blocks = run(true);
+            assert_eq!(blocks.dims(), &[rows, d_out]);
+            let whole = run(false);
+            let tag = format!("({rows}, {d_in}) -> {d_out}, relu {relu}");
+            assert_eq!(bits(&blocks), bits(&whole), "{tag}: not the row-major bits");
+            assert_eq!(
+                bits(&blocks),
+                bits(&one.install(|| run(true))),
+                "{tag}: thread count"
+            );
+            let (xv, wv, bv, yv) = (
+                x.to_vec2::<f32>().unwrap(),
+                w.to_vec2::<f32>().unwrap(),
+                b.to_vec1::<f32>().unwrap(),
+                blocks.to_vec2::<f32>().unwrap(),
+            );
+            for r in (0..rows).step_by(7) {
+                for o in (0..d_out).step_by(11) {
+                    let mut want = bv[o] as f64;
+                    for k in 0..d_in {
+                        want += xv[r][k] as f64 * wv[o][k] as f64;
+                    }
+                    if relu {
+                        want = want.max(0.0);
+                    }
+                    let got = yv[r][o] as f64;
+                    assert!(
+                        (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                        "{tag} at ({r}, {o}): {got} vs {want}"
+                    );
+                }
+            }
+        }
+        // Below the blocked products' size, or with more rows than outputs, the
+        // row-major product serves the layer.
+        assert!(!linear_in_row_blocks_pays(8, 64, 64));
+        assert!(!linear_in_row_blocks_pays(604, 512, 512));
+        assert!(!linear_in_row_blocks_pays(0, 512, 512));
     }
 
     /// A kernel's scratch survives another kernel call nested on its own thread (issue
