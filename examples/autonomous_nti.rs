@@ -58,6 +58,8 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    // Candle's element-wise ops on the calling thread (nti_policy::threads).
+    nti_policy::threads::candle_elementwise_inline();
     #[cfg(feature = "mimalloc")]
     nti_policy::allocator::keep_freed_pages();
     let args = Args::parse();

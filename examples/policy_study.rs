@@ -158,6 +158,8 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
 }
 
 fn main() -> ExitCode {
+    // Candle's element-wise ops on the calling thread (nti_policy::threads).
+    nti_policy::threads::candle_elementwise_inline();
     #[cfg(feature = "mimalloc")]
     nti_policy::allocator::keep_freed_pages();
     match config(Args::parse()).and_then(|c| run_policy_study(&c, &mut std::io::stdout())) {

@@ -79,6 +79,8 @@ fn run(args: Args) -> Result<(), nti::Error> {
 }
 
 fn main() -> ExitCode {
+    // Candle's element-wise ops on the calling thread (nti_policy::threads).
+    nti_policy::threads::candle_elementwise_inline();
     #[cfg(feature = "mimalloc")]
     nti_policy::allocator::keep_freed_pages();
     match run(Args::parse()) {

@@ -6,10 +6,14 @@ Run from the repository root (builds the release example first):
 
     python scripts/bench_side_by_side.py [--paper-batch 2] [--steps 3] [--rounds 2]
         [--threads 2] [--only small|paper] [--no-train] [--json]
-        [--python /work/venv-torch/bin/python] [--passive]
+        [--python /work/venv-torch/bin/python] [--passive] [--candle-threads N]
 
---passive runs both without spinning worker pools (CANDLE_NUM_THREADS=1: Candle's
-element-wise barrier pool off, gemm and nti's kernels still on --threads threads;
+nti's binaries run Candle's element-wise ops on the calling thread (its own
+CANDLE_NUM_THREADS default of 1, nti_policy::threads; gemm and nti's kernels on
+--threads rayon threads); --candle-threads N sets CANDLE_NUM_THREADS=N for the nti
+runs instead (N = --threads is what the harness set before 2026-12-21).
+
+--passive runs both without spinning worker pools (CANDLE_NUM_THREADS=1, and
 OMP_WAIT_POLICY=PASSIVE for PyTorch's OpenMP pool): the fair setting on a machine
 that other jobs load, where a spinning pool waits for a descheduled worker.
 
@@ -63,6 +67,8 @@ def main():
     p.add_argument("--no-build", action="store_true")
     p.add_argument("--passive", action="store_true",
                    help="no spinning pools: CANDLE_NUM_THREADS=1, OMP_WAIT_POLICY=PASSIVE")
+    p.add_argument("--candle-threads", type=int,
+                   help="CANDLE_NUM_THREADS for the nti runs (default: the binary's, 1)")
     a = p.parse_args()
 
     common = ["--steps", str(a.steps)]
@@ -83,7 +89,8 @@ def main():
                         "--example", "policy_bench"], cwd=ROOT, check=True)
     env = dict(os.environ)
     env["RAYON_NUM_THREADS"] = str(a.threads)
-    env.setdefault("CANDLE_NUM_THREADS", str(a.threads))
+    if a.candle_threads is not None:
+        env["CANDLE_NUM_THREADS"] = str(a.candle_threads)
     env["OMP_NUM_THREADS"] = str(a.threads)
     if a.passive:
         env["CANDLE_NUM_THREADS"] = "1"
@@ -114,7 +121,8 @@ def main():
         "table": table,
         "cpu_table": cpu,
         "threads": a.threads,
-        "candle_num_threads": env["CANDLE_NUM_THREADS"],
+        "candle_num_threads": runs["nti"][0].get("candle_threads",
+                                                 env.get("CANDLE_NUM_THREADS")),
         "omp_wait_policy": env.get("OMP_WAIT_POLICY"),
         "paper_batch": a.paper_batch,
         "steps": a.steps,
@@ -146,7 +154,7 @@ def main():
         fmt = lambda v: "-" if v is None else f"{v:.1f} ms"  # noqa: E731
         ratio = "-" if row["ratio"] is None else f"{row['ratio']:.2f}x"
         print(f"| {label.format(b=a.paper_batch)} | {fmt(row['nti'])} | {fmt(row['torch'])} | {ratio} |")
-    print(f"\n{a.threads} threads each (CANDLE_NUM_THREADS={env['CANDLE_NUM_THREADS']}, "
+    print(f"\n{a.threads} threads each (CANDLE_NUM_THREADS={summary['candle_num_threads']}, "
           f"OMP_WAIT_POLICY={env.get('OMP_WAIT_POLICY', 'default')}), best of {a.rounds} "
           "interleaved rounds; load average "
           f"{summary['loadavg_min']:.2f} to {summary['loadavg_max']:.2f} (a shared machine "

@@ -10,7 +10,9 @@
 //! `--json` prints one object instead of text: `small_infer_ms`, `small_train_ms`,
 //! `paper_infer_ms`, `paper_train_ms` (null where not run), the same with `_cpu_ms`
 //! (CPU time of the process per step, both cores together) and `_faults` (minor page
-//! faults per step), `threads`, `loadavg`, `device`, `kernels`, `allocator`. The timing
+//! faults per step), `threads`, `loadavg`, `device`, `kernels`, `allocator`,
+//! `candle_threads` (Candle's element-wise pool: 1, its ops on the calling thread,
+//! unless `CANDLE_NUM_THREADS` says otherwise; [`nti_policy::threads`]). The timing
 //! itself is [`nti_policy::bench`].
 //!
 //! The binary runs on mimalloc (feature `mimalloc`, default on; `--no-default-features`
@@ -66,6 +68,9 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    // Candle's element-wise ops on the calling thread (unless CANDLE_NUM_THREADS says
+    // otherwise): its own pool's caller spins while the parked worker wakes.
+    nti_policy::threads::candle_elementwise_inline();
     #[cfg(feature = "mimalloc")]
     nti_policy::allocator::keep_freed_pages();
     let a = <Args as clap::Parser>::parse();
@@ -122,6 +127,7 @@ fn run(a: &Args) -> Result<(), nti_policy::PolicyError> {
             } else {
                 "system"
             },
+            candle_threads: nti_policy::threads::candle_elementwise_threads(),
         };
         println!("{}", report.to_json());
     }

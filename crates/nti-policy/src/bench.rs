@@ -21,6 +21,7 @@
 //!     device: "cpu".into(),
 //!     kernels: "fast",
 //!     allocator: "system",
+//!     candle_threads: Some(1),
 //! };
 //! assert!(report.to_json().contains("\"paper_infer_ms\": null"));
 //! assert!(report.to_json().contains("\"device\": \"cpu\""));
@@ -216,13 +217,16 @@ pub struct BenchReport {
     pub kernels: &'static str,
     /// The binary's global allocator (`mimalloc`, `system`).
     pub allocator: &'static str,
+    /// The size of Candle's element-wise pool (`CANDLE_NUM_THREADS`), `None` for
+    /// Candle's default ([`crate::threads`]).
+    pub candle_threads: Option<usize>,
 }
 
 impl BenchReport {
     /// One JSON object: `small_infer_ms`, `small_train_ms`, `small_infer_cpu_ms`,
     /// `small_train_cpu_ms`, `small_infer_faults`, `small_train_faults`, the same for
     /// `paper` (null where not run), `paper_batch`, `threads`, `loadavg`, `device`,
-    /// `kernels` and `allocator`.
+    /// `kernels`, `allocator` and `candle_threads` (null for Candle's default).
     pub fn to_json(&self) -> String {
         let number = |v: Option<f64>| v.map_or_else(|| "null".to_string(), |v| format!("{v:.3}"));
         let fields: Vec<String> = [("small", self.small), ("paper", self.paper)]
@@ -240,7 +244,7 @@ impl BenchReport {
             })
             .collect();
         format!(
-            "{{{}, \"paper_batch\": {}, \"threads\": {}, \"loadavg\": {}, \"device\": {}, \"kernels\": {}, \"allocator\": {}}}",
+            "{{{}, \"paper_batch\": {}, \"threads\": {}, \"loadavg\": {}, \"device\": {}, \"kernels\": {}, \"allocator\": {}, \"candle_threads\": {}}}",
             fields.join(", "),
             self.paper_batch,
             self.threads,
@@ -248,6 +252,7 @@ impl BenchReport {
             serde_json::Value::from(self.device.as_str()),
             serde_json::Value::from(self.kernels),
             serde_json::Value::from(self.allocator),
+            serde_json::Value::from(self.candle_threads),
         )
     }
 }
@@ -284,6 +289,7 @@ mod tests {
             device: "cuda:1".into(),
             kernels: "stock",
             allocator: "mimalloc",
+            candle_threads: None,
         };
         let v: serde_json::Value = serde_json::from_str(&report.to_json()).unwrap();
         assert_eq!(v["small_infer_ms"], 1.25);
@@ -307,6 +313,13 @@ mod tests {
             (Some(12.0), Some(700.5))
         );
         assert!(v["paper_train_faults"].is_null());
+        assert!(v["candle_threads"].is_null());
+        let pooled = BenchReport {
+            candle_threads: Some(1),
+            ..report
+        };
+        let v: serde_json::Value = serde_json::from_str(&pooled.to_json()).unwrap();
+        assert_eq!(v["candle_threads"].as_u64(), Some(1));
     }
 
     #[test]

@@ -66,6 +66,7 @@ pub mod model;
 mod nn;
 pub mod normalise;
 pub mod policy;
+pub mod threads;
 pub mod train;
 pub mod validate;
 
