@@ -1509,10 +1509,9 @@ impl CustomOp3 for LinearAct {
     }
 }
 
-/// Rows of the input per block of [`linear_in_row_blocks`] are a multiple of this: the
-/// height of gemm's AVX-512 kernel tile (4 vectors of 16), so that only a block's last
-/// tile is partial.
-const LINEAR_ROW_ALIGN: usize = 64;
+/// Rows of the input per block of [`linear_in_row_blocks`] are a multiple of this: one
+/// AVX-512 vector of gemm's kernel tile, so that only a block's last vector is partial.
+const LINEAR_ROW_ALIGN: usize = 16;
 
 /// `NTI_LINEAR_ROW_BLOCKS=0` (read once per process) turns [`linear_in_row_blocks`]
 /// off: every linear layer through [`matmul`] as before (the same bits either way).
@@ -1554,8 +1553,11 @@ thread_local! {
 }
 
 /// `out (rows, d_out) = x (rows, d_in) · Wᵀ + b`, then a ReLU when `relu`, in blocks
-/// of whole input rows (a multiple of [`LINEAR_ROW_ALIGN`], about a [`GEMM_PARTS`]th of
-/// them), one rayon task and one single-threaded gemm per block.
+/// of whole input rows, one rayon task and one single-threaded gemm per block: one
+/// block per thread (a multiple of [`LINEAR_ROW_ALIGN`] rows; 160 and 142 of the
+/// encoder's 302 on two threads), so that the threads finish together and each reads
+/// the weight once. The blocks may follow the thread count because they do not change
+/// a bit of the result (below).
 ///
 /// Each block computes its output transposed, `(W · x_blockᵀ)` as a (d_out, rows)
 /// matrix in a thread-local buffer seeded with the bias, and writes it back row-major
@@ -1577,7 +1579,8 @@ fn linear_in_row_blocks(
 ) {
     assert!(x.len() >= rows * d_in && w.len() >= d_out * d_in && b.len() >= d_out);
     assert!(out.len() >= rows * d_out && rows > 0 && d_out > 0);
-    let block = rows.div_ceil(GEMM_PARTS).next_multiple_of(LINEAR_ROW_ALIGN);
+    let threads = rayon::current_num_threads().max(1);
+    let block = rows.div_ceil(threads).next_multiple_of(LINEAR_ROW_ALIGN);
     out[..rows * d_out]
         .par_chunks_mut(block * d_out)
         .enumerate()
@@ -2445,15 +2448,21 @@ mod tests {
 
     /// Linear layers in blocks of transposed rows: the paper preset's shapes (302
     /// encoder tokens, 80 decoder queries; the attention projections and both
-    /// feed-forward layers) and ragged ones (a two-row last block) give bit for bit the
-    /// output of the row-major product (the switch off), with and without the ReLU, on
-    /// the global pool and on a one-thread pool, and match a direct f64 sum.
+    /// feed-forward layers) and ragged ones give bit for bit the output of the
+    /// row-major product (the switch off), with and without the ReLU, on the global
+    /// pool and on pools of one and three threads (one to three blocks of different
+    /// sizes), and match a direct f64 sum.
     #[test]
     fn linear_in_row_blocks_gives_the_row_major_products_bits() {
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap();
+        let pools: Vec<_> = [1, 3]
+            .into_iter()
+            .map(|n| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .unwrap()
+            })
+            .collect();
         let bits = |t: &Tensor| {
             t.flatten_all()
                 .unwrap()
@@ -2486,11 +2495,10 @@ mod tests {
             let whole = run(false);
             let tag = format!("({rows}, {d_in}) -> {d_out}, relu {relu}");
             assert_eq!(bits(&blocks), bits(&whole), "{tag}: not the row-major bits");
-            assert_eq!(
-                bits(&blocks),
-                bits(&one.install(|| run(true))),
-                "{tag}: thread count"
-            );
+            for pool in &pools {
+                let other = pool.install(|| run(true));
+                assert_eq!(bits(&blocks), bits(&other), "{tag}: thread count");
+            }
             let (xv, wv, bv, yv) = (
                 x.to_vec2::<f32>().unwrap(),
                 w.to_vec2::<f32>().unwrap(),
