@@ -37,11 +37,24 @@ impl Ctx {
             return None;
         }
         let keep = 1.0 / (1.0 - p);
-        Some(
-            (0..n)
-                .map(|_| if rng.random::<f32>() >= p { keep } else { 0.0 })
-                .collect(),
-        )
+        // `rng.random::<f32>()` is the next u32's top 24 bits times 2⁻²⁴, and filling a
+        // block of u32 reads the same words in the same order as one `next_u32` each:
+        // the same mask as drawing value by value, in vectorisable blocks.
+        const BLOCK: usize = 1024;
+        let mut words = [0u32; BLOCK];
+        let mut mask = Vec::with_capacity(n);
+        while mask.len() < n {
+            let words = &mut words[..BLOCK.min(n - mask.len())];
+            rng.fill(words);
+            mask.extend(words.iter().map(|&w| {
+                if (w >> 8) as f32 * (1.0 / (1u32 << 24) as f32) >= p {
+                    keep
+                } else {
+                    0.0
+                }
+            }));
+        }
+        Some(mask)
     }
 
     /// Inverted dropout with a seeded mask (Candle's CPU generator cannot be seeded), one
@@ -64,5 +77,38 @@ impl Ctx {
             None => vec![0.0; n],
         };
         Tensor::from_vec(values, shape, dev)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blocked mask is the mask drawn value by value (`rng.random::<f32>() ≥ p`),
+    /// for lengths around the block size, and leaves the generator where the value by
+    /// value draw does (the next draws agree).
+    #[test]
+    fn the_blocked_mask_is_the_value_by_value_mask() {
+        for (i, &n) in [0usize, 1, 7, 1023, 1024, 1025, 5000].iter().enumerate() {
+            for p in [0.1f32, 0.5] {
+                let seed = 40 + i as u64;
+                let mut ctx = Ctx::train(seed);
+                let got = ctx.dropout_mask(n, p).unwrap();
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                let keep = 1.0 / (1.0 - p);
+                let want: Vec<f32> = (0..n)
+                    .map(|_| if rng.random::<f32>() >= p { keep } else { 0.0 })
+                    .collect();
+                assert_eq!(got, want, "n {n}, p {p}");
+                let next = ctx.rng.as_mut().unwrap().random::<u64>();
+                assert_eq!(
+                    next,
+                    rng.random::<u64>(),
+                    "n {n}: the generator moved apart"
+                );
+            }
+        }
+        assert!(Ctx::eval().dropout_mask(10, 0.1).is_none());
+        assert!(Ctx::train(1).dropout_mask(10, 0.0).is_none());
     }
 }
