@@ -1528,6 +1528,8 @@ fn linear_row_blocks_on() -> bool {
 thread_local! {
     /// Test override of [`linear_row_blocks_on`] on this thread.
     static TEST_LINEAR_ROW_BLOCKS: Cell<Option<bool>> = const { Cell::new(None) };
+    /// Test override of the number of blocks of [`linear_in_row_blocks`].
+    static TEST_LINEAR_PARTS: Cell<Option<usize>> = const { Cell::new(None) };
 }
 
 /// Runs `f` with [`linear_in_row_blocks`] on or off on this thread (tests).
@@ -1580,6 +1582,8 @@ fn linear_in_row_blocks(
     assert!(x.len() >= rows * d_in && w.len() >= d_out * d_in && b.len() >= d_out);
     assert!(out.len() >= rows * d_out && rows > 0 && d_out > 0);
     let threads = rayon::current_num_threads().max(1);
+    #[cfg(test)]
+    let threads = TEST_LINEAR_PARTS.get().unwrap_or(threads);
     let block = rows.div_ceil(threads).next_multiple_of(LINEAR_ROW_ALIGN);
     out[..rows * d_out]
         .par_chunks_mut(block * d_out)
@@ -2877,6 +2881,55 @@ mod tests {
             println!(
                 "{c:3} -> {co:3}, {k}x{k}/{s} at {h}x{w}: whole matrix {:7.2} ms, row blocks {:7.2} ms",
                 best[0], best[1]
+            );
+        }
+    }
+
+    /// Timings of the paper preset's linear layers (encoder: 302 tokens; decoder: 80
+    /// queries), the row-major product against blocks of transposed rows, interleaved,
+    /// best of 15, on the pool with its warm helpers (`cargo test --release -p
+    /// nti-policy --lib linear_row_block_timings -- --ignored --nocapture`).
+    #[test]
+    #[ignore = "timing, not a check"]
+    fn linear_row_block_timings() {
+        use std::time::Instant;
+        for (rows, d_in, d_out, relu) in [
+            (302, 512, 512, false),
+            (302, 512, 3200, true),
+            (302, 3200, 512, false),
+            (80, 512, 512, false),
+            (80, 512, 3200, true),
+            (80, 3200, 512, false),
+        ] {
+            let x = seeded(&[rows, d_in], 1);
+            let w = (seeded(&[d_out, d_in], 2) * 0.05).unwrap();
+            let b = seeded(&[d_out], 3);
+            let mut best = [f64::MAX; 3];
+            for _ in 0..15 {
+                for (i, (on, parts)) in [(false, None), (true, None), (true, Some(4))]
+                    .into_iter()
+                    .enumerate()
+                {
+                    let t = in_pool(true, || {
+                        with_flag(&TEST_LINEAR_PARTS, parts, || {
+                            with_linear_row_blocks(on, || {
+                                let _ = linear(&x, &w, &b, relu).unwrap();
+                                let start = Instant::now();
+                                let _ = linear(&x, &w, &b, relu).unwrap();
+                                start.elapsed().as_secs_f64() * 1e3
+                            })
+                        })
+                    });
+                    best[i] = best[i].min(t);
+                }
+            }
+            println!(
+                "linear {rows:3} x {d_in:4} -> {d_out:4}: row-major {:6.3} ms, transposed row blocks: one per thread {:6.3} ms ({:.2}x), four {:6.3} ms ({:.2}x)",
+                best[0],
+                best[1],
+                best[1] / best[0],
+                best[2],
+                best[2] / best[0]
             );
         }
     }
