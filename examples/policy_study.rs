@@ -113,6 +113,10 @@ struct Args {
     /// the takeover rule is unused
     #[arg(long)]
     dagger: bool,
+    /// With --dagger: the share of steps on which the expert's label is executed
+    /// instead of the policy's action (DAgger's beta, in [0, 1])
+    #[arg(long, default_value_t = 0.0)]
+    dagger_expert_fraction: f64,
 }
 
 fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
@@ -149,7 +153,9 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?.map(
             |mut plan| {
                 if a.dagger {
-                    plan.kind = RoundKind::Dagger;
+                    plan.kind = RoundKind::Dagger {
+                        expert_fraction: a.dagger_expert_fraction,
+                    };
                 }
                 plan
             },

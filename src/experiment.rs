@@ -1085,10 +1085,14 @@ pub struct DaggerLabeller<'a> {
     operator: ScriptedOperator,
     limits: nti_core::IncrementLimits,
     label: Rc<Cell<Option<PoseIncrement>>>,
+    expert_fraction: f64,
+    seed: u64,
+    rng: ChaCha8Rng,
 }
 
 impl<'a> DaggerLabeller<'a> {
-    /// Wraps `inner` on `phantom` (the trial's own), labelled by `expert`.
+    /// Wraps `inner` on `phantom` (the trial's own), labelled by `expert`; the policy
+    /// drives every step.
     pub fn new(
         inner: &'a mut dyn Policy,
         phantom: nti_sim::SharedPhantom,
@@ -1102,7 +1106,27 @@ impl<'a> DaggerLabeller<'a> {
             fresh: expert,
             limits,
             label: Rc::new(Cell::new(None)),
+            expert_fraction: 0.0,
+            seed: 0,
+            rng: ChaCha8Rng::seed_from_u64(0),
         }
+    }
+
+    /// Executes the expert's label instead of the policy's action on a share
+    /// `expert_fraction` of the steps, drawn per step from `seed` (DAgger's mixture
+    /// policy, β = `expert_fraction`; the policy still acts on every step, so that its
+    /// recurrent state and ensemble see the whole rollout). Refuses a fraction outside
+    /// [0, 1].
+    pub fn with_expert_fraction(mut self, expert_fraction: f64, seed: u64) -> Result<Self, Error> {
+        if !(0.0..=1.0).contains(&expert_fraction) {
+            return Err(Error::Config(format!(
+                "DAgger: the expert's share of the steps must be in [0, 1], got {expert_fraction}"
+            )));
+        }
+        self.expert_fraction = expert_fraction;
+        self.seed = seed;
+        self.rng = ChaCha8Rng::seed_from_u64(seed ^ 0xDA66_0000_0000_0002);
+        Ok(self)
     }
 
     /// The expert's label of the latest step: the increment it would have sent from
@@ -1118,6 +1142,7 @@ impl Policy for DaggerLabeller<'_> {
         self.inner.reset();
         self.operator = self.fresh.clone();
         self.label.set(None);
+        self.rng = ChaCha8Rng::seed_from_u64(self.seed ^ 0xDA66_0000_0000_0002);
     }
 
     fn act(
@@ -1130,7 +1155,16 @@ impl Policy for DaggerLabeller<'_> {
             let label = self.operator.act(&phantom).clamped(&self.limits);
             self.label.set(Some(label));
         }
-        self.inner.act(observation)
+        let action = self.inner.act(observation)?;
+        let expert_drives = self.expert_fraction > 0.0
+            && rand::Rng::random_bool(&mut self.rng, self.expert_fraction);
+        match self.label.get() {
+            Some(label) if expert_drives => Ok(nti_policy::PolicyAction {
+                action: label.to_array().iter().map(|&v| v as f32).collect(),
+                confidence: 1.0,
+            }),
+            _ => Ok(action),
+        }
     }
 }
 
@@ -1145,7 +1179,8 @@ pub fn dagger_expert(seed: u64) -> ScriptedOperator {
 }
 
 /// Runs one [`DaggerLabeller`] rollout of `policy` per seed, labelled by
-/// [`dagger_expert`], and appends each whole rollout to `writer` with the expert's
+/// [`dagger_expert`], the expert's label executed on a share `expert_fraction` of the
+/// steps ([`DaggerLabeller::with_expert_fraction`]), and appends each whole rollout to `writer` with the expert's
 /// labels as the actions (operator name `experienced+dagger`): Camera-1 frames, poses,
 /// end-effector forces and prosthesis channels of the states the policy reached.
 /// Every rollout is kept, whatever its end (success, failure, halt, step limit),
@@ -1162,6 +1197,7 @@ pub fn collect_dagger(
     camera: &CameraConfig,
     seeds: Range<u64>,
     config: &TrialConfig,
+    expert_fraction: f64,
 ) -> Result<TakeoverReport, Error> {
     let mut report = TakeoverReport::default();
     for seed in seeds {
@@ -1172,7 +1208,8 @@ pub fn collect_dagger(
             shared.clone(),
             dagger_expert(seed),
             config.limits,
-        );
+        )
+        .with_expert_fraction(expert_fraction, seed)?;
         let label = wrapper.label();
         let mut episode = writer.begin_episode(nti_data::EpisodeSource {
             operator: "experienced+dagger".into(),
@@ -1260,7 +1297,7 @@ pub fn takeover_round(
         let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
         let description = match plan_kind {
             RoundKind::Takeover => "nti expert takeover",
-            RoundKind::Dagger => "nti DAgger",
+            RoundKind::Dagger { .. } => "nti DAgger",
         };
         let mut writer = fresh_dataset(&data, &phantom, &camera, description)?;
         let trial = TrialConfig::default();
@@ -1276,7 +1313,7 @@ pub fn takeover_round(
                 OperatorKind::Experienced,
                 rule,
             )?,
-            RoundKind::Dagger => collect_dagger(
+            RoundKind::Dagger { expert_fraction } => collect_dagger(
                 &mut writer,
                 policy,
                 perception,
@@ -1284,6 +1321,7 @@ pub fn takeover_round(
                 &camera,
                 seeds,
                 &trial,
+                expert_fraction,
             )?,
         };
         let text =
@@ -1294,13 +1332,13 @@ pub fn takeover_round(
     let dataset = Dataset::open(&data)?;
     let kept = match plan_kind {
         RoundKind::Takeover => filter_dataset(&dataset, filter).kept_positions(),
-        RoundKind::Dagger => (0..dataset.len()).collect(),
+        RoundKind::Dagger { .. } => (0..dataset.len()).collect(),
     };
     Ok((training_episodes(&dataset, &kept, perception)?, report))
 }
 
 /// What each round after the first training collects from the latest policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub enum RoundKind {
     /// Expert takeover ([`collect_takeovers`]): the expert finishes from where a
     /// [`TakeoverRule`] handed over; the recoveries are recorded.
@@ -1308,7 +1346,11 @@ pub enum RoundKind {
     Takeover,
     /// DAgger ([`collect_dagger`]): the policy drives every whole rollout, the expert
     /// labels every step.
-    Dagger,
+    Dagger {
+        /// The chance per step that the expert's label is executed instead of the
+        /// policy's action (DAgger's β), in [0, 1]; 0: the policy drives alone.
+        expert_fraction: f64,
+    },
 }
 
 /// The rounds part of a recipe: how many rounds, how many rollouts each, what they
@@ -1351,7 +1393,7 @@ pub fn train_with_takeovers(
         let seeds = takeover_seeds(k, plan.rollouts);
         let collected = match plan.kind {
             RoundKind::Takeover => "takeovers",
-            RoundKind::Dagger => "dagger",
+            RoundKind::Dagger { .. } => "dagger",
         };
         let round_dir = dir.join(collected).join(format!("r{k}"));
         let (recoveries, report) = takeover_round(

@@ -383,6 +383,7 @@ fn dagger_records_every_step_the_policy_drove_with_the_experts_labels() {
         &camera,
         3..4,
         &config,
+        0.0,
     )
     .unwrap();
     assert_eq!(
@@ -464,12 +465,68 @@ fn a_plan_written_before_dagger_rounds_reads_as_takeover() {
         rounds: 2,
         rollouts: 80,
         rule: TakeoverRule::default(),
-        kind: RoundKind::Dagger,
+        kind: RoundKind::Dagger {
+            expert_fraction: 0.5,
+        },
     };
     let mut value = serde_json::to_value(plan).unwrap();
-    assert_eq!(value["kind"], "Dagger");
+    assert_eq!(value["kind"]["Dagger"]["expert_fraction"], 0.5);
     value.as_object_mut().unwrap().remove("kind");
     let old: TakeoverPlan = serde_json::from_value(value).unwrap();
     assert_eq!(old.kind, RoundKind::Takeover);
     assert_eq!((old.rounds, old.rollouts), (2, 80));
+}
+
+#[test]
+fn with_the_expert_fraction_at_one_the_expert_drives_and_the_policy_still_acts() {
+    use nti::experiment::collect_dagger;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("dagger");
+    let mut writer = takeover_writer(&data);
+    let perception = nti::perception::Perception::new(Default::default());
+    let (phantom, camera) = (
+        nti_sim::PhantomConfig::default(),
+        nti_sim::CameraConfig::default(),
+    );
+    let config = nti::system::TrialConfig {
+        max_steps: 30,
+        ..Default::default()
+    };
+    let mut still = Recorder(Vec::new());
+    let bad = collect_dagger(
+        &mut writer,
+        &mut still,
+        &perception,
+        &phantom,
+        &camera,
+        3..4,
+        &config,
+        1.5,
+    );
+    assert!(bad.unwrap_err().to_string().contains("[0, 1]"));
+    let report = collect_dagger(
+        &mut writer,
+        &mut still,
+        &perception,
+        &phantom,
+        &camera,
+        3..4,
+        &config,
+        1.0,
+    )
+    .unwrap();
+    assert_eq!(report.recorded, 1, "{report:?}");
+    let dataset = nti_data::Dataset::open(&data).unwrap();
+    let entry = dataset.episode(0).unwrap();
+    // The policy acted on every step (its state stays current) ...
+    assert_eq!(still.0.len(), entry.values.len());
+    // ... but the expert's labels were executed: the arm moved, the way the labels said.
+    let (first, last) = (entry.values[0].pose, entry.values.last().unwrap().pose);
+    let moved = (last.x_m - first.x_m).hypot(last.z_m - first.z_m);
+    assert!(moved > 0.01, "moved {moved} m");
+    let sum_dx: f64 = entry.values.iter().map(|v| v.action.dx_m).sum();
+    assert!(
+        sum_dx.signum() == (last.x_m - first.x_m).signum(),
+        "{sum_dx}"
+    );
 }
