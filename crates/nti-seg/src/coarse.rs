@@ -162,15 +162,54 @@ impl Default for HsvSegmenterConfig {
 /// imageproc's L∞ morphology give: `tests/coarse.rs` checks every one of
 /// the 2²⁴ colours, random ranges, and random and phantom frames against
 /// that reference.
-#[derive(Debug, Clone, Default)]
+///
+/// The segmenter keeps its bit images between frames (behind a mutex: a
+/// call that finds them in use by another thread works with fresh ones), so
+/// a stream of frames of one size allocates and clears nothing.
+#[derive(Debug, Default)]
 pub struct HsvSegmenter {
     config: HsvSegmenterConfig,
+    /// Boxed: the images' headers would make the segmenter (and every
+    /// enum holding one) large.
+    scratch: std::sync::Mutex<Box<Scratch>>,
+}
+
+impl Clone for HsvSegmenter {
+    fn clone(&self) -> Self {
+        Self::new(self.config.clone())
+    }
+}
+
+/// The working images of one [`HsvSegmenter::segment_into`], kept between
+/// frames. They hold nothing that matters from one frame to the next.
+#[derive(Default)]
+struct Scratch {
+    line: BitMask,
+    bright: BitMask,
+    mask: BitMask,
+    a: BitMask,
+    tmp: BitMask,
+    /// One row of 0/1 line bytes and highlight bytes for the threshold.
+    line_bytes: Vec<u8>,
+    bright_bytes: Vec<u8>,
+}
+
+impl std::fmt::Debug for Scratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // The images themselves say nothing useful.
+        f.debug_struct("Scratch")
+            .field("words", &self.line.words().len())
+            .finish_non_exhaustive()
+    }
 }
 
 impl HsvSegmenter {
     /// A segmenter with `config`.
     pub fn new(config: HsvSegmenterConfig) -> Self {
-        Self { config }
+        Self {
+            config,
+            scratch: std::sync::Mutex::default(),
+        }
     }
 
     /// The configuration.
@@ -334,15 +373,15 @@ fn threshold_rows(
     stride: usize,
     line: &mut [u64],
     bright: &mut [u64],
+    row_bytes: (&mut [u8], &mut [u8]),
 ) {
     // Whole rows at a time: long vector loops, then 64 bytes to a word.
-    let mut line_bytes = vec![0u8; width];
-    let mut bright_bytes = vec![0u8; width];
+    let (line_bytes, bright_bytes) = row_bytes;
     let rows = rgb.chunks_exact(3 * width);
     let line_rows = line.chunks_exact_mut(stride);
     let bright_rows = bright.chunks_exact_mut(stride);
     for ((row, line_words), bright_words) in rows.zip(line_rows).zip(bright_rows) {
-        classify_pixels(bounds, row, &mut line_bytes, &mut bright_bytes);
+        classify_pixels(bounds, row, line_bytes, bright_bytes);
         for (word, bytes) in line_words.iter_mut().zip(line_bytes.chunks(64)) {
             *word = pack_bits(bytes);
         }
@@ -362,8 +401,9 @@ fn threshold_rows_avx512(
     stride: usize,
     line: &mut [u64],
     bright: &mut [u64],
+    row_bytes: (&mut [u8], &mut [u8]),
 ) {
-    threshold_rows(bounds, rgb, width, stride, line, bright);
+    threshold_rows(bounds, rgb, width, stride, line, bright, row_bytes);
 }
 
 /// [`threshold_rows`] compiled for AVX2 (8 lanes).
@@ -376,8 +416,9 @@ fn threshold_rows_avx2(
     stride: usize,
     line: &mut [u64],
     bright: &mut [u64],
+    row_bytes: (&mut [u8], &mut [u8]),
 ) {
-    threshold_rows(bounds, rgb, width, stride, line, bright);
+    threshold_rows(bounds, rgb, width, stride, line, bright, row_bytes);
 }
 
 /// Which compilation of [`threshold_rows`] runs.
@@ -433,28 +474,34 @@ impl Kernel {
 
 /// The line pixels and the highlight candidates of `frame` as bit images:
 /// `cfg.line.contains(rgb_to_hsv(p))`, and for a candidate the same with
-/// the highlight range and not a line pixel.
-fn threshold(
-    kernel: Kernel,
-    cfg: &HsvSegmenterConfig,
-    frame: &RgbImage,
-    line: &mut BitMask,
-    bright: &mut BitMask,
-) {
+/// the highlight range and not a line pixel. `scratch`'s row buffers are
+/// reused.
+fn threshold(kernel: Kernel, cfg: &HsvSegmenterConfig, frame: &RgbImage, scratch: &mut Scratch) {
     let (w, h) = (frame.width() as usize, frame.height() as usize);
-    line.reset(w, h);
-    bright.reset(w, h);
+    let Scratch {
+        line,
+        bright,
+        line_bytes,
+        bright_bytes,
+        ..
+    } = scratch;
+    // Every word of every row is written below.
+    line.resize_for_overwrite(w, h);
+    bright.resize_for_overwrite(w, h);
+    line_bytes.resize(w, 0);
+    bright_bytes.resize(w, 0);
     let stride = line.stride();
     let bounds = LaneBounds::new(cfg);
     let (rgb, l, b) = (frame.as_raw(), line.words_mut(), bright.words_mut());
+    let rb = (&mut line_bytes[..w], &mut bright_bytes[..w]);
     match kernel {
-        Kernel::Portable => threshold_rows(&bounds, rgb, w, stride, l, b),
+        Kernel::Portable => threshold_rows(&bounds, rgb, w, stride, l, b, rb),
         // SAFETY: `Kernel::best` chose these only after detecting the CPU
         // features they are compiled for (and `available` the same).
         #[cfg(target_arch = "x86_64")]
-        Kernel::Avx2 => unsafe { threshold_rows_avx2(&bounds, rgb, w, stride, l, b) },
+        Kernel::Avx2 => unsafe { threshold_rows_avx2(&bounds, rgb, w, stride, l, b, rb) },
         #[cfg(target_arch = "x86_64")]
-        Kernel::Avx512 => unsafe { threshold_rows_avx512(&bounds, rgb, w, stride, l, b) },
+        Kernel::Avx512 => unsafe { threshold_rows_avx512(&bounds, rgb, w, stride, l, b, rb) },
     }
 }
 
@@ -480,18 +527,30 @@ impl CoarseSegmenter for HsvSegmenter {
             });
         }
         let cfg = &self.config;
-        let mut line = BitMask::default();
-        let mut bright = BitMask::default();
-        let mut a = BitMask::default();
-        let mut tmp = BitMask::default();
-        threshold(best_kernel(), cfg, frame, &mut line, &mut bright);
+        let mut fresh = None;
+        let mut guard = self.scratch.try_lock();
+        // Busy (another thread) or poisoned (a panic elsewhere): the buffers
+        // hold no state that matters between frames, so use fresh ones.
+        let scratch: &mut Scratch = match guard.as_deref_mut() {
+            Ok(s) => s,
+            Err(_) => fresh.insert(Scratch::default()),
+        };
+        threshold(best_kernel(), cfg, frame, scratch);
+        let Scratch {
+            line,
+            bright,
+            mask,
+            a,
+            tmp,
+            ..
+        } = scratch;
         if cfg.open_radius_px > 0 {
-            line.erode_into(cfg.open_radius_px, &mut a, &mut tmp);
-            a.dilate_into(cfg.open_radius_px, &mut line, &mut tmp);
+            line.erode_into(cfg.open_radius_px, a, tmp);
+            a.dilate_into(cfg.open_radius_px, line, tmp);
         }
-        let mut mask = line.clone();
+        mask.copy_from(line);
         if cfg.highlight.is_some() && cfg.highlight_reach_px > 0 {
-            line.dilate_into(cfg.highlight_reach_px, &mut a, &mut tmp);
+            line.dilate_into(cfg.highlight_reach_px, a, tmp);
             for ((m, &n), &b) in mask
                 .words_mut()
                 .iter_mut()
@@ -502,12 +561,12 @@ impl CoarseSegmenter for HsvSegmenter {
             }
         }
         if cfg.close_radius_px > 0 {
-            mask.dilate_into(cfg.close_radius_px, &mut a, &mut tmp);
-            a.erode_into(cfg.close_radius_px, &mut mask, &mut tmp);
+            mask.dilate_into(cfg.close_radius_px, a, tmp);
+            a.erode_into(cfg.close_radius_px, mask, tmp);
         }
         if cfg.grow_px > 0 {
-            mask.dilate_into(cfg.grow_px, &mut a, &mut tmp);
-            std::mem::swap(&mut mask, &mut a);
+            mask.dilate_into(cfg.grow_px, a, tmp);
+            std::mem::swap(mask, a);
         }
         out.resize_to(w, h);
         mask.write_bytes(out.data_mut());
@@ -542,9 +601,9 @@ mod tests {
         for r in 0..=255u8 {
             let frame = RgbImage::from_fn(256, 256, |g, b| image::Rgb([r, g as u8, b as u8]));
             let run = |k: Kernel| {
-                let (mut line, mut bright) = (BitMask::default(), BitMask::default());
-                threshold(k, &cfg, &frame, &mut line, &mut bright);
-                (line, bright)
+                let mut scratch = Scratch::default();
+                threshold(k, &cfg, &frame, &mut scratch);
+                (scratch.line, scratch.bright)
             };
             let portable = run(Kernel::Portable);
             for &k in &kernels {

@@ -28,6 +28,22 @@ pub(crate) struct BitMask {
     words: Vec<u64>,
 }
 
+/// For each byte value `b`, the eight bytes (little-endian) whose byte `j`
+/// is bit `j` of `b`.
+const BYTES_OF_BITS: [u64; 256] = {
+    let mut table = [0u64; 256];
+    let mut b = 0;
+    while b < 256 {
+        let mut j = 0;
+        while j < 8 {
+            table[b] |= ((b as u64 >> j) & 1) << (8 * j);
+            j += 1;
+        }
+        b += 1;
+    }
+    table
+};
+
 /// Which way a morphological pass combines the pixels under the element.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Op {
@@ -54,6 +70,26 @@ impl BitMask {
         self.stride = width.div_ceil(64);
         self.words.clear();
         self.words.resize(self.stride * height, 0);
+    }
+
+    /// Gives the image the size `width x height` without clearing it when
+    /// the size is unchanged: the contents are then the last writer's, so
+    /// callers must overwrite every word (keeping the bits past the width 0,
+    /// as every writer does).
+    pub(crate) fn resize_for_overwrite(&mut self, width: usize, height: usize) {
+        if self.width != width || self.height != height || self.words.len() != self.stride * height
+        {
+            self.reset(width, height);
+        }
+    }
+
+    /// Makes `self` a copy of `source`, reusing its buffer.
+    pub(crate) fn copy_from(&mut self, source: &BitMask) {
+        self.width = source.width;
+        self.height = source.height;
+        self.stride = source.stride;
+        self.words.clear();
+        self.words.extend_from_slice(&source.words);
     }
 
     /// Words per row.
@@ -103,8 +139,11 @@ impl BitMask {
                 if word == 0 {
                     chunk.fill(0);
                 } else {
-                    for (i, v) in chunk.iter_mut().enumerate() {
-                        *v = ((word >> i) & 1) as u8;
+                    // Eight bits at a time, each to its 0/1 byte.
+                    for (j, eight) in chunk.chunks_mut(8).enumerate() {
+                        let bytes =
+                            BYTES_OF_BITS[((word >> (8 * j)) & 0xff) as usize].to_le_bytes();
+                        eight.copy_from_slice(&bytes[..eight.len()]);
                     }
                 }
             }
@@ -140,7 +179,8 @@ impl BitMask {
     /// The dilation (`op == Dilate`) or erosion of `self` by the square of
     /// radius `k`, written into `out`; `tmp` is scratch.
     fn square(&self, k: u8, op: Op, out: &mut BitMask, tmp: &mut BitMask) {
-        out.reset(self.width, self.height);
+        // Every branch below writes every word of `out` (and of `tmp`).
+        out.resize_for_overwrite(self.width, self.height);
         if self.width == 0 || self.height == 0 {
             return;
         }
@@ -152,7 +192,7 @@ impl BitMask {
             out.fill(op == Op::Dilate);
             return;
         }
-        tmp.reset(self.width, self.height);
+        tmp.resize_for_overwrite(self.width, self.height);
         let tail = self.tail_mask();
         let stride = self.stride;
         // Horizontal pass, one row at a time: k steps of radius 1, the
@@ -344,4 +384,40 @@ fn apply(mask: &BinaryMask, radius_px: u8, op: Op) -> BinaryMask {
     let mut data = vec![0u8; mask.as_raw().len()];
     out.write_bytes(&mut data);
     BinaryMask::from_binary_vec(mask.width(), mask.height(), data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn write_bytes_expands_every_bit() {
+        let mut state = 12345u64;
+        for width in [1usize, 7, 8, 9, 63, 64, 65, 130] {
+            let height = 3;
+            let mut bits = BitMask::new(width, height);
+            let stride = bits.stride();
+            let tail = match width % 64 {
+                0 => 0,
+                r => !0u64 << r,
+            };
+            for (i, w) in bits.words_mut().iter_mut().enumerate() {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                *w = state;
+                if i % stride == stride - 1 {
+                    *w &= !tail;
+                }
+            }
+            let mut bytes = vec![7u8; width * height];
+            bits.write_bytes(&mut bytes);
+            for y in 0..height {
+                for x in 0..width {
+                    let bit = (bits.words()[y * stride + x / 64] >> (x % 64)) & 1;
+                    assert_eq!(u64::from(bytes[y * width + x]), bit, "{width} ({x}, {y})");
+                }
+            }
+        }
+    }
 }

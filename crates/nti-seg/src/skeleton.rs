@@ -329,6 +329,24 @@ impl Thinner {
         self.buf[self.index(x, y)] != 0
     }
 
+    /// Copies the pixels of the loaded runs into a `width * height`
+    /// row-major buffer whose other pixels are already 0 (every pixel the
+    /// thinning keeps lies in a loaded run). `ranges` gets, for each run,
+    /// the range of `out` written.
+    pub(crate) fn write_runs_to(&self, out: &mut [u8], ranges: &mut Vec<(usize, usize)>) {
+        let (w, pw) = (self.width, self.pw);
+        for &(a, b) in &self.loaded {
+            // Padded index (y + 1) * pw + x + 1 of pixel (x, y).
+            let (y, x) = (a / pw - 1, a % pw - 1);
+            let start = y * w + x;
+            let end = start + (b - a);
+            for (o, &v) in out[start..end].iter_mut().zip(&self.buf[a..b]) {
+                *o = v & 1;
+            }
+            ranges.push((start, end));
+        }
+    }
+
     /// Copies the image into a `width * height` row-major buffer.
     pub(crate) fn write_to(&self, out: &mut [u8]) {
         let (w, pw) = (self.width, self.pw);

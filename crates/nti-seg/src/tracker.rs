@@ -167,6 +167,28 @@ struct Workspace {
     stages: TrackStages,
     /// The buffer of the last selected-component image.
     spare_selected: Option<BinaryMask>,
+    /// The ranges of pixels (row-major indices) the last frame set in
+    /// `stages.cleaned` and `stages.skeleton` (its kept runs), which the
+    /// next frame clears instead of the whole images.
+    stage_runs: Vec<(usize, usize)>,
+    /// The same for the selected-component image (in `stages.selected` or
+    /// `spare_selected`).
+    selected_runs: Vec<(usize, usize)>,
+}
+
+/// Gives `mask` the size `width x height` with every pixel 0, where
+/// `written` lists the ranges of pixels that can be set: a mask of the same
+/// size has only those cleared.
+fn clear_written(mask: &mut BinaryMask, width: u32, height: u32, written: &[(usize, usize)]) {
+    if mask.width() != width || mask.height() != height {
+        mask.resize_to(width, height);
+        mask.data_mut().fill(0);
+    } else {
+        let data = mask.data_mut();
+        for &(a, b) in written {
+            data[a..b].fill(0);
+        }
+    }
 }
 
 impl Default for Workspace {
@@ -182,6 +204,8 @@ impl Default for Workspace {
                 selected: None,
             },
             spare_selected: None,
+            stage_runs: Vec::new(),
+            selected_runs: Vec::new(),
         }
     }
 }
@@ -346,17 +370,23 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
         ws.thinner.thin();
         if want_stages {
             let stages = &mut ws.stages;
-            stages.cleaned.resize_to(width, height);
+            // Both images had their pixels set only in the last frame's
+            // kept runs.
+            let mut written = std::mem::take(&mut ws.stage_runs);
+            clear_written(&mut stages.skeleton, width, height, &written);
+            clear_written(&mut stages.cleaned, width, height, &written);
+            written.clear();
             let cleaned = stages.cleaned.data_mut();
-            cleaned.fill(0);
             for (run, &label) in ws.runs.runs.iter().zip(&ws.runs.run_label) {
                 if kept(ws.runs.components[label as usize - 1].area_px) {
                     let start = run.y as usize * width as usize;
                     cleaned[start + run.x0 as usize..start + run.x1 as usize].fill(1);
                 }
             }
-            stages.skeleton.resize_to(width, height);
-            ws.thinner.write_to(stages.skeleton.data_mut());
+            // The thinning's loaded runs are the kept runs.
+            ws.thinner
+                .write_runs_to(stages.skeleton.data_mut(), &mut written);
+            ws.stage_runs = written;
             // Keep the selected image's buffer for the next frame.
             if let Some(selected) = stages.selected.take() {
                 ws.spare_selected = Some(selected);
@@ -415,12 +445,14 @@ impl<S: CoarseSegmenter> TubeTracker<S> {
                 .spare_selected
                 .take()
                 .unwrap_or_else(BinaryMask::placeholder);
-            selected.resize_to(width, height);
+            clear_written(&mut selected, width, height, &ws.selected_runs);
+            ws.selected_runs.clear();
             let data = selected.data_mut();
-            data.fill(0);
             for run in ws.runs.component_runs(best.label) {
                 let start = run.y as usize * width as usize;
-                data[start + run.x0 as usize..start + run.x1 as usize].fill(1);
+                let range = (start + run.x0 as usize, start + run.x1 as usize);
+                data[range.0..range.1].fill(1);
+                ws.selected_runs.push(range);
             }
             ws.stages.selected = Some(selected);
         }

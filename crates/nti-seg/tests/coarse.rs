@@ -379,3 +379,54 @@ fn track_frame_with_equals_segment_then_track_mask_staged_frame_after_frame() {
         assert_eq!(format!("{plain:?}"), format!("{expected:?}"), "frame {i}");
     }
 }
+
+#[test]
+fn a_reused_segmenter_equals_the_reference_frame_after_frame() {
+    // The segmenter keeps its bit images between frames and overwrites
+    // them without clearing: frames of one size in a row (content changing
+    // from dense to empty and back), then other sizes, widths around the
+    // 64-bit words and tiny frames, under every configuration.
+    let mut rng = Rng(79);
+    let mut frames = vec![
+        phantom_frame(8).0,
+        RgbImage::from_pixel(640, 480, Rgb([30, 60, 220])),
+        RgbImage::from_pixel(640, 480, Rgb([20, 20, 20])),
+        phantom_frame(9).0,
+    ];
+    for &(w, h) in &[
+        (1, 1),
+        (1, 7),
+        (7, 1),
+        (63, 5),
+        (63, 5),
+        (64, 9),
+        (65, 9),
+        (127, 3),
+        (129, 40),
+        (129, 40),
+        (300, 2),
+        (2, 300),
+    ] {
+        frames.push(random_frame(w, h, rng.next()));
+    }
+    frames.push(phantom_frame(8).0);
+    for cfg in variant_configs() {
+        let segmenter = HsvSegmenter::new(cfg.clone());
+        let mut out = BinaryMask::new(1, 1).expect("mask");
+        for (i, frame) in frames.iter().enumerate() {
+            let reference = reference_segment(&cfg, frame);
+            segmenter.segment_into(frame, &mut out).expect("mask");
+            assert_eq!(
+                first_difference(&out, &reference),
+                None,
+                "frame {i}, {cfg:?}"
+            );
+            let fresh = segmenter.segment(frame).expect("mask");
+            assert_eq!(
+                first_difference(&fresh, &reference),
+                None,
+                "frame {i}, {cfg:?}"
+            );
+        }
+    }
+}
