@@ -228,19 +228,25 @@ pub fn downsample_mask(mask: &BinaryMask, width: usize, height: usize) -> Vec<f3
         return out;
     }
     let raw = mask.as_raw();
+    let bounds = |o: usize, n: usize, s: usize| {
+        let a = o * s / n;
+        (a, ((o + 1) * s / n).max(a + 1).min(s))
+    };
+    // Per output row: the set pixels of each source column over the row's band (one
+    // pass along whole rows, which vectorises), then each cell sums its columns. The
+    // counts, and so the averages, are the same as counting cell by cell.
+    let mut column_counts = vec![0u32; sw];
     for oy in 0..height {
-        let y0 = oy * sh / height;
-        let y1 = ((oy + 1) * sh / height).max(y0 + 1).min(sh);
-        for ox in 0..width {
-            let x0 = ox * sw / width;
-            let x1 = ((ox + 1) * sw / width).max(x0 + 1).min(sw);
-            let mut on = 0usize;
-            for y in y0..y1 {
-                on += raw[y * sw + x0..y * sw + x1]
-                    .iter()
-                    .filter(|&&p| p != 0)
-                    .count();
+        let (y0, y1) = bounds(oy, height, sh);
+        column_counts.fill(0);
+        for row in raw[y0 * sw..y1 * sw].chunks_exact(sw) {
+            for (c, &p) in column_counts.iter_mut().zip(row) {
+                *c += u32::from(p != 0);
             }
+        }
+        for ox in 0..width {
+            let (x0, x1) = bounds(ox, width, sw);
+            let on: u32 = column_counts[x0..x1].iter().sum();
             out[oy * width + ox] = on as f32 / ((y1 - y0) * (x1 - x0)) as f32;
         }
     }
@@ -258,6 +264,61 @@ mod tests {
         assert_eq!(downsample_mask(&mask, 2, 2), vec![0.5, 0.0, 0.5, 0.0]);
         let full = BinaryMask::from_fn(640, 480, |_, _| true).unwrap();
         assert!(downsample_mask(&full, 64, 48).iter().all(|&v| v == 1.0));
+    }
+
+    /// The cell-by-cell count, as the function was first written.
+    fn downsample_cell_by_cell(mask: &BinaryMask, width: usize, height: usize) -> Vec<f32> {
+        let (sw, sh) = (mask.width() as usize, mask.height() as usize);
+        let mut out = vec![0.0f32; width * height];
+        if sw == 0 || sh == 0 || width == 0 || height == 0 {
+            return out;
+        }
+        for oy in 0..height {
+            let y0 = oy * sh / height;
+            let y1 = ((oy + 1) * sh / height).max(y0 + 1).min(sh);
+            for ox in 0..width {
+                let x0 = ox * sw / width;
+                let x1 = ((ox + 1) * sw / width).max(x0 + 1).min(sw);
+                let mut on = 0usize;
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        on += usize::from(mask.get(x as i64, y as i64));
+                    }
+                }
+                out[oy * width + ox] = on as f32 / ((y1 - y0) * (x1 - x0)) as f32;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn downsample_equals_the_cell_by_cell_count_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let sizes = [
+            (640, 480, 64, 48),
+            (640, 480, 128, 96),
+            (641, 479, 64, 48),
+            (7, 5, 3, 2),
+            (3, 2, 7, 5),
+            (1, 1, 4, 3),
+            (100, 1, 10, 10),
+        ];
+        for (sw, sh, w, h) in sizes {
+            for density in [0.0, 0.03, 0.5, 1.0] {
+                let mask = BinaryMask::from_fn(sw, sh, |_, _| rng.random_bool(density)).unwrap();
+                let (fast, slow) = (
+                    downsample_mask(&mask, w, h),
+                    downsample_cell_by_cell(&mask, w, h),
+                );
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fast), bits(&slow), "{sw}x{sh} -> {w}x{h}, {density}");
+            }
+        }
+        let empty = BinaryMask::from_fn(0, 0, |_, _| true);
+        if let Ok(empty) = empty {
+            assert_eq!(downsample_mask(&empty, 4, 3), vec![0.0; 12]);
+        }
     }
 
     #[test]
