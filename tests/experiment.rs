@@ -266,22 +266,43 @@ fn the_oracle_appends_the_phantoms_prosthesis_forces_to_the_state() {
     assert_eq!(inner.0[0][6..], want[..]);
 }
 
-fn takeover_writer(dir: &std::path::Path) -> nti_data::DatasetWriter {
-    let info = nti_data::DatasetInfo::new(10.0, 640, 480, "takeover test");
-    nti_data::DatasetWriter::create(dir, info).unwrap()
+/// What a rollout collector needs in a test: a fresh dataset in a temporary directory
+/// (kept alive by `_dir`), the default perception, phantom and camera.
+struct Rollouts {
+    _dir: tempfile::TempDir,
+    data: std::path::PathBuf,
+    writer: nti_data::DatasetWriter,
+    perception: nti::perception::Perception,
+    phantom: nti_sim::PhantomConfig,
+    camera: nti_sim::CameraConfig,
+}
+
+fn rollouts(name: &str) -> Rollouts {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join(name);
+    let info = nti_data::DatasetInfo::new(10.0, 640, 480, "rollout test");
+    let writer = nti_data::DatasetWriter::create(&data, info).unwrap();
+    Rollouts {
+        _dir: dir,
+        data,
+        writer,
+        perception: nti::perception::Perception::new(Default::default()),
+        phantom: nti_sim::PhantomConfig::default(),
+        camera: nti_sim::CameraConfig::default(),
+    }
 }
 
 #[test]
 fn the_expert_takes_over_and_only_its_steps_are_recorded() {
     use nti::experiment::{collect_takeovers, TakeoverRule};
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("takeovers");
-    let mut writer = takeover_writer(&data);
-    let perception = nti::perception::Perception::new(Default::default());
-    let (phantom, camera) = (
-        nti_sim::PhantomConfig::default(),
-        nti_sim::CameraConfig::default(),
-    );
+    let Rollouts {
+        _dir,
+        data,
+        mut writer,
+        perception,
+        phantom,
+        camera,
+    } = rollouts("takeovers");
     // A policy that holds still: the expert must hand over within the first 3 steps and
     // intubate from there.
     let mut still = Recorder(Vec::new());
@@ -360,14 +381,14 @@ fn the_expert_takes_over_and_only_its_steps_are_recorded() {
 fn dagger_records_every_step_the_policy_drove_with_the_experts_labels() {
     use nti::experiment::{collect_dagger, dagger_expert};
     use nti_sim::Controller;
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("dagger");
-    let mut writer = takeover_writer(&data);
-    let perception = nti::perception::Perception::new(Default::default());
-    let (phantom, camera) = (
-        nti_sim::PhantomConfig::default(),
-        nti_sim::CameraConfig::default(),
-    );
+    let Rollouts {
+        _dir,
+        data,
+        mut writer,
+        perception,
+        phantom,
+        camera,
+    } = rollouts("dagger");
     // A policy that holds still for 12 steps: the rollout ends at the step limit, the
     // policy drove all of it, and every step is kept with the expert's label.
     let mut still = Recorder(Vec::new());
@@ -480,14 +501,14 @@ fn a_plan_written_before_dagger_rounds_reads_as_takeover() {
 #[test]
 fn with_the_expert_fraction_at_one_the_expert_drives_and_the_policy_still_acts() {
     use nti::experiment::collect_dagger;
-    let dir = tempfile::tempdir().unwrap();
-    let data = dir.path().join("dagger");
-    let mut writer = takeover_writer(&data);
-    let perception = nti::perception::Perception::new(Default::default());
-    let (phantom, camera) = (
-        nti_sim::PhantomConfig::default(),
-        nti_sim::CameraConfig::default(),
-    );
+    let Rollouts {
+        _dir,
+        data,
+        mut writer,
+        perception,
+        phantom,
+        camera,
+    } = rollouts("dagger");
     let config = nti::system::TrialConfig {
         max_steps: 30,
         ..Default::default()
