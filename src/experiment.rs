@@ -977,27 +977,20 @@ pub fn collect_takeovers(
             config.limits,
         );
         let taken = wrapper.flag();
-        let mut episode = writer.begin_episode(nti_data::EpisodeSource {
+        let episode = writer.begin_episode(nti_data::EpisodeSource {
             operator: operator.clone(),
             seed: Some(seed),
         })?;
         let record = |log: &crate::system::StepLog| taken.get().then_some(log.action);
-        let rollout = record_rollout(
-            &mut episode,
+        let (log, first_time_s, episode) = record_rollout(
+            episode,
             &mut wrapper,
             shared,
             perception,
             camera,
             config,
             &record,
-        );
-        let (log, first_time_s) = match rollout {
-            Ok(r) => r,
-            Err(e) => {
-                episode.abandon()?;
-                return Err(e);
-            }
-        };
+        )?;
         if !taken.get() {
             report.policy_finished += 1;
             episode.abandon()?;
@@ -1019,17 +1012,24 @@ pub fn collect_takeovers(
 
 /// Runs one trial of `policy` on `shared` and writes to `episode` every step for which
 /// `record` gives an action (the action written for that step), with times from the
-/// first written step. On an error the episode is abandoned. Returns the trial's log and
-/// the trial time of the first written step.
-fn record_rollout(
-    episode: &mut nti_data::EpisodeWriter<'_>,
+/// first written step. On an error the episode is abandoned. Returns the trial's log,
+/// the trial time of the first written step and the episode, still open.
+fn record_rollout<'w>(
+    mut episode: nti_data::EpisodeWriter<'w>,
     policy: &mut dyn Policy,
     shared: nti_sim::SharedPhantom,
     perception: &Perception,
     camera: &CameraConfig,
     config: &TrialConfig,
     record: &dyn Fn(&crate::system::StepLog) -> Option<PoseIncrement>,
-) -> Result<(crate::system::TrialLog, Option<f64>), Error> {
+) -> Result<
+    (
+        crate::system::TrialLog,
+        Option<f64>,
+        nti_data::EpisodeWriter<'w>,
+    ),
+    Error,
+> {
     let mut first_time_s: Option<f64> = None;
     let mut failed: Option<Error> = None;
     let result = {
@@ -1061,8 +1061,11 @@ fn record_rollout(
         )
     };
     match (result, failed) {
-        (Ok(log), None) => Ok((log, first_time_s)),
-        (Err(e), _) | (Ok(_), Some(e)) => Err(e),
+        (Ok(log), None) => Ok((log, first_time_s, episode)),
+        (Err(e), _) | (Ok(_), Some(e)) => {
+            episode.abandon()?;
+            Err(e)
+        }
     }
 }
 
@@ -1108,7 +1111,7 @@ impl<'a> DaggerLabeller<'a> {
             label: Rc::new(Cell::new(None)),
             expert_fraction: 0.0,
             seed: 0,
-            rng: ChaCha8Rng::seed_from_u64(0),
+            rng: mixture_rng(0),
         }
     }
 
@@ -1125,7 +1128,7 @@ impl<'a> DaggerLabeller<'a> {
         }
         self.expert_fraction = expert_fraction;
         self.seed = seed;
-        self.rng = ChaCha8Rng::seed_from_u64(seed ^ 0xDA66_0000_0000_0002);
+        self.rng = mixture_rng(seed);
         Ok(self)
     }
 
@@ -1142,30 +1145,35 @@ impl Policy for DaggerLabeller<'_> {
         self.inner.reset();
         self.operator = self.fresh.clone();
         self.label.set(None);
-        self.rng = ChaCha8Rng::seed_from_u64(self.seed ^ 0xDA66_0000_0000_0002);
+        self.rng = mixture_rng(self.seed);
     }
 
     fn act(
         &mut self,
         observation: &nti_policy::Observation,
     ) -> Result<nti_policy::PolicyAction, nti_policy::PolicyError> {
-        {
+        let label = {
             let phantom = self.phantom.borrow();
             self.operator.keep_up_with(phantom.inserted_length_m());
-            let label = self.operator.act(&phantom).clamped(&self.limits);
-            self.label.set(Some(label));
-        }
+            self.operator.act(&phantom).clamped(&self.limits)
+        };
+        self.label.set(Some(label));
         let action = self.inner.act(observation)?;
         let expert_drives = self.expert_fraction > 0.0
             && rand::Rng::random_bool(&mut self.rng, self.expert_fraction);
-        match self.label.get() {
-            Some(label) if expert_drives => Ok(nti_policy::PolicyAction {
-                action: label.to_array().iter().map(|&v| v as f32).collect(),
-                confidence: 1.0,
-            }),
-            _ => Ok(action),
+        if !expert_drives {
+            return Ok(action);
         }
+        Ok(nti_policy::PolicyAction {
+            action: label.to_array().iter().map(|&v| v as f32).collect(),
+            confidence: 1.0,
+        })
     }
+}
+
+/// The generator of a [`DaggerLabeller`]'s per-step draws for rollout `seed`.
+fn mixture_rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed ^ 0xDA66_0000_0000_0002)
 }
 
 /// The expert of a DAgger round: the `experienced` operator without its random
@@ -1211,27 +1219,20 @@ pub fn collect_dagger(
         )
         .with_expert_fraction(expert_fraction, seed)?;
         let label = wrapper.label();
-        let mut episode = writer.begin_episode(nti_data::EpisodeSource {
+        let episode = writer.begin_episode(nti_data::EpisodeSource {
             operator: "experienced+dagger".into(),
             seed: Some(seed),
         })?;
         let record = |_: &crate::system::StepLog| label.get();
-        let rollout = record_rollout(
-            &mut episode,
+        let (log, _, episode) = record_rollout(
+            episode,
             &mut wrapper,
             shared.clone(),
             perception,
             camera,
             config,
             &record,
-        );
-        let log = match rollout {
-            Ok((log, _)) => log,
-            Err(e) => {
-                episode.abandon()?;
-                return Err(e);
-            }
-        };
+        )?;
         let solver_failed = shared.borrow().failure().is_some();
         if solver_failed || episode.len() < 2 {
             report.expert_failed += 1;

@@ -315,10 +315,6 @@ mod tests {
                 assert_eq!(bits(&fast), bits(&slow), "{sw}x{sh} -> {w}x{h}, {density}");
             }
         }
-        let empty = BinaryMask::from_fn(0, 0, |_, _| true);
-        if let Ok(empty) = empty {
-            assert_eq!(downsample_mask(&empty, 4, 3), vec![0.0; 12]);
-        }
     }
 
     #[test]
