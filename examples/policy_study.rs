@@ -3,7 +3,7 @@
 //! (`--help` lists the flags). The study is [`nti::policy_study::run_policy_study`].
 
 use clap::Parser;
-use nti::experiment::RoundKind;
+use nti::experiment::{DaggerLabel, RoundKind};
 use nti::policy_study::{
     image_size, loss_form, recipe_ensemble, run_policy_study, takeover_plan, PolicyStudyConfig,
 };
@@ -117,6 +117,11 @@ struct Args {
     /// instead of the policy's action (DAgger's beta, in [0, 1])
     #[arg(long, default_value_t = 0.0)]
     dagger_expert_fraction: f64,
+    /// With --dagger: label with a bounded correction closing this share of the gap
+    /// to the expert's plan per step, in (0, 1] (nti::experiment::DaggerLabel);
+    /// without it the label is the increment to the plan's own pose
+    #[arg(long)]
+    dagger_correction: Option<f64>,
 }
 
 fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
@@ -155,6 +160,10 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
                 if a.dagger {
                     plan.kind = RoundKind::Dagger {
                         expert_fraction: a.dagger_expert_fraction,
+                        label: match a.dagger_correction {
+                            Some(rate_per_step) => DaggerLabel::Correction { rate_per_step },
+                            None => DaggerLabel::Plan,
+                        },
                     };
                 }
                 plan

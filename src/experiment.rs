@@ -1091,6 +1091,78 @@ pub struct DaggerLabeller<'a> {
     expert_fraction: f64,
     seed: u64,
     rng: ChaCha8Rng,
+    answer: DaggerLabel,
+    last_target: Option<nti_core::PlanarPose>,
+}
+
+/// What a DAgger expert's label says from a state the policy reached.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub enum DaggerLabel {
+    /// The increment from the commanded pose to the expert's own target for the
+    /// next step (what the expert would send if it drove): from a state off its
+    /// plan, a jump back onto the plan at the full rate the limits allow.
+    #[default]
+    Plan,
+    /// A bounded correction: the plan's own motion over the step (this step's
+    /// target minus the last one) plus `rate_per_step` of the gap between the last
+    /// target and the commanded pose. On the plan it is the expert's own increment;
+    /// off it, the gap closes geometrically (by `rate_per_step` each step) while the
+    /// plan goes on, instead of every label being the saturated step back. The first
+    /// label of a rollout is the expert's own.
+    Correction {
+        /// The share of the gap closed per control step, in (0, 1].
+        rate_per_step: f64,
+    },
+}
+
+impl DaggerLabel {
+    /// Refuses a correction rate outside (0, 1] (or NaN).
+    pub fn validate(self) -> Result<Self, Error> {
+        if let DaggerLabel::Correction { rate_per_step } = self {
+            if !(rate_per_step > 0.0 && rate_per_step <= 1.0) {
+                return Err(Error::Config(format!(
+                    "DAgger: the correction rate per step must be in (0, 1], got {rate_per_step}"
+                )));
+            }
+        }
+        Ok(self)
+    }
+
+    /// The label from the commanded pose `commanded`, given the expert's target for
+    /// the next step and its target of the step before (`None` on the first step).
+    ///
+    /// ```
+    /// use nti::experiment::DaggerLabel;
+    /// use nti_core::PlanarPose;
+    /// let commanded = PlanarPose::new(0.0, 0.0, 0.0);
+    /// let (last, next) = (PlanarPose::new(0.010, 0.0, 0.0), PlanarPose::new(0.012, 0.0, 0.0));
+    /// // The plan: all the way to the target.
+    /// assert!((DaggerLabel::Plan.label(&commanded, &next, Some(&last)).dx_m - 0.012).abs() < 1e-12);
+    /// // A correction: the plan's 2 mm plus a quarter of the 10 mm gap.
+    /// let c = DaggerLabel::Correction { rate_per_step: 0.25 };
+    /// assert!((c.label(&commanded, &next, Some(&last)).dx_m - 0.0045).abs() < 1e-12);
+    /// ```
+    pub fn label(
+        self,
+        commanded: &nti_core::PlanarPose,
+        next: &nti_core::PlanarPose,
+        last: Option<&nti_core::PlanarPose>,
+    ) -> PoseIncrement {
+        match (self, last) {
+            (DaggerLabel::Plan, _) | (DaggerLabel::Correction { .. }, None) => {
+                commanded.increment_to(next)
+            }
+            (DaggerLabel::Correction { rate_per_step }, Some(last)) => {
+                let path = last.increment_to(next);
+                let gap = commanded.increment_to(last);
+                PoseIncrement::new(
+                    path.dx_m + rate_per_step * gap.dx_m,
+                    path.dz_m + rate_per_step * gap.dz_m,
+                    path.dtheta_rad + rate_per_step * gap.dtheta_rad,
+                )
+            }
+        }
+    }
 }
 
 impl<'a> DaggerLabeller<'a> {
@@ -1112,7 +1184,16 @@ impl<'a> DaggerLabeller<'a> {
             expert_fraction: 0.0,
             seed: 0,
             rng: mixture_rng(0),
+            answer: DaggerLabel::Plan,
+            last_target: None,
         }
+    }
+
+    /// Labels with `answer` ([`DaggerLabel::Plan`] unless set). Refuses a correction
+    /// rate outside (0, 1].
+    pub fn with_label(mut self, answer: DaggerLabel) -> Result<Self, Error> {
+        self.answer = answer.validate()?;
+        Ok(self)
     }
 
     /// Executes the expert's label instead of the policy's action on a share
@@ -1146,6 +1227,7 @@ impl Policy for DaggerLabeller<'_> {
         self.operator = self.fresh.clone();
         self.label.set(None);
         self.rng = mixture_rng(self.seed);
+        self.last_target = None;
     }
 
     fn act(
@@ -1155,7 +1237,16 @@ impl Policy for DaggerLabeller<'_> {
         let label = {
             let phantom = self.phantom.borrow();
             self.operator.keep_up_with(phantom.inserted_length_m());
-            self.operator.act(&phantom).clamped(&self.limits)
+            let target = self.operator.next_target(&phantom);
+            let label = self.answer.label(
+                &phantom.commanded_pose(),
+                &target,
+                self.last_target.as_ref(),
+            );
+            self.last_target = Some(target);
+            label
+                .clamped(&phantom.config().control.limits)
+                .clamped(&self.limits)
         };
         self.label.set(Some(label));
         let action = self.inner.act(observation)?;
@@ -1187,8 +1278,9 @@ pub fn dagger_expert(seed: u64) -> ScriptedOperator {
 }
 
 /// Runs one [`DaggerLabeller`] rollout of `policy` per seed, labelled by
-/// [`dagger_expert`], the expert's label executed on a share `expert_fraction` of the
-/// steps ([`DaggerLabeller::with_expert_fraction`]), and appends each whole rollout to `writer` with the expert's
+/// [`dagger_expert`] with `answer` ([`DaggerLabeller::with_label`]), the expert's label
+/// executed on a share `expert_fraction` of the steps
+/// ([`DaggerLabeller::with_expert_fraction`]), and appends each whole rollout to `writer` with the expert's
 /// labels as the actions (operator name `experienced+dagger`): Camera-1 frames, poses,
 /// end-effector forces and prosthesis channels of the states the policy reached.
 /// Every rollout is kept, whatever its end (success, failure, halt, step limit),
@@ -1206,6 +1298,7 @@ pub fn collect_dagger(
     seeds: Range<u64>,
     config: &TrialConfig,
     expert_fraction: f64,
+    answer: DaggerLabel,
 ) -> Result<TakeoverReport, Error> {
     let mut report = TakeoverReport::default();
     for seed in seeds {
@@ -1217,7 +1310,8 @@ pub fn collect_dagger(
             dagger_expert(seed),
             config.limits,
         )
-        .with_expert_fraction(expert_fraction, seed)?;
+        .with_expert_fraction(expert_fraction, seed)?
+        .with_label(answer)?;
         let label = wrapper.label();
         let episode = writer.begin_episode(nti_data::EpisodeSource {
             operator: "experienced+dagger".into(),
@@ -1314,7 +1408,10 @@ pub fn takeover_round(
                 OperatorKind::Experienced,
                 rule,
             )?,
-            RoundKind::Dagger { expert_fraction } => collect_dagger(
+            RoundKind::Dagger {
+                expert_fraction,
+                label,
+            } => collect_dagger(
                 &mut writer,
                 policy,
                 perception,
@@ -1323,6 +1420,7 @@ pub fn takeover_round(
                 seeds,
                 &trial,
                 expert_fraction,
+                label,
             )?,
         };
         let text =
@@ -1351,6 +1449,9 @@ pub enum RoundKind {
         /// The chance per step that the expert's label is executed instead of the
         /// policy's action (DAgger's β), in [0, 1]; 0: the policy drives alone.
         expert_fraction: f64,
+        /// What the expert's labels say (its plan when absent from a file).
+        #[serde(default)]
+        label: DaggerLabel,
     },
 }
 

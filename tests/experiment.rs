@@ -3,8 +3,8 @@
 //! with other settings.
 
 use nti::experiment::{
-    select_round, ActionHistory, Group, ProsthesisOracle, Recipe, RoundKind, SeedSet, Selection,
-    Study, TakeoverPlan, TakeoverRule,
+    select_round, ActionHistory, DaggerLabel, Group, ProsthesisOracle, Recipe, RoundKind, SeedSet,
+    Selection, Study, TakeoverPlan, TakeoverRule,
 };
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_policy::{TrainConfig, Variant};
@@ -405,6 +405,7 @@ fn dagger_records_every_step_the_policy_drove_with_the_experts_labels() {
         3..4,
         &config,
         0.0,
+        DaggerLabel::Plan,
     )
     .unwrap();
     assert_eq!(
@@ -488,10 +489,25 @@ fn a_plan_written_before_dagger_rounds_reads_as_takeover() {
         rule: TakeoverRule::default(),
         kind: RoundKind::Dagger {
             expert_fraction: 0.5,
+            label: DaggerLabel::Correction { rate_per_step: 0.2 },
         },
     };
     let mut value = serde_json::to_value(plan).unwrap();
     assert_eq!(value["kind"]["Dagger"]["expert_fraction"], 0.5);
+    // A DAgger plan written before the label was a choice labels by the plan.
+    let mut older = value.clone();
+    older["kind"]["Dagger"]
+        .as_object_mut()
+        .unwrap()
+        .remove("label");
+    let older: TakeoverPlan = serde_json::from_value(older).unwrap();
+    assert_eq!(
+        older.kind,
+        RoundKind::Dagger {
+            expert_fraction: 0.5,
+            label: DaggerLabel::Plan
+        }
+    );
     value.as_object_mut().unwrap().remove("kind");
     let old: TakeoverPlan = serde_json::from_value(value).unwrap();
     assert_eq!(old.kind, RoundKind::Takeover);
@@ -523,6 +539,7 @@ fn with_the_expert_fraction_at_one_the_expert_drives_and_the_policy_still_acts()
         3..4,
         &config,
         1.5,
+        DaggerLabel::Plan,
     );
     assert!(bad.unwrap_err().to_string().contains("[0, 1]"));
     let report = collect_dagger(
@@ -534,6 +551,7 @@ fn with_the_expert_fraction_at_one_the_expert_drives_and_the_policy_still_acts()
         3..4,
         &config,
         1.0,
+        DaggerLabel::Plan,
     )
     .unwrap();
     assert_eq!(report.recorded, 1, "{report:?}");
@@ -550,4 +568,114 @@ fn with_the_expert_fraction_at_one_the_expert_drives_and_the_policy_still_acts()
         sum_dx.signum() == (last.x_m - first.x_m).signum(),
         "{sum_dx}"
     );
+}
+
+#[test]
+fn a_correction_label_closes_the_gap_to_a_still_plan_geometrically() {
+    use nti_core::PlanarPose;
+    // A plan that has stopped at `target`: each label closes a share `rate` of the
+    // remaining gap, so after k executed labels the gap is (1 - rate)^k of the first.
+    let rate = 0.2;
+    let answer = DaggerLabel::Correction {
+        rate_per_step: rate,
+    };
+    let target = PlanarPose::new(0.40, 0.10, 0.05);
+    let mut commanded = PlanarPose::new(0.37, 0.12, 0.0);
+    let gap0 = commanded.increment_to(&target);
+    for k in 1..=10 {
+        let step = answer.label(&commanded, &target, Some(&target));
+        commanded = PlanarPose::new(
+            commanded.x_m + step.dx_m,
+            commanded.z_m + step.dz_m,
+            commanded.theta_rad + step.dtheta_rad,
+        );
+        let gap = commanded.increment_to(&target);
+        let want = (1.0 - rate).powi(k);
+        for (g, g0) in gap.to_array().iter().zip(gap0.to_array()) {
+            assert!((g - want * g0).abs() < 1e-12, "step {k}: {gap:?}");
+        }
+    }
+    // On the plan (commanded at the last target), the label is the plan's own step.
+    let next = PlanarPose::new(0.402, 0.099, 0.051);
+    let on_plan = answer.label(&target, &next, Some(&target));
+    let plan = DaggerLabel::Plan.label(&target, &next, Some(&target));
+    for (a, b) in on_plan.to_array().iter().zip(plan.to_array()) {
+        assert!((a - b).abs() < 1e-15);
+    }
+    // Rates outside (0, 1] are refused.
+    for bad in [0.0, -0.1, 1.5, f64::NAN] {
+        let e = DaggerLabel::Correction { rate_per_step: bad }
+            .validate()
+            .unwrap_err();
+        assert!(e.to_string().contains("(0, 1]"), "{e}");
+    }
+    assert!(DaggerLabel::Correction { rate_per_step: 1.0 }
+        .validate()
+        .is_ok());
+}
+
+#[test]
+fn correction_labels_of_a_still_policy_stay_below_the_plans_jump() {
+    use nti::experiment::{collect_dagger, dagger_expert};
+    use nti_sim::Controller;
+    // A policy holding still falls behind the expert's plan: labelled by the plan, the
+    // gap is asked for at once (the labels grow to the limits); labelled by a
+    // correction at 0.2 a step, each label is the plan's step plus a fifth of the gap.
+    let config = nti::system::TrialConfig {
+        max_steps: 30,
+        ..Default::default()
+    };
+    let mut labels = Vec::new();
+    for answer in [
+        DaggerLabel::Plan,
+        DaggerLabel::Correction { rate_per_step: 0.2 },
+    ] {
+        let Rollouts {
+            _dir,
+            data,
+            mut writer,
+            perception,
+            phantom,
+            camera,
+        } = rollouts("dagger");
+        let mut still = Recorder(Vec::new());
+        let report = collect_dagger(
+            &mut writer,
+            &mut still,
+            &perception,
+            &phantom,
+            &camera,
+            3..4,
+            &config,
+            0.0,
+            answer,
+        )
+        .unwrap();
+        assert_eq!(report.recorded, 1, "{report:?}");
+        let dataset = nti_data::Dataset::open(&data).unwrap();
+        let entry = dataset.episode(0).unwrap();
+        assert!(entry.values.iter().all(|v| v.action.within(&config.limits)));
+        // The first label is the expert's own, whatever the answer.
+        let fresh = nti_sim::Phantom::new(phantom, 3).unwrap();
+        let mut expert = dagger_expert(3);
+        expert.keep_up_with(fresh.inserted_length_m());
+        let want = expert.act(&fresh).clamped(&config.limits);
+        let got = entry.values[0].action;
+        for (g, w) in got.to_array().iter().zip(want.to_array()) {
+            assert!((g - w).abs() < 1e-9, "first label {got:?}, expert {want:?}");
+        }
+        labels.push(entry.values.iter().map(|v| v.action).collect::<Vec<_>>());
+    }
+    let size = |inc: &nti_core::PoseIncrement| inc.dx_m.hypot(inc.dz_m);
+    let (plan, corr) = (&labels[0], &labels[1]);
+    assert_eq!(plan.len(), corr.len());
+    // Late in the rollout the plan is far ahead of the still arm.
+    let late = plan.len() - 5..plan.len();
+    let plan_late: f64 = plan[late.clone()].iter().map(size).sum();
+    let corr_late: f64 = corr[late].iter().map(size).sum();
+    assert!(
+        corr_late < 0.8 * plan_late,
+        "correction {corr_late} m vs plan {plan_late} m over the last 5 labels"
+    );
+    assert!(corr_late > 0.0);
 }

@@ -270,6 +270,26 @@ impl ScriptedOperator {
         }
     }
 
+    /// The pose this operator aims the gripper at for the next step, advancing its
+    /// plan, reactions and variability by one step exactly as [`Controller::act`]
+    /// does (`act` is the increment from the commanded pose to this target, clamped
+    /// to the control limits). A watcher that labels another driver's states with a
+    /// correction of its own (rather than a jump to this pose) reads the target here.
+    ///
+    /// ```
+    /// use nti_sim::{Controller, OperatorKind, Phantom, PhantomConfig, ScriptedOperator};
+    /// let phantom = Phantom::new(PhantomConfig::default(), 3).unwrap();
+    /// let mut a = ScriptedOperator::new(OperatorKind::Experienced, 3);
+    /// let mut b = a.clone();
+    /// let target = a.next_target(&phantom);
+    /// let limits = phantom.config().control.limits;
+    /// let step = phantom.commanded_pose().increment_to(&target).clamped(&limits);
+    /// assert_eq!(step, b.act(&phantom));
+    /// ```
+    pub fn next_target(&mut self, phantom: &Phantom) -> PlanarPose {
+        self.target(phantom)
+    }
+
     /// The target pose for the next step.
     fn target(&mut self, phantom: &Phantom) -> PlanarPose {
         let p = self.profile;
