@@ -292,6 +292,82 @@ fn rollouts(name: &str) -> Rollouts {
     }
 }
 
+/// A DAgger rollout of a policy that holds still, on phantom seed 3 for `max_steps`
+/// steps: the collector's report, the recorded episode's steps and how often the
+/// policy acted.
+struct StillDagger {
+    report: nti::experiment::TakeoverReport,
+    steps: Vec<nti_data::StepValues>,
+    outcome: Option<nti_data::Outcome>,
+    acted: usize,
+}
+
+fn still_dagger(
+    max_steps: usize,
+    expert_fraction: f64,
+    answer: DaggerLabel,
+) -> Result<StillDagger, nti::Error> {
+    let Rollouts {
+        _dir,
+        data,
+        mut writer,
+        perception,
+        phantom,
+        camera,
+    } = rollouts("dagger");
+    let config = nti::system::TrialConfig {
+        max_steps,
+        ..Default::default()
+    };
+    let mut still = Recorder(Vec::new());
+    let report = nti::experiment::collect_dagger(
+        &mut writer,
+        &mut still,
+        &perception,
+        &phantom,
+        &camera,
+        3..4,
+        &config,
+        expert_fraction,
+        answer,
+    )?;
+    let dataset = nti_data::Dataset::open(&data).unwrap();
+    assert_eq!(dataset.len(), report.recorded);
+    let (steps, outcome) = match dataset.len() {
+        0 => (Vec::new(), None),
+        _ => {
+            let entry = dataset.episode(0).unwrap();
+            assert_eq!(entry.meta.source.operator, "experienced+dagger");
+            (entry.values.clone(), Some(entry.meta.outcome))
+        }
+    };
+    // Every label lies within the loop's limits.
+    assert!(steps.iter().all(|v| v.action.within(&config.limits)));
+    Ok(StillDagger {
+        report,
+        steps,
+        outcome,
+        acted: still.0.len(),
+    })
+}
+
+/// The expert's first answer on the untouched phantom of seed 3, within the loop's limits.
+fn first_expert_label() -> nti_core::PoseIncrement {
+    use nti_sim::Controller;
+    let fresh = nti_sim::Phantom::new(nti_sim::PhantomConfig::default(), 3).unwrap();
+    let mut expert = nti::experiment::dagger_expert(3);
+    expert.keep_up_with(fresh.inserted_length_m());
+    expert
+        .act(&fresh)
+        .clamped(&nti::system::TrialConfig::default().limits)
+}
+
+fn assert_same_increment(got: nti_core::PoseIncrement, want: nti_core::PoseIncrement) {
+    for (g, w) in got.to_array().iter().zip(want.to_array()) {
+        assert!((g - w).abs() < 1e-9, "{got:?} vs {want:?}");
+    }
+}
+
 #[test]
 fn the_expert_takes_over_and_only_its_steps_are_recorded() {
     use nti::experiment::{collect_takeovers, TakeoverRule};
@@ -379,73 +455,33 @@ fn the_expert_takes_over_and_only_its_steps_are_recorded() {
 
 #[test]
 fn dagger_records_every_step_the_policy_drove_with_the_experts_labels() {
-    use nti::experiment::{collect_dagger, dagger_expert};
-    use nti_sim::Controller;
-    let Rollouts {
-        _dir,
-        data,
-        mut writer,
-        perception,
-        phantom,
-        camera,
-    } = rollouts("dagger");
     // A policy that holds still for 12 steps: the rollout ends at the step limit, the
     // policy drove all of it, and every step is kept with the expert's label.
-    let mut still = Recorder(Vec::new());
-    let config = nti::system::TrialConfig {
-        max_steps: 12,
-        ..Default::default()
-    };
-    let report = collect_dagger(
-        &mut writer,
-        &mut still,
-        &perception,
-        &phantom,
-        &camera,
-        3..4,
-        &config,
-        0.0,
-        DaggerLabel::Plan,
-    )
-    .unwrap();
+    let run = still_dagger(12, 0.0, DaggerLabel::Plan).unwrap();
+    let report = &run.report;
     assert_eq!(
         (report.rollouts, report.recorded, report.policy_finished),
         (1, 1, 0),
         "{report:?}"
     );
-    let dataset = nti_data::Dataset::open(&data).unwrap();
-    let entry = dataset.episode(0).unwrap();
-    assert_eq!(entry.meta.source.operator, "experienced+dagger");
-    assert_eq!(entry.meta.outcome, nti_data::Outcome::Failure);
-    assert_eq!(
-        entry.values.len(),
-        still.0.len(),
-        "one recorded step per action"
-    );
-    assert_eq!(entry.values.len(), 12);
+    assert_eq!(run.outcome, Some(nti_data::Outcome::Failure));
+    assert_eq!(run.acted, run.steps.len(), "one recorded step per action");
+    assert_eq!(run.steps.len(), 12);
     // The pose never moved (the policy held still), yet the labels ask to move: they
-    // are the expert's, within the loop's limits.
-    let first_pose = entry.values[0].pose;
-    assert!(entry
-        .values
+    // are the expert's.
+    let first_pose = run.steps[0].pose;
+    assert!(run
+        .steps
         .iter()
         .all(|v| (v.pose.x_m - first_pose.x_m).abs() < 1e-3));
-    assert!(entry.values.iter().all(|v| v.action.within(&config.limits)));
-    let moving = entry
-        .values
+    let moving = run
+        .steps
         .iter()
         .filter(|v| v.action.to_array().iter().any(|c| c.abs() > 1e-6))
         .count();
     assert!(moving >= 10, "{moving} of 12 labels move");
     // The first label is what the expert says of the untouched phantom of that seed.
-    let fresh = nti_sim::Phantom::new(phantom, 3).unwrap();
-    let mut expert = dagger_expert(3);
-    expert.keep_up_with(fresh.inserted_length_m());
-    let want = expert.act(&fresh).clamped(&config.limits);
-    let got = entry.values[0].action;
-    for (g, w) in got.to_array().iter().zip(want.to_array()) {
-        assert!((g - w).abs() < 1e-9, "first label {got:?}, expert {want:?}");
-    }
+    assert_same_increment(run.steps[0].action, first_expert_label());
 }
 
 #[test]
@@ -516,54 +552,17 @@ fn a_plan_written_before_dagger_rounds_reads_as_takeover() {
 
 #[test]
 fn with_the_expert_fraction_at_one_the_expert_drives_and_the_policy_still_acts() {
-    use nti::experiment::collect_dagger;
-    let Rollouts {
-        _dir,
-        data,
-        mut writer,
-        perception,
-        phantom,
-        camera,
-    } = rollouts("dagger");
-    let config = nti::system::TrialConfig {
-        max_steps: 30,
-        ..Default::default()
-    };
-    let mut still = Recorder(Vec::new());
-    let bad = collect_dagger(
-        &mut writer,
-        &mut still,
-        &perception,
-        &phantom,
-        &camera,
-        3..4,
-        &config,
-        1.5,
-        DaggerLabel::Plan,
-    );
-    assert!(bad.unwrap_err().to_string().contains("[0, 1]"));
-    let report = collect_dagger(
-        &mut writer,
-        &mut still,
-        &perception,
-        &phantom,
-        &camera,
-        3..4,
-        &config,
-        1.0,
-        DaggerLabel::Plan,
-    )
-    .unwrap();
-    assert_eq!(report.recorded, 1, "{report:?}");
-    let dataset = nti_data::Dataset::open(&data).unwrap();
-    let entry = dataset.episode(0).unwrap();
+    let bad = still_dagger(30, 1.5, DaggerLabel::Plan).err().unwrap();
+    assert!(bad.to_string().contains("[0, 1]"), "{bad}");
+    let run = still_dagger(30, 1.0, DaggerLabel::Plan).unwrap();
+    assert_eq!(run.report.recorded, 1, "{:?}", run.report);
     // The policy acted on every step (its state stays current) ...
-    assert_eq!(still.0.len(), entry.values.len());
+    assert_eq!(run.acted, run.steps.len());
     // ... but the expert's labels were executed: the arm moved, the way the labels said.
-    let (first, last) = (entry.values[0].pose, entry.values.last().unwrap().pose);
+    let (first, last) = (run.steps[0].pose, run.steps.last().unwrap().pose);
     let moved = (last.x_m - first.x_m).hypot(last.z_m - first.z_m);
     assert!(moved > 0.01, "moved {moved} m");
-    let sum_dx: f64 = entry.values.iter().map(|v| v.action.dx_m).sum();
+    let sum_dx: f64 = run.steps.iter().map(|v| v.action.dx_m).sum();
     assert!(
         sum_dx.signum() == (last.x_m - first.x_m).signum(),
         "{sum_dx}"
@@ -616,55 +615,19 @@ fn a_correction_label_closes_the_gap_to_a_still_plan_geometrically() {
 
 #[test]
 fn correction_labels_of_a_still_policy_stay_below_the_plans_jump() {
-    use nti::experiment::{collect_dagger, dagger_expert};
-    use nti_sim::Controller;
     // A policy holding still falls behind the expert's plan: labelled by the plan, the
     // gap is asked for at once (the labels grow to the limits); labelled by a
     // correction at 0.2 a step, each label is the plan's step plus a fifth of the gap.
-    let config = nti::system::TrialConfig {
-        max_steps: 30,
-        ..Default::default()
-    };
     let mut labels = Vec::new();
     for answer in [
         DaggerLabel::Plan,
         DaggerLabel::Correction { rate_per_step: 0.2 },
     ] {
-        let Rollouts {
-            _dir,
-            data,
-            mut writer,
-            perception,
-            phantom,
-            camera,
-        } = rollouts("dagger");
-        let mut still = Recorder(Vec::new());
-        let report = collect_dagger(
-            &mut writer,
-            &mut still,
-            &perception,
-            &phantom,
-            &camera,
-            3..4,
-            &config,
-            0.0,
-            answer,
-        )
-        .unwrap();
-        assert_eq!(report.recorded, 1, "{report:?}");
-        let dataset = nti_data::Dataset::open(&data).unwrap();
-        let entry = dataset.episode(0).unwrap();
-        assert!(entry.values.iter().all(|v| v.action.within(&config.limits)));
+        let run = still_dagger(30, 0.0, answer).unwrap();
+        assert_eq!(run.report.recorded, 1, "{:?}", run.report);
         // The first label is the expert's own, whatever the answer.
-        let fresh = nti_sim::Phantom::new(phantom, 3).unwrap();
-        let mut expert = dagger_expert(3);
-        expert.keep_up_with(fresh.inserted_length_m());
-        let want = expert.act(&fresh).clamped(&config.limits);
-        let got = entry.values[0].action;
-        for (g, w) in got.to_array().iter().zip(want.to_array()) {
-            assert!((g - w).abs() < 1e-9, "first label {got:?}, expert {want:?}");
-        }
-        labels.push(entry.values.iter().map(|v| v.action).collect::<Vec<_>>());
+        assert_same_increment(run.steps[0].action, first_expert_label());
+        labels.push(run.steps.iter().map(|v| v.action).collect::<Vec<_>>());
     }
     let size = |inc: &nti_core::PoseIncrement| inc.dx_m.hypot(inc.dz_m);
     let (plan, corr) = (&labels[0], &labels[1]);
