@@ -122,9 +122,18 @@ struct Args {
     /// without it the label is the increment to the plan's own pose
     #[arg(long)]
     dagger_correction: Option<f64>,
+    /// With --dagger: the first N of the --takeover-rounds are expert-takeover rounds,
+    /// the later ones DAgger rounds (nti::experiment::TakeoverPlan::takeovers_first)
+    #[arg(long, default_value_t = 0)]
+    takeovers_first: usize,
 }
 
 fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
+    if a.takeovers_first > 0 && !a.dagger {
+        return Err(nti::Error::Config(
+            "--takeovers-first orders takeover rounds before DAgger rounds: add --dagger".into(),
+        ));
+    }
     Ok(PolicyStudyConfig {
         loss: loss_form(&a.loss)?,
         ensembles: match &a.ensembles {
@@ -165,6 +174,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
                             None => DaggerLabel::Plan,
                         },
                     };
+                    plan.takeovers_first = a.takeovers_first;
                 }
                 plan
             },

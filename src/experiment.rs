@@ -167,6 +167,7 @@ impl Recipe {
                 rollouts: 80,
                 rule: TakeoverRule::default(),
                 kind: RoundKind::Takeover,
+                takeovers_first: 0,
             }),
             selection: Selection::BestOnValidation { trials: 20 },
             ..Recipe::paper()
@@ -1468,6 +1469,36 @@ pub struct TakeoverPlan {
     /// What the rounds collect (takeover when absent from a file).
     #[serde(default)]
     pub kind: RoundKind,
+    /// How many takeover rounds come before the rounds of `kind` (rounds 1 to this
+    /// one collect takeovers with `rule`, the later ones what `kind` says; 0 when
+    /// absent from a file: every round is of `kind`).
+    #[serde(default)]
+    pub takeovers_first: usize,
+}
+
+impl TakeoverPlan {
+    /// What round `k` (1, 2, …) collects.
+    ///
+    /// ```
+    /// use nti::experiment::{DaggerLabel, RoundKind, TakeoverPlan, TakeoverRule};
+    /// let dagger = RoundKind::Dagger { expert_fraction: 0.0, label: DaggerLabel::Plan };
+    /// let plan = TakeoverPlan {
+    ///     rounds: 3,
+    ///     rollouts: 80,
+    ///     rule: TakeoverRule::default(),
+    ///     kind: dagger,
+    ///     takeovers_first: 2,
+    /// };
+    /// assert_eq!(plan.round_kind(2), RoundKind::Takeover);
+    /// assert_eq!(plan.round_kind(3), dagger);
+    /// ```
+    pub fn round_kind(&self, k: usize) -> RoundKind {
+        if k <= self.takeovers_first {
+            RoundKind::Takeover
+        } else {
+            self.kind
+        }
+    }
 }
 
 /// Trains with `config` and `train` on `episodes` in `dir`, then runs the takeover
@@ -1493,7 +1524,8 @@ pub fn train_with_takeovers(
     };
     for k in 1..=plan.rounds {
         let seeds = takeover_seeds(k, plan.rollouts);
-        let collected = match plan.kind {
+        let kind = plan.round_kind(k);
+        let collected = match kind {
             RoundKind::Takeover => "takeovers",
             RoundKind::Dagger { .. } => "dagger",
         };
@@ -1503,7 +1535,7 @@ pub fn train_with_takeovers(
             &mut policy,
             perception,
             seeds,
-            plan.kind,
+            kind,
             plan.rule,
             filter,
         )?;

@@ -354,6 +354,7 @@ pub fn takeover_plan(
         rollouts,
         rule: takeover_rule(rule)?,
         kind: RoundKind::Takeover,
+        takeovers_first: 0,
     }))
 }
 
@@ -864,6 +865,7 @@ mod tests {
                 rollouts: 2,
                 rule: TakeoverRule::default(),
                 kind: RoundKind::Takeover,
+                takeovers_first: 0,
             }),
             ..config()
         };
@@ -913,6 +915,7 @@ mod tests {
             rollouts: 2,
             rule: TakeoverRule::default(),
             kind: RoundKind::Takeover,
+            takeovers_first: 0,
         };
         let c = PolicyStudyConfig {
             out: dir.path().join("study"),

@@ -111,6 +111,7 @@ impl DatasetTraining {
                 rollouts: 40,
                 rule: Default::default(),
                 kind: Default::default(),
+                takeovers_first: 0,
             });
             plan.rounds = rounds;
         }

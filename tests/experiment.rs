@@ -30,6 +30,7 @@ fn tiny() -> Recipe {
                 latest_step: 1,
             },
             kind: RoundKind::Takeover,
+            takeovers_first: 0,
         }),
         // Each round's model is scored on one validation trial and the best one chosen.
         selection: Selection::BestOnValidation { trials: 1 },
@@ -527,6 +528,7 @@ fn a_plan_written_before_dagger_rounds_reads_as_takeover() {
             expert_fraction: 0.5,
             label: DaggerLabel::Correction { rate_per_step: 0.2 },
         },
+        takeovers_first: 1,
     };
     let mut value = serde_json::to_value(plan).unwrap();
     assert_eq!(value["kind"]["Dagger"]["expert_fraction"], 0.5);
@@ -544,9 +546,12 @@ fn a_plan_written_before_dagger_rounds_reads_as_takeover() {
             label: DaggerLabel::Plan
         }
     );
+    assert_eq!(older.takeovers_first, 1);
     value.as_object_mut().unwrap().remove("kind");
+    value.as_object_mut().unwrap().remove("takeovers_first");
     let old: TakeoverPlan = serde_json::from_value(value).unwrap();
     assert_eq!(old.kind, RoundKind::Takeover);
+    assert_eq!(old.takeovers_first, 0);
     assert_eq!((old.rounds, old.rollouts), (2, 80));
 }
 
@@ -641,4 +646,51 @@ fn correction_labels_of_a_still_policy_stay_below_the_plans_jump() {
         "correction {corr_late} m vs plan {plan_late} m over the last 5 labels"
     );
     assert!(corr_late > 0.0);
+}
+
+#[test]
+fn takeover_rounds_first_then_dagger_rounds_each_collect_their_own() {
+    // Two rounds of one rollout: round 1 a takeover (handed over at once), round 2 a
+    // DAgger round with correction labels, each kept under its own kind's directory
+    // and each trained into its round's model.
+    let dir = tempfile::tempdir().unwrap();
+    let mut recipe = tiny();
+    let plan = recipe.takeover.as_mut().unwrap();
+    plan.rounds = 2;
+    plan.takeovers_first = 1;
+    plan.kind = RoundKind::Dagger {
+        expert_fraction: 0.0,
+        label: DaggerLabel::Correction { rate_per_step: 0.2 },
+    };
+    let mut study = Study::open(dir.path(), &recipe, 1.0).unwrap();
+    let (_, successes) = study.chosen_round(Variant::Racct, 7).unwrap();
+    assert_eq!(successes.len(), 3, "rounds 0, 1 and 2 scored");
+    let report = |p: &str| -> serde_json::Value {
+        let text = std::fs::read_to_string(dir.path().join("models/racct-seed7").join(p))
+            .unwrap_or_else(|e| panic!("{p}: {e}"));
+        serde_json::from_str(&text).unwrap()
+    };
+    let takeover = report("takeovers/r1/takeover.json");
+    let dagger = report("dagger/r2/takeover.json");
+    assert_eq!(
+        (takeover["rollouts"].as_u64(), dagger["rollouts"].as_u64()),
+        (Some(1), Some(1))
+    );
+    // Each round's data is of its own kind.
+    let description = |p: &str| {
+        let data = nti_data::Dataset::open(dir.path().join("models/racct-seed7").join(p)).unwrap();
+        data.info().description.clone()
+    };
+    assert_eq!(description("takeovers/r1/episodes"), "nti expert takeover");
+    assert_eq!(description("dagger/r2/episodes"), "nti DAgger");
+    assert!(!dir.path().join("models/racct-seed7/dagger/r1").exists());
+    assert!(!dir.path().join("models/racct-seed7/takeovers/r2").exists());
+    for r in ["r1", "r2"] {
+        assert!(dir
+            .path()
+            .join("models/racct-seed7")
+            .join(r)
+            .join("model.safetensors")
+            .exists());
+    }
 }
