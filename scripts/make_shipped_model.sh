@@ -4,16 +4,18 @@
 # (nti::experiment::Recipe::nti, chosen on the validation seeds; docs/policy.md):
 #   collect_demos (experienced operator, the demonstration seeds 1..N) -> the paper's
 #   force filter (70 % of the safety thresholds) -> train_racct (small RACCT, recipe nti,
-#   training seed 1) -> the recipe's two expert-takeover rounds (each: 80 rollouts of the
-#   latest policy on demonstration-set phantoms 10 001.., the experienced operator
-#   finishing from the hand-over, the recoveries force-filtered and added, retrained from
-#   scratch; nti::experiment::train_with_takeovers) -> of the three models (the first
-#   training and the two rounds) the one with the most successes in 20 closed-loop
+#   training seed 1) -> the recipe's two DAgger rounds (each: 80 rollouts of the latest
+#   policy on demonstration-set phantoms 10 001.., the steady experienced operator
+#   labelling every step with a correction towards its plan and its label executed on
+#   half of the steps, every rollout added unfiltered, retrained from scratch;
+#   nti::experiment::train_with_takeovers, RoundKind::Dagger) -> of the three models (the
+#   first training and the two rounds) the one with the most successes in 20 closed-loop
 #   trials on the validation seeds (nti::experiment::Selection). The same
 #   demonstrations, filter, recipe and seed as the RACCT row of
 #   `evaluate --train-seeds 0,1,2` for training seed 1, and as the policy_study chain
-#   `to80-s1` (docs/policy.md, ninth sitting). Seed 1 was the best of the recipe's
-#   training seeds 0, 1, 2 on the validation seeds (20/20, round 2).
+#   `dagbc-s1` (docs/policy.md, thirteenth sitting). Training seed 1 was already the
+#   shipped one under the ninth sitting's recipe; its round 2 here scores 19/20 on the
+#   validation seeds (58/60 on 60).
 # Usage: scripts/make_shipped_model.sh [EPISODES] [STEPS] [OUT] [SEED]
 set -euo pipefail
 cd "$(dirname "$0")/.."

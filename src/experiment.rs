@@ -151,11 +151,15 @@ impl Recipe {
     /// the ensemble newest first at m = 0.3 (0/20 → 15/20 on the same weights), ACT's
     /// L1 on the actions with Eq. 2 training only the confidence, 80 demonstrations
     /// (as many successes as the paper's loss on 40, 15/20, with 19–34 % lower nostril
-    /// peaks), and two expert-takeover rounds of 80 rollouts with the default
-    /// [`TakeoverRule`], the result chosen among the three models (the first training
-    /// and the two rounds) by 20 validation trials (training seeds 0, 1, 2: 19, 20 and
-    /// 16 of 20, against 14, 18 and 19 with three rounds of 40 rollouts).
-    /// scripts/make_shipped_model.sh trains it with seed 1: the shipped RACCT.
+    /// peaks), and two DAgger rounds of 80 rollouts ([`RoundKind::Dagger`]: the policy
+    /// drives, the steady experienced operator's correction label
+    /// ([`DaggerLabel::Correction`], 0.2 of the gap per step) is executed on half of the
+    /// steps, every step is labelled), the result chosen among the three models (the
+    /// first training and the two rounds) by 20 validation trials (training seeds 0, 1,
+    /// 2: 19, 19 and 20 of 20; 175 of 180 on 60 trials against 165 with the two
+    /// expert-takeover rounds of the ninth sitting, and lower nostril peaks:
+    /// docs/policy.md, thirteenth sitting). scripts/make_shipped_model.sh trains it with
+    /// seed 1: the shipped RACCT.
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
@@ -166,7 +170,10 @@ impl Recipe {
                 rounds: 2,
                 rollouts: 80,
                 rule: TakeoverRule::default(),
-                kind: RoundKind::Takeover,
+                kind: RoundKind::Dagger {
+                    expert_fraction: 0.5,
+                    label: DaggerLabel::Correction { rate_per_step: 0.2 },
+                },
                 takeovers_first: 0,
             }),
             selection: Selection::BestOnValidation { trials: 20 },
