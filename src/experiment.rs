@@ -159,7 +159,7 @@ impl Recipe {
     /// 2: 19, 19 and 20 of 20; 175 of 180 on 60 trials against 165 with the two
     /// expert-takeover rounds of the ninth sitting, and lower nostril peaks:
     /// docs/policy.md, thirteenth sitting). scripts/make_shipped_model.sh trains it with
-    /// seed 1: the shipped RACCT.
+    /// seed 2, the best of the three on the validation seeds: the shipped RACCT.
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
