@@ -217,7 +217,7 @@ pub fn evaluation_header(
         .map(|r| (r.variant, r.train_seed, r.successes, r.trials))
         .collect();
     format!(
-        "{} trials per group on the {} seeds {}..{}; recipe `{}`; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant, {} expert-takeover rounds; training seeds {:?} for {} (the others: the first).{}\n\n{}",
+        "{} trials per group on the {} seeds {}..{}; recipe `{}`; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant, {}; training seeds {:?} for {} (the others: the first).{}\n\n{}",
         config.trials(),
         config.set.name(),
         seeds.start,
@@ -228,7 +228,10 @@ pub fn evaluation_header(
         kept,
         config.filter_fraction,
         recipe.train.steps,
-        recipe.takeover.map_or(0, |p| p.rounds),
+        recipe
+            .takeover
+            .filter(|p| p.rounds > 0)
+            .map_or("no rounds after the first training".into(), |p| p.describe()),
         config.train_seeds,
         seeded.join(", "),
         if chosen.is_empty() {
@@ -406,7 +409,7 @@ mod tests {
             header,
             "4 trials per group on the test seeds 50000..50004; recipe `nti`; 80 demonstrations \
              recorded on seeds 1.., 70 kept (filter at 0.7 of the safety thresholds); 2000 \
-             training steps per variant, 2 expert-takeover rounds; training seeds [0, 1] for \
+             training steps per variant, 2 DAgger rounds; training seeds [0, 1] for \
              act, racct (the others: the first). Models chosen on the validation seeds: act \
              seed 0: round 2 (validation successes per round [1, 2, 4]).\n\n\
              | variant | success per training seed | mean ± std |\n|---|---|---|\n\

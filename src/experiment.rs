@@ -1484,6 +1484,36 @@ pub struct TakeoverPlan {
 }
 
 impl TakeoverPlan {
+    /// The rounds in words, as the reports print them: "2 DAgger rounds",
+    /// "1 expert-takeover round", "2 expert-takeover rounds, then 1 DAgger round".
+    ///
+    /// ```
+    /// use nti::experiment::Recipe;
+    /// assert_eq!(Recipe::nti().takeover.unwrap().describe(), "2 DAgger rounds");
+    /// ```
+    pub fn describe(&self) -> String {
+        fn count(n: usize, kind: &str) -> String {
+            format!("{n} {kind} round{}", if n == 1 { "" } else { "s" })
+        }
+        let name = |kind: RoundKind| match kind {
+            RoundKind::Takeover => "expert-takeover",
+            RoundKind::Dagger { .. } => "DAgger",
+        };
+        let first = match self.kind {
+            RoundKind::Takeover => 0,
+            RoundKind::Dagger { .. } => self.takeovers_first.min(self.rounds),
+        };
+        match (first, self.rounds - first) {
+            (0, n) => count(n, name(self.kind)),
+            (t, 0) => count(t, "expert-takeover"),
+            (t, n) => format!(
+                "{}, then {}",
+                count(t, "expert-takeover"),
+                count(n, name(self.kind))
+            ),
+        }
+    }
+
     /// What round `k` (1, 2, …) collects.
     ///
     /// ```

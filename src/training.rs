@@ -16,7 +16,7 @@
 //! assert_eq!(train.steps, 10);
 //! ```
 
-use crate::experiment::{selected_model, train_with_takeovers, Recipe, TakeoverPlan};
+use crate::experiment::{selected_model, train_with_takeovers, Recipe, RoundKind, TakeoverPlan};
 use crate::perception::{Perception, PerceptionConfig};
 use crate::report::save_loss_curve;
 use crate::system::training_episodes;
@@ -193,7 +193,11 @@ pub fn train_on_dataset(run: &DatasetTraining, out: &mut dyn Write) -> Result<()
             &filter,
             &work,
             &mut |k, report, _| {
-                eprintln!("takeover round {k}: {report:?}");
+                let kind = match plan.round_kind(k) {
+                    RoundKind::Takeover => "expert-takeover",
+                    RoundKind::Dagger { .. } => "DAgger",
+                };
+                eprintln!("round {k} ({kind}): {report:?}");
                 Ok(())
             },
         )?;
@@ -203,8 +207,8 @@ pub fn train_on_dataset(run: &DatasetTraining, out: &mut dyn Write) -> Result<()
         ChunkingPolicy::load(&chosen)?.save(&run.out)?;
         return writeln!(
             out,
-            "trained with {} takeover rounds; round {k} chosen ({:?}; validation successes per round {successes:?}); checkpoint in {}",
-            plan.rounds,
+            "trained with {}; round {k} chosen ({:?}; validation successes per round {successes:?}); checkpoint in {}",
+            plan.describe(),
             recipe.selection,
             run.out.display()
         )

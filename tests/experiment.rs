@@ -552,6 +552,12 @@ fn a_plan_written_before_dagger_rounds_reads_as_takeover() {
     let old: TakeoverPlan = serde_json::from_value(value).unwrap();
     assert_eq!(old.kind, RoundKind::Takeover);
     assert_eq!(old.takeovers_first, 0);
+    // Reports name the rounds by kind.
+    assert_eq!(
+        plan.describe(),
+        "1 expert-takeover round, then 1 DAgger round"
+    );
+    assert_eq!(old.describe(), "2 expert-takeover rounds");
     assert_eq!((old.rounds, old.rollouts), (2, 80));
 }
 
