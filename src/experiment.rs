@@ -1463,6 +1463,16 @@ pub enum RoundKind {
     },
 }
 
+impl RoundKind {
+    /// The kind's name in reports: `expert-takeover` or `DAgger`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RoundKind::Takeover => "expert-takeover",
+            RoundKind::Dagger { .. } => "DAgger",
+        }
+    }
+}
+
 /// The rounds part of a recipe: how many rounds, how many rollouts each, what they
 /// collect and (for takeover) when the expert takes over.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -1495,21 +1505,17 @@ impl TakeoverPlan {
         fn count(n: usize, kind: &str) -> String {
             format!("{n} {kind} round{}", if n == 1 { "" } else { "s" })
         }
-        let name = |kind: RoundKind| match kind {
-            RoundKind::Takeover => "expert-takeover",
-            RoundKind::Dagger { .. } => "DAgger",
-        };
         let first = match self.kind {
             RoundKind::Takeover => 0,
             RoundKind::Dagger { .. } => self.takeovers_first.min(self.rounds),
         };
         match (first, self.rounds - first) {
-            (0, n) => count(n, name(self.kind)),
-            (t, 0) => count(t, "expert-takeover"),
+            (0, n) => count(n, self.kind.name()),
+            (t, 0) => count(t, RoundKind::Takeover.name()),
             (t, n) => format!(
                 "{}, then {}",
-                count(t, "expert-takeover"),
-                count(n, name(self.kind))
+                count(t, RoundKind::Takeover.name()),
+                count(n, self.kind.name())
             ),
         }
     }

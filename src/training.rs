@@ -16,7 +16,7 @@
 //! assert_eq!(train.steps, 10);
 //! ```
 
-use crate::experiment::{selected_model, train_with_takeovers, Recipe, RoundKind, TakeoverPlan};
+use crate::experiment::{selected_model, train_with_takeovers, Recipe, TakeoverPlan};
 use crate::perception::{Perception, PerceptionConfig};
 use crate::report::save_loss_curve;
 use crate::system::training_episodes;
@@ -193,11 +193,7 @@ pub fn train_on_dataset(run: &DatasetTraining, out: &mut dyn Write) -> Result<()
             &filter,
             &work,
             &mut |k, report, _| {
-                let kind = match plan.round_kind(k) {
-                    RoundKind::Takeover => "expert-takeover",
-                    RoundKind::Dagger { .. } => "DAgger",
-                };
-                eprintln!("round {k} ({kind}): {report:?}");
+                eprintln!("round {k} ({}): {report:?}", plan.round_kind(k).name());
                 Ok(())
             },
         )?;

@@ -308,31 +308,24 @@ fn still_dagger(
     expert_fraction: f64,
     answer: DaggerLabel,
 ) -> Result<StillDagger, nti::Error> {
-    let Rollouts {
-        _dir,
-        data,
-        mut writer,
-        perception,
-        phantom,
-        camera,
-    } = rollouts("dagger");
+    let mut r = rollouts("dagger");
     let config = nti::system::TrialConfig {
         max_steps,
         ..Default::default()
     };
     let mut still = Recorder(Vec::new());
     let report = nti::experiment::collect_dagger(
-        &mut writer,
+        &mut r.writer,
         &mut still,
-        &perception,
-        &phantom,
-        &camera,
+        &r.perception,
+        &r.phantom,
+        &r.camera,
         3..4,
         &config,
         expert_fraction,
         answer,
     )?;
-    let dataset = nti_data::Dataset::open(&data).unwrap();
+    let dataset = nti_data::Dataset::open(&r.data).unwrap();
     assert_eq!(dataset.len(), report.recorded);
     let (steps, outcome) = match dataset.len() {
         0 => (Vec::new(), None),
