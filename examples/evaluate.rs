@@ -2,7 +2,7 @@
 //!
 //! `cargo run --release --example evaluate -- [--quick] [--out DIR] [--trials 20]
 //! [--set test|validation] [--recipe nti|paper] [--train-seeds 0,1,2]
-//! [--variants act,acct,ract,racct] [--seeded-variants act,racct]`
+//! [--variants act,acct,ract,racct] [--seeded-variants act,racct] [--keep-rollouts]`
 //!
 //! 1. Scripted operator groups (doctor, experienced, novice) intubate the phantoms of the
 //!    chosen seed set (the test seeds by default: run once, for the table).
@@ -17,7 +17,8 @@
 //!
 //! The three seed sets are disjoint (`nti::experiment::SeedSet`); every choice of the
 //! recipe was made on the validation set. A run resumes where it stopped: finished
-//! trainings (`models/`) and finished groups of trials (`trials/`) are kept and reused.
+//! trainings (`models/`) and finished groups of trials (`trials/`) are kept and reused;
+//! a finished training's round recordings are deleted unless `--keep-rollouts`.
 //! `--quick` uses fewer demonstrations, training steps, takeover rollouts and trials.
 //!
 //! The evaluation itself is [`nti::evaluation::run_evaluation`].
@@ -79,6 +80,11 @@ struct Args {
     /// the round on them).
     #[arg(long)]
     quick: bool,
+    /// Keep every finished training's round recordings (each rollout's frames, about
+    /// 6 GB a DAgger round of 80) instead of deleting them once its last round is
+    /// trained; the models and the rounds' reports are always kept.
+    #[arg(long)]
+    keep_rollouts: bool,
 }
 
 fn main() -> ExitCode {
@@ -105,6 +111,7 @@ fn main() -> ExitCode {
             seeded_variants: args.seeded_variants,
             takeover_rounds: args.takeover_rounds,
             quick: args.quick,
+            keep_rollouts: args.keep_rollouts,
         };
         run_evaluation(&config, &mut std::io::stdout())
     });

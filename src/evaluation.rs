@@ -93,6 +93,9 @@ pub struct EvaluationConfig {
     pub takeover_rounds: Option<usize>,
     /// [`QUICK`] wherever no explicit value is given.
     pub quick: bool,
+    /// Keep every finished training's round recordings (the rollouts' frames, about
+    /// 6 GB a DAgger round) instead of deleting them ([`Study::keep_round_recordings`]).
+    pub keep_rollouts: bool,
 }
 
 impl EvaluationConfig {
@@ -112,6 +115,7 @@ impl EvaluationConfig {
             seeded_variants: Variant::ALL.to_vec(),
             takeover_rounds: None,
             quick: false,
+            keep_rollouts: false,
         }
     }
 
@@ -260,6 +264,7 @@ pub fn run_evaluation(config: &EvaluationConfig, out: &mut dyn Write) -> Result<
         SeedSet::Demonstration.first()
     );
     let mut study = Study::open(&config.out, &recipe, config.filter_fraction)?;
+    study.keep_round_recordings(config.keep_rollouts);
     let mut all: Vec<Trial> = Vec::new();
     for kind in [
         OperatorKind::Doctor,

@@ -1374,7 +1374,8 @@ pub fn takeover_seeds(round: usize, n: usize) -> Range<u64> {
 }
 
 /// One round after a training, kept in `dir`, as training episodes through the same
-/// perception (collected there unless `dir` already holds a finished round):
+/// perception (collected there unless `dir` already holds a finished round with its
+/// recording):
 /// - [`RoundKind::Takeover`]: the recoveries of `policy` on `seeds`, collected by
 ///   [`collect_takeovers`] with the experienced operator and `rule`, force-filtered by
 ///   `filter` as any demonstration;
@@ -1392,7 +1393,8 @@ pub fn takeover_round(
 ) -> Result<(Vec<TrainingEpisode>, TakeoverReport), Error> {
     let report_path = dir.join("takeover.json");
     let data = dir.join("episodes");
-    let report: TakeoverReport = if report_path.exists() {
+    // A round whose recording was deleted ([`prune_round_recordings`]) is recorded again.
+    let report: TakeoverReport = if report_path.exists() && data.exists() {
         let text = std::fs::read_to_string(&report_path).map_err(io(&report_path))?;
         serde_json::from_str(&text)
             .map_err(|e| Error::Config(format!("{}: {e}", report_path.display())))?
@@ -1442,6 +1444,42 @@ pub fn takeover_round(
         RoundKind::Dagger { .. } => (0..dataset.len()).collect(),
     };
     Ok((training_episodes(&dataset, &kept, perception)?, report))
+}
+
+/// Deletes the recordings of the rounds of the [`train_with_takeovers`] directory `dir`
+/// (`takeovers/r<k>/episodes`, `dagger/r<k>/episodes`: every rollout's Camera-1 frames,
+/// about 6 GB for a DAgger round of 80 rollouts), keeping each round's report
+/// (`takeover.json`) and every model. Call it once the chain's last model is trained:
+/// a finished chain never reads them again, and a round that must be collected again
+/// (its later models removed) is recorded anew by [`takeover_round`]. Returns how many
+/// recordings were deleted.
+///
+/// ```
+/// let dir = tempfile::tempdir()?;
+/// let round = dir.path().join("dagger/r1");
+/// std::fs::create_dir_all(round.join("episodes"))?;
+/// std::fs::write(round.join("takeover.json"), "{}")?;
+/// assert_eq!(nti::experiment::prune_round_recordings(dir.path())?, 1);
+/// assert!(!round.join("episodes").exists() && round.join("takeover.json").exists());
+/// assert_eq!(nti::experiment::prune_round_recordings(dir.path())?, 0);
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+pub fn prune_round_recordings(dir: &Path) -> Result<usize, Error> {
+    let mut deleted = 0;
+    for kind in ["takeovers", "dagger"] {
+        let rounds = dir.join(kind);
+        if !rounds.is_dir() {
+            continue;
+        }
+        for entry in std::fs::read_dir(&rounds).map_err(io(&rounds))? {
+            let recording = entry.map_err(io(&rounds))?.path().join("episodes");
+            if recording.is_dir() {
+                std::fs::remove_dir_all(&recording).map_err(io(&recording))?;
+                deleted += 1;
+            }
+        }
+    }
+    Ok(deleted)
 }
 
 /// What each round after the first training collects from the latest policy.
@@ -1747,7 +1785,8 @@ struct TrialRecord {
 /// policies (`models/<variant>-seed<k>/`), finished groups of trials
 /// (`trials/<group>-<first seed>-<n>.json`) and `trials.jsonl`. Everything finished is
 /// kept, so a stopped study resumes where it stopped; a training resumes from its last
-/// periodic checkpoint.
+/// periodic checkpoint. The round recordings of a finished training are deleted unless
+/// [`Study::keep_round_recordings`] says otherwise (its models and round reports stay).
 pub struct Study {
     dir: PathBuf,
     recipe: Recipe,
@@ -1758,6 +1797,7 @@ pub struct Study {
     kept: Vec<usize>,
     filter: ForceFilterConfig,
     episodes: Option<Vec<TrainingEpisode>>,
+    keep_round_recordings: bool,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
@@ -1832,7 +1872,15 @@ impl Study {
             kept,
             filter,
             episodes: None,
+            keep_round_recordings: false,
         })
+    }
+
+    /// Whether a finished training's round recordings are kept (default: deleted by
+    /// [`prune_round_recordings`] once its last round's model is trained, so that a
+    /// study needs the disk of one training's rounds at a time rather than of all).
+    pub fn keep_round_recordings(&mut self, keep: bool) {
+        self.keep_round_recordings = keep;
     }
 
     /// Demonstrations kept by the force filter.
@@ -1907,6 +1955,9 @@ impl Study {
                 &ckpt,
                 &mut |_, _, _| Ok(()),
             )?;
+        }
+        if !self.keep_round_recordings {
+            prune_round_recordings(&ckpt)?;
         }
         selected_model(&ckpt, rounds, self.recipe.selection, &self.perception)
     }

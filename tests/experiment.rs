@@ -98,6 +98,11 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
     .unwrap();
     let round: serde_json::Value = serde_json::from_str(&round).unwrap();
     assert_eq!(round["rollouts"], 1, "{round}");
+    // The finished training's round recording is deleted by default, its report kept.
+    assert!(!dir
+        .path()
+        .join("models/racct-seed7/takeovers/r1/episodes")
+        .exists());
     // Both models were scored on the first validation seed, and the study's policy is
     // the one the rule picks from those scores.
     let (chosen, successes) = study.chosen_round(Variant::Racct, 7).unwrap();
@@ -662,6 +667,7 @@ fn takeover_rounds_first_then_dagger_rounds_each_collect_their_own() {
         label: DaggerLabel::Correction { rate_per_step: 0.2 },
     };
     let mut study = Study::open(dir.path(), &recipe, 1.0).unwrap();
+    study.keep_round_recordings(true);
     let (_, successes) = study.chosen_round(Variant::Racct, 7).unwrap();
     assert_eq!(successes.len(), 3, "rounds 0, 1 and 2 scored");
     let report = |p: &str| -> serde_json::Value {
@@ -692,4 +698,46 @@ fn takeover_rounds_first_then_dagger_rounds_each_collect_their_own() {
             .join("model.safetensors")
             .exists());
     }
+}
+
+#[test]
+fn a_finished_trainings_recordings_are_deleted_and_a_lost_round_is_recorded_again() {
+    // The recipe's kind of round (DAgger, correction labels, the mixture), one rollout.
+    let dir = tempfile::tempdir().unwrap();
+    let mut recipe = tiny();
+    recipe.takeover.as_mut().unwrap().kind = RoundKind::Dagger {
+        expert_fraction: 0.5,
+        label: DaggerLabel::Correction { rate_per_step: 0.2 },
+    };
+    let chain = dir.path().join("models/racct-seed7");
+    let recording = chain.join("dagger/r1/episodes");
+    let read = |p: &str| std::fs::read(chain.join(p)).unwrap_or_else(|e| panic!("{p}: {e}"));
+
+    let mut study = Study::open(dir.path(), &recipe, 1.0).unwrap();
+    study.keep_round_recordings(true);
+    let chosen = study.chosen_round(Variant::Racct, 7).unwrap();
+    assert!(recording.is_dir(), "kept when asked");
+    let episodes = nti_data::Dataset::open(&recording).unwrap().len();
+    let (report, weights) = (
+        read("dagger/r1/takeover.json"),
+        read("r1/model.safetensors"),
+    );
+
+    // Reopened with the default, the finished training is reused as it is and its
+    // recording deleted; the models and the round's report stay.
+    let mut again = Study::open(dir.path(), &recipe, 1.0).unwrap();
+    assert_eq!(again.chosen_round(Variant::Racct, 7).unwrap(), chosen);
+    assert!(!recording.exists());
+    assert_eq!(read("dagger/r1/takeover.json"), report);
+    assert_eq!(read("r1/model.safetensors"), weights);
+
+    // With the round's model gone, the round is recorded again from the kept first
+    // model: the same rollout, so the same retrained model, bit for bit.
+    std::fs::remove_dir_all(chain.join("r1")).unwrap();
+    let mut third = Study::open(dir.path(), &recipe, 1.0).unwrap();
+    third.keep_round_recordings(true);
+    assert_eq!(third.chosen_round(Variant::Racct, 7).unwrap(), chosen);
+    assert_eq!(nti_data::Dataset::open(&recording).unwrap().len(), episodes);
+    assert_eq!(read("dagger/r1/takeover.json"), report);
+    assert_eq!(read("r1/model.safetensors"), weights);
 }
