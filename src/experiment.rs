@@ -1783,7 +1783,9 @@ struct TrialRecord {
 
 /// The evaluation protocol on disk: the recipe's demonstrations (`demos/`), trained
 /// policies (`models/<variant>-seed<k>/`), finished groups of trials
-/// (`trials/<group>-<first seed>-<n>.json`) and `trials.jsonl`. Everything finished is
+/// (`trials/<group>-<first seed>-<n>.json`) and `trials.jsonl` (one line per trial of the
+/// groups run or read back since the study was opened: a rerun rewrites it rather than
+/// repeating its lines). Everything finished is
 /// kept, so a stopped study resumes where it stopped; a training resumes from its last
 /// periodic checkpoint. The round recordings of a finished training are deleted unless
 /// [`Study::keep_round_recordings`] says otherwise (its models and round reports stay).
@@ -1837,6 +1839,12 @@ impl Study {
             let text =
                 serde_json::to_string_pretty(&key).map_err(|e| Error::Config(e.to_string()))?;
             std::fs::write(&key_path, text).map_err(io(&key_path))?;
+        }
+        // The per-trial lines are this opening's: finished groups add theirs again
+        // from `trials/` as they are asked for.
+        let lines = dir.join("trials.jsonl");
+        if lines.exists() {
+            std::fs::remove_file(&lines).map_err(io(&lines))?;
         }
         let phantom = PhantomConfig::default();
         let camera = CameraConfig::default();

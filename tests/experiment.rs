@@ -129,6 +129,14 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
         .modified()
         .unwrap();
 
+    let count = |p: &std::path::Path| {
+        std::fs::read_to_string(p.join("trials.jsonl"))
+            .unwrap()
+            .lines()
+            .count()
+    };
+    assert_eq!(count(dir.path()), 2, "one line per trial of the two groups");
+
     // Reopened, the study reuses the demonstrations, the model and the trials.
     let mut again = Study::open(dir.path(), &recipe, 1.0).unwrap();
     let second = again.trials(group, val).unwrap();
@@ -153,8 +161,10 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
             .unwrap(),
         validated
     );
+    // The reopened study's lines are its own: the one group read back, not repeated
+    // after the first opening's two.
     let lines = std::fs::read_to_string(dir.path().join("trials.jsonl")).unwrap();
-    assert_eq!(lines.lines().count(), 3);
+    assert_eq!(lines.lines().count(), 1);
     assert!(lines.lines().next().unwrap().contains("\"train_seed\":7"));
 
     // A kept model that was trained with other settings is not reused.
