@@ -1392,7 +1392,7 @@ pub fn takeover_round(
     filter: &ForceFilterConfig,
 ) -> Result<(Vec<TrainingEpisode>, TakeoverReport), Error> {
     let report_path = dir.join("takeover.json");
-    let data = dir.join("episodes");
+    let data = dir.join(ROUND_RECORDING);
     // A round whose recording was deleted ([`prune_round_recordings`]) is recorded again.
     let report: TakeoverReport = if report_path.exists() && data.exists() {
         let text = std::fs::read_to_string(&report_path).map_err(io(&report_path))?;
@@ -1446,6 +1446,13 @@ pub fn takeover_round(
     Ok((training_episodes(&dataset, &kept, perception)?, report))
 }
 
+/// Where a round directory keeps its recording (a dataset), beside `takeover.json`.
+const ROUND_RECORDING: &str = "episodes";
+
+/// The folders of a [`train_with_takeovers`] directory that hold its rounds, by kind
+/// ([`RoundKind::dir_name`]).
+const ROUND_KIND_DIRS: [&str; 2] = ["takeovers", "dagger"];
+
 /// Deletes the recordings of the rounds of the [`train_with_takeovers`] directory `dir`
 /// (`takeovers/r<k>/episodes`, `dagger/r<k>/episodes`: every rollout's Camera-1 frames,
 /// about 6 GB for a DAgger round of 80 rollouts), keeping each round's report
@@ -1466,13 +1473,13 @@ pub fn takeover_round(
 /// ```
 pub fn prune_round_recordings(dir: &Path) -> Result<usize, Error> {
     let mut deleted = 0;
-    for kind in ["takeovers", "dagger"] {
+    for kind in ROUND_KIND_DIRS {
         let rounds = dir.join(kind);
         if !rounds.is_dir() {
             continue;
         }
         for entry in std::fs::read_dir(&rounds).map_err(io(&rounds))? {
-            let recording = entry.map_err(io(&rounds))?.path().join("episodes");
+            let recording = entry.map_err(io(&rounds))?.path().join(ROUND_RECORDING);
             if recording.is_dir() {
                 std::fs::remove_dir_all(&recording).map_err(io(&recording))?;
                 deleted += 1;
@@ -1507,6 +1514,14 @@ impl RoundKind {
         match self {
             RoundKind::Takeover => "expert-takeover",
             RoundKind::Dagger { .. } => "DAgger",
+        }
+    }
+
+    /// The folder of a [`train_with_takeovers`] directory that holds rounds of this kind.
+    fn dir_name(self) -> &'static str {
+        match self {
+            RoundKind::Takeover => ROUND_KIND_DIRS[0],
+            RoundKind::Dagger { .. } => ROUND_KIND_DIRS[1],
         }
     }
 }
@@ -1606,11 +1621,7 @@ pub fn train_with_takeovers(
     for k in 1..=plan.rounds {
         let seeds = takeover_seeds(k, plan.rollouts);
         let kind = plan.round_kind(k);
-        let collected = match kind {
-            RoundKind::Takeover => "takeovers",
-            RoundKind::Dagger { .. } => "dagger",
-        };
-        let round_dir = dir.join(collected).join(format!("r{k}"));
+        let round_dir = dir.join(kind.dir_name()).join(format!("r{k}"));
         let (recoveries, report) = takeover_round(
             &round_dir,
             &mut policy,
