@@ -69,6 +69,10 @@ struct Args {
     ensembles: Option<String>,
     #[arg(long, default_value_t = 10)]
     trials: usize,
+    /// Skip this many seeds of the set first (a second block of validation seeds, e.g.
+    /// `--skip-trials 60 --trials 60` for 30 060–30 119).
+    #[arg(long, default_value_t = 0)]
+    skip_trials: usize,
     /// Score on the test seeds instead of the validation seeds.
     #[arg(long)]
     test: bool,
@@ -157,6 +161,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         image_size: a.image.as_deref().map(image_size).transpose()?,
         seed: a.seed,
         trials: a.trials,
+        skip_trials: a.skip_trials,
         test: a.test,
         score_checkpoints: a.score_checkpoints,
         oracle: a.oracle,

@@ -69,8 +69,24 @@ impl SeedSet {
 
     /// The first `n` seeds of the set (at most [`SeedSet::CAPACITY`]).
     pub fn seeds(self, n: usize) -> Range<u64> {
-        let n = (n as u64).min(Self::CAPACITY);
-        self.first()..self.first() + n
+        self.seeds_from(0, n)
+    }
+
+    /// `n` seeds of the set after its first `skip`, never past [`SeedSet::CAPACITY`]:
+    /// a second block of the same set that no choice made on the first block has seen
+    /// (e.g. judging a selection rule that chose on `seeds(60)` on `seeds_from(60, 60)`).
+    ///
+    /// ```
+    /// use nti::experiment::SeedSet;
+    /// assert_eq!(SeedSet::Validation.seeds_from(60, 60), 30_060..30_120);
+    /// assert_eq!(SeedSet::Validation.seeds_from(0, 3), SeedSet::Validation.seeds(3));
+    /// let last = SeedSet::Validation.seeds_from(19_990, 50);
+    /// assert_eq!(last.end, SeedSet::Validation.first() + SeedSet::CAPACITY);
+    /// ```
+    pub fn seeds_from(self, skip: usize, n: usize) -> Range<u64> {
+        let start = (skip as u64).min(Self::CAPACITY);
+        let end = start.saturating_add(n as u64).min(Self::CAPACITY);
+        self.first() + start..self.first() + end
     }
 
     /// The set's name in reports.

@@ -81,6 +81,10 @@ pub struct PolicyStudyConfig {
     pub ensembles: Vec<String>,
     /// Trials per ensemble.
     pub trials: usize,
+    /// Seeds of the set skipped before the trials: `skip_trials` 60 with `trials` 60
+    /// scores a second block (validation 30 060–30 119) that no choice made on the first
+    /// 60 has seen.
+    pub skip_trials: usize,
     /// Score on the test seeds instead of the validation seeds.
     pub test: bool,
     /// Also score every periodic checkpoint of the first training (first ensemble only).
@@ -163,6 +167,12 @@ impl PolicyStudyConfig {
         } else {
             SeedSet::Validation
         }
+    }
+
+    /// The trial seeds: [`PolicyStudyConfig::trials`] of the set after its first
+    /// [`PolicyStudyConfig::skip_trials`].
+    pub fn trial_seeds(&self) -> std::ops::Range<u64> {
+        self.seed_set().seeds_from(self.skip_trials, self.trials)
     }
 
     /// The takeover rounds to run, if any.
@@ -643,7 +653,7 @@ impl Run<'_> {
             .map_err(io)?;
         for spec in ensembles {
             policy.set_ensemble(parse_ensemble(spec, a.variant)?)?;
-            let (seeds, trial) = (set.seeds(a.trials), TrialConfig::default());
+            let (seeds, trial) = (a.trial_seeds(), TrialConfig::default());
             let logs = if a.oracle {
                 run_oracle_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
             } else if a.tip_oracle {
@@ -667,7 +677,7 @@ impl Run<'_> {
                 .collect();
             let elapsed_s = self.started.elapsed().as_secs_f64();
             let line = json!({
-                "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(),
+                "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(), "first_seed": a.trial_seeds().start,
                 "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
                 "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "tip_oracle": a.tip_oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "committee": a.committee, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
@@ -714,6 +724,7 @@ mod tests {
             seed: 9,
             ensembles: vec!["newest:0.3".into()],
             trials: 10,
+            skip_trials: 0,
             test: false,
             score_checkpoints: false,
             oracle: true,
@@ -758,6 +769,17 @@ mod tests {
         );
         assert!(!train.progress);
         assert_eq!(c.seed_set(), SeedSet::Validation);
+        assert_eq!(c.trial_seeds(), 30_000..30_010);
+        let second = PolicyStudyConfig {
+            skip_trials: 60,
+            ..config()
+        };
+        assert_eq!(second.trial_seeds(), 30_060..30_070);
+        let test = PolicyStudyConfig {
+            test: true,
+            ..second
+        };
+        assert_eq!(test.trial_seeds(), 50_060..50_070);
         assert_eq!(
             c.demonstrations_dir(),
             PathBuf::from("target/nti-study/demos-40-dart0.3")
