@@ -60,6 +60,10 @@ struct Args {
     /// chooses (`nti::experiment::Selection`) is saved in OUT.
     #[arg(long)]
     takeover_rounds: Option<usize>,
+    /// Validation trials per model for choosing among the rounds (default: the
+    /// recipe's; `nti::experiment::Selection::BestOnValidation`).
+    #[arg(long)]
+    selection_trials: Option<usize>,
 }
 
 fn run(args: Args) -> Result<(), nti::Error> {
@@ -74,6 +78,7 @@ fn run(args: Args) -> Result<(), nti::Error> {
         filter_fraction: args.filter_fraction,
         recipe: Recipe::by_name(&args.recipe)?,
         takeover_rounds: args.takeover_rounds,
+        selection_trials: args.selection_trials,
     };
     train_on_dataset(&run, &mut std::io::stdout())
 }

@@ -414,7 +414,7 @@ mod tests {
             header,
             "4 trials per group on the test seeds 50000..50004; recipe `nti`; 80 demonstrations \
              recorded on seeds 1.., 70 kept (filter at 0.7 of the safety thresholds); 2000 \
-             training steps per variant, 2 DAgger rounds; training seeds [0, 1] for \
+             training steps per variant, 3 DAgger rounds; training seeds [0, 1] for \
              act, racct (the others: the first). Models chosen on the validation seeds: act \
              seed 0: round 2 (validation successes per round [1, 2, 4]).\n\n\
              | variant | success per training seed | mean ± std |\n|---|---|---|\n\

@@ -167,15 +167,14 @@ impl Recipe {
     /// the ensemble newest first at m = 0.3 (0/20 → 15/20 on the same weights), ACT's
     /// L1 on the actions with Eq. 2 training only the confidence, 80 demonstrations
     /// (as many successes as the paper's loss on 40, 15/20, with 19–34 % lower nostril
-    /// peaks), and two DAgger rounds of 80 rollouts ([`RoundKind::Dagger`]: the policy
+    /// peaks), and three DAgger rounds of 80 rollouts ([`RoundKind::Dagger`]: the policy
     /// drives, the steady experienced operator's correction label
     /// ([`DaggerLabel::Correction`], 0.2 of the gap per step) is executed on half of the
-    /// steps, every step is labelled), the result chosen among the three models (the
-    /// first training and the two rounds) by 20 validation trials (training seeds 0, 1,
-    /// 2: 19, 19 and 20 of 20; 175 of 180 on 60 trials against 165 with the two
-    /// expert-takeover rounds of the ninth sitting, and lower nostril peaks:
-    /// docs/policy.md, thirteenth sitting). scripts/make_shipped_model.sh trains it with
-    /// seed 2, the best of the three on the validation seeds: the shipped RACCT.
+    /// steps, every step is labelled; thirteenth sitting), the result chosen among the
+    /// four models (the first training and the three rounds) by 60 validation trials
+    /// (fifteenth sitting: over five training seeds, judged on 60 further validation
+    /// seeds, more successes and lower nostril peaks than two rounds chosen on 20
+    /// trials). scripts/make_shipped_model.sh trains it: the shipped RACCT.
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
@@ -183,7 +182,7 @@ impl Recipe {
             loss_form: LossForm::DetachedConfidence,
             confidence_ensemble: (IndexOrder::NewestFirst, 0.3),
             takeover: Some(TakeoverPlan {
-                rounds: 2,
+                rounds: 3,
                 rollouts: 80,
                 rule: TakeoverRule::default(),
                 kind: RoundKind::Dagger {
@@ -192,7 +191,7 @@ impl Recipe {
                 },
                 takeovers_first: 0,
             }),
-            selection: Selection::BestOnValidation { trials: 20 },
+            selection: Selection::BestOnValidation { trials: 60 },
             ..Recipe::paper()
         }
     }
@@ -1568,7 +1567,7 @@ impl TakeoverPlan {
     ///
     /// ```
     /// use nti::experiment::Recipe;
-    /// assert_eq!(Recipe::nti().takeover.unwrap().describe(), "2 DAgger rounds");
+    /// assert_eq!(Recipe::nti().takeover.unwrap().describe(), "3 DAgger rounds");
     /// ```
     pub fn describe(&self) -> String {
         fn count(n: usize, kind: &str) -> String {

@@ -16,7 +16,7 @@
 //! assert_eq!(train.steps, 10);
 //! ```
 
-use crate::experiment::{selected_model, train_with_takeovers, Recipe, TakeoverPlan};
+use crate::experiment::{selected_model, train_with_takeovers, Recipe, Selection, TakeoverPlan};
 use crate::perception::{Perception, PerceptionConfig};
 use crate::report::save_loss_curve;
 use crate::system::training_episodes;
@@ -83,6 +83,9 @@ pub struct DatasetTraining {
     /// Expert-takeover rounds; `None`: the recipe's (a recipe without any gets rounds of
     /// 40 rollouts with the default rule).
     pub takeover_rounds: Option<usize>,
+    /// Validation trials per model for choosing among the rounds
+    /// ([`Selection::BestOnValidation`]); `None`: the recipe's selection.
+    pub selection_trials: Option<usize>,
 }
 
 impl DatasetTraining {
@@ -99,10 +102,12 @@ impl DatasetTraining {
             filter_fraction: 0.7,
             recipe,
             takeover_rounds: None,
+            selection_trials: None,
         }
     }
 
-    /// The recipe with [`DatasetTraining::takeover_rounds`] applied.
+    /// The recipe with [`DatasetTraining::takeover_rounds`] and
+    /// [`DatasetTraining::selection_trials`] applied.
     pub fn recipe(&self) -> Recipe {
         let mut recipe = self.recipe.clone();
         if let Some(rounds) = self.takeover_rounds {
@@ -114,6 +119,9 @@ impl DatasetTraining {
                 takeovers_first: 0,
             });
             plan.rounds = rounds;
+        }
+        if let Some(trials) = self.selection_trials {
+            recipe.selection = Selection::BestOnValidation { trials };
         }
         recipe
     }
@@ -282,6 +290,24 @@ mod tests {
         let plan = run.recipe().takeover.unwrap();
         assert_eq!((plan.rounds, plan.rollouts), (2, 40));
         assert_eq!(plan.rule, Default::default());
+    }
+
+    #[test]
+    fn selection_trials_override_the_recipes_selection() {
+        let mut run = DatasetTraining::new("d".into(), "o".into(), Recipe::paper());
+        assert_eq!(run.recipe().selection, Selection::Last);
+        run.selection_trials = Some(20);
+        assert_eq!(
+            run.recipe().selection,
+            Selection::BestOnValidation { trials: 20 }
+        );
+        // The thirteenth sitting's plan from today's recipe: two rounds, 20 trials.
+        run.recipe = Recipe::nti();
+        run.takeover_rounds = Some(2);
+        let recipe = run.recipe();
+        assert_eq!(recipe.takeover.unwrap().rounds, 2);
+        assert_eq!(recipe.selection, Selection::BestOnValidation { trials: 20 });
+        assert_eq!(recipe.loss_form, Recipe::nti().loss_form);
     }
 
     #[test]
