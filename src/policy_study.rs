@@ -431,6 +431,16 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     if let Some(dir) = &config.checkpoint {
         // A saved policy is scored as it is: no demonstrations are recorded or read.
         let mut policy = ChunkingPolicy::load(dir)?;
+        // The variant names the ensembles scored; another variant's would score the
+        // model with an ensemble it was never chosen with.
+        let saved = policy.config().variant();
+        if saved != config.variant {
+            return Err(Error::Config(format!(
+                "{}: a {saved} checkpoint asked to be scored as {}: pass --variant {saved}",
+                dir.display(),
+                config.variant
+            )));
+        }
         let perception = perception_for(policy.config());
         let mut run = Run {
             config,
@@ -970,5 +980,23 @@ mod tests {
         let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
         assert!(e.to_string().contains("no-such-model"), "{e}");
         assert!(!c.demonstrations_dir().exists());
+    }
+
+    #[test]
+    fn a_checkpoint_is_refused_under_another_variant() {
+        // The shipped RACCT scored as RACT would run with RACT's ensemble (oldest first,
+        // m 0.01): refused before any trial, nothing written.
+        let dir = tempfile::tempdir().unwrap();
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            variant: Variant::Ract,
+            oracle: false,
+            ensembles: vec!["oldest:0.01".into()],
+            checkpoint: Some(crate::system::shipped_checkpoint()),
+            ..config()
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("pass --variant racct"), "{e}");
+        assert!(!c.out.join("study.jsonl").exists());
     }
 }
