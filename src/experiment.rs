@@ -174,7 +174,10 @@ impl Recipe {
     /// four models (the first training and the three rounds) by 60 validation trials
     /// (fifteenth sitting: over five training seeds, judged on 60 further validation
     /// seeds, more successes and lower nostril peaks than two rounds chosen on 20
-    /// trials). scripts/make_shipped_model.sh trains it: the shipped RACCT.
+    /// trials). The shipped RACCT is not of this recipe: scripts/make_shipped_model.sh
+    /// trains it with the thirteenth sitting's two rounds chosen on 20 trials
+    /// (`train_racct --takeover-rounds 2 --selection-trials 20`), because the model this
+    /// recipe's shipping rule picked failed the main-job check (docs/policy.md).
     pub fn nti() -> Self {
         Recipe {
             name: "nti",

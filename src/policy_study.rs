@@ -661,9 +661,10 @@ impl Run<'_> {
             .append(true)
             .open(&path)
             .map_err(io)?;
+        let trial_seeds = a.trial_seeds();
         for spec in ensembles {
             policy.set_ensemble(parse_ensemble(spec, a.variant)?)?;
-            let (seeds, trial) = (a.trial_seeds(), TrialConfig::default());
+            let (seeds, trial) = (trial_seeds.clone(), TrialConfig::default());
             let logs = if a.oracle {
                 run_oracle_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
             } else if a.tip_oracle {
@@ -687,7 +688,7 @@ impl Run<'_> {
                 .collect();
             let elapsed_s = self.started.elapsed().as_secs_f64();
             let line = json!({
-                "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(), "first_seed": a.trial_seeds().start,
+                "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(), "first_seed": trial_seeds.start,
                 "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
                 "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "tip_oracle": a.tip_oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "committee": a.committee, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
