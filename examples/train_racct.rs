@@ -61,7 +61,7 @@ struct Args {
     #[arg(long)]
     takeover_rounds: Option<usize>,
     /// Validation trials per model for choosing among the rounds (default: the
-    /// recipe's; `nti::experiment::Selection::BestOnValidation`).
+    /// recipe's; `nti::experiment::Selection::with_trials`).
     #[arg(long)]
     selection_trials: Option<usize>,
 }

@@ -149,9 +149,8 @@ impl EvaluationConfig {
             }
             plan.rounds = self.takeover_rounds.unwrap_or(plan.rounds);
         }
-        if let (true, Selection::BestOnValidation { trials }) = (self.quick, &mut recipe.selection)
-        {
-            *trials = QUICK.selection_trials;
+        if self.quick && recipe.selection != Selection::Last {
+            recipe.selection = recipe.selection.with_trials(QUICK.selection_trials);
         }
         recipe
     }
@@ -324,7 +323,14 @@ mod tests {
         assert_eq!(recipe.train.steps, 400);
         let plan = recipe.takeover.unwrap();
         assert_eq!((plan.rounds, plan.rollouts), (1, 10));
-        assert_eq!(recipe.selection, Selection::BestOnValidation { trials: 5 });
+        // The recipe's tolerance of 3 in 60 trials is none in 5.
+        assert_eq!(
+            recipe.selection,
+            Selection::GentlestOnValidation {
+                trials: 5,
+                tolerance: 0
+            }
+        );
         // Everything else is the recipe's.
         assert_eq!(recipe.loss_form, Recipe::nti().loss_form);
         assert_eq!(recipe.train.batch_size, Recipe::nti().train.batch_size);

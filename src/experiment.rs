@@ -19,7 +19,7 @@ use crate::system::{
     TrialConfig, TrialEnd, TrialLog,
 };
 use crate::Error;
-use nti_core::PoseIncrement;
+use nti_core::{Channel, PoseIncrement};
 use nti_data::{
     filter_dataset, Dataset, DatasetInfo, DatasetWriter, EpisodeMeta, ForceFilterConfig,
 };
@@ -142,6 +142,46 @@ pub enum Selection {
         /// Validation trials per model.
         trials: usize,
     },
+    /// Among the models within `tolerance` successes of the most successful one on the
+    /// first `trials` validation seeds, the one whose successes pressed on the nostril
+    /// least: the lowest mean, over its successful trials, of the summed peak forces of
+    /// the nostril sensor (Fx + Fy + Fz, [`ValidationScore::peak_sum_n`]). A tie goes
+    /// to more successes, then to the later round. Never the test seeds (sixteenth
+    /// sitting: as many successes as [`Selection::BestOnValidation`] over five training
+    /// seeds, with 11–26 % lower nostril peaks; docs/policy.md).
+    GentlestOnValidation {
+        /// Validation trials per model.
+        trials: usize,
+        /// How many successes fewer than the best a model may have and still be chosen.
+        tolerance: usize,
+    },
+}
+
+impl Selection {
+    /// This selection with `trials` validation trials per model: the tolerance of
+    /// [`Selection::GentlestOnValidation`] keeps its share of the trials (rounded
+    /// down), and [`Selection::Last`] becomes [`Selection::BestOnValidation`].
+    ///
+    /// ```
+    /// use nti::experiment::Selection;
+    /// let s = Selection::GentlestOnValidation { trials: 60, tolerance: 3 };
+    /// assert_eq!(s.with_trials(20), Selection::GentlestOnValidation { trials: 20, tolerance: 1 });
+    /// assert_eq!(Selection::Last.with_trials(5), Selection::BestOnValidation { trials: 5 });
+    /// ```
+    pub fn with_trials(self, trials: usize) -> Self {
+        match self {
+            Selection::Last | Selection::BestOnValidation { .. } => {
+                Selection::BestOnValidation { trials }
+            }
+            Selection::GentlestOnValidation {
+                trials: old,
+                tolerance,
+            } => Selection::GentlestOnValidation {
+                trials,
+                tolerance: (tolerance * trials).checked_div(old).unwrap_or(0),
+            },
+        }
+    }
 }
 
 impl Recipe {
@@ -171,13 +211,12 @@ impl Recipe {
     /// drives, the steady experienced operator's correction label
     /// ([`DaggerLabel::Correction`], 0.2 of the gap per step) is executed on half of the
     /// steps, every step is labelled; thirteenth sitting), the result chosen among the
-    /// four models (the first training and the three rounds) by 60 validation trials
-    /// (fifteenth sitting: over five training seeds, judged on 60 further validation
-    /// seeds, more successes and lower nostril peaks than two rounds chosen on 20
-    /// trials). The shipped RACCT is not of this recipe: scripts/make_shipped_model.sh
-    /// trains it with the thirteenth sitting's two rounds chosen on 20 trials
-    /// (`train_racct --takeover-rounds 2 --selection-trials 20`), because the model this
-    /// recipe's shipping rule picked failed the main-job check (docs/policy.md).
+    /// four models (the first training and the three rounds) on 60 validation trials
+    /// (fifteenth sitting: more successes than two rounds chosen on 20 trials, over five
+    /// training seeds judged on 60 further validation seeds) as the gentlest of those
+    /// within 3 successes of the best ([`Selection::GentlestOnValidation`]; sixteenth
+    /// sitting: as many successes on the further seeds, 11–26 % lower nostril peaks).
+    /// scripts/make_shipped_model.sh trains the shipped RACCT with it (training seed 2).
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
@@ -194,7 +233,10 @@ impl Recipe {
                 },
                 takeovers_first: 0,
             }),
-            selection: Selection::BestOnValidation { trials: 60 },
+            selection: Selection::GentlestOnValidation {
+                trials: 60,
+                tolerance: 3,
+            },
             ..Recipe::paper()
         }
     }
@@ -1656,20 +1698,58 @@ pub fn train_with_takeovers(
     Ok(policy)
 }
 
-/// Closed-loop successes of the model kept in `dir` on the first `trials` validation
-/// seeds, with its own configured ensemble. The count is kept in
-/// `dir/validation.json` beside the model and read back when it was taken with the
-/// same number of trials and the model has not been retrained since.
-pub fn validation_successes(
+/// A model's closed-loop score on the validation seeds ([`validation_score`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ValidationScore {
+    /// Successful trials.
+    pub successes: usize,
+    /// The mean, over the successful trials that left a force trace, of the summed peak
+    /// forces of the nostril sensor, Fx + Fy + Fz (N); `None` without such a trial.
+    pub peak_sum_n: Option<f64>,
+}
+
+impl ValidationScore {
+    /// The score of trials that ended with `logs`.
+    pub fn of(logs: &[(u64, TrialLog)]) -> Self {
+        let sums: Vec<f64> = logs
+            .iter()
+            .filter(|(_, log)| log.end.is_success())
+            .filter_map(|(_, log)| trial_metrics(log))
+            .map(|m| {
+                [Channel::Fx, Channel::Fy, Channel::Fz]
+                    .iter()
+                    .map(|&c| m.channel(c).peak_n)
+                    .sum::<f64>()
+            })
+            .collect();
+        ValidationScore {
+            successes: logs.iter().filter(|(_, log)| log.end.is_success()).count(),
+            peak_sum_n: (!sums.is_empty()).then(|| sums.iter().sum::<f64>() / sums.len() as f64),
+        }
+    }
+}
+
+/// Closed-loop score of the model kept in `dir` on the first `trials` validation seeds,
+/// with its own configured ensemble. It is kept in `dir/validation.json` beside the
+/// model and read back when it was taken with the same number of trials, the model has
+/// not been retrained since, and it holds what is asked for (a count kept before peaks
+/// were recorded serves the successes only: `need_peaks` false).
+pub fn validation_score(
     dir: &Path,
     perception: &Perception,
     trials: usize,
-) -> Result<usize, Error> {
+    need_peaks: bool,
+) -> Result<ValidationScore, Error> {
     #[derive(Serialize, Deserialize)]
     struct Kept {
         trials: usize,
         successes: usize,
         step: usize,
+        /// Absent in files written before the sixteenth sitting.
+        #[serde(default)]
+        peaks_recorded: bool,
+        #[serde(default)]
+        peak_sum_n: Option<f64>,
         ends: Vec<String>,
     }
     let step = finished_steps(dir).ok_or_else(|| {
@@ -1681,8 +1761,11 @@ pub fn validation_successes(
     let path = dir.join("validation.json");
     if let Ok(text) = std::fs::read_to_string(&path) {
         if let Ok(kept) = serde_json::from_str::<Kept>(&text) {
-            if kept.trials == trials && kept.step == step {
-                return Ok(kept.successes);
+            if kept.trials == trials && kept.step == step && (kept.peaks_recorded || !need_peaks) {
+                return Ok(ValidationScore {
+                    successes: kept.successes,
+                    peak_sum_n: kept.peak_sum_n,
+                });
             }
         }
     }
@@ -1695,10 +1778,13 @@ pub fn validation_successes(
         SeedSet::Validation.seeds(trials),
         &TrialConfig::default(),
     )?;
+    let score = ValidationScore::of(&logs);
     let kept = Kept {
         trials,
-        successes: logs.iter().filter(|(_, log)| log.end.is_success()).count(),
+        successes: score.successes,
         step,
+        peaks_recorded: true,
+        peak_sum_n: score.peak_sum_n,
         ends: logs
             .iter()
             .map(|(seed, log)| format!("{seed}: {}", log.end))
@@ -1708,7 +1794,7 @@ pub fn validation_successes(
     let tmp = path.with_extension("json.tmp");
     std::fs::write(&tmp, text).map_err(io(&tmp))?;
     std::fs::rename(&tmp, &path).map_err(io(&path))?;
-    Ok(kept.successes)
+    Ok(score)
 }
 
 /// The round [`Selection::BestOnValidation`] picks from each round's validation
@@ -1728,6 +1814,41 @@ pub fn select_round(successes: &[usize]) -> Option<usize> {
         .map(|(k, _)| k)
 }
 
+/// The round [`Selection::GentlestOnValidation`] picks from each round's validation
+/// score (index k: round k): among those within `tolerance` successes of the best, the
+/// lowest [`ValidationScore::peak_sum_n`] (none counts as infinitely high); a tie goes to
+/// more successes, then to the later round.
+///
+/// ```
+/// use nti::experiment::{select_gentlest, ValidationScore};
+/// let s = |successes, peak: f64| ValidationScore { successes, peak_sum_n: Some(peak) };
+/// // Round 3 is gentler than round 2 and only one success short: it is chosen.
+/// let rounds = [s(35, 6.52), s(55, 4.70), s(58, 5.72), s(57, 4.29)];
+/// assert_eq!(select_gentlest(&rounds, 3), Some(3));
+/// // Round 3 is the gentlest but 24 successes short: round 1 is chosen.
+/// let rounds = [s(32, 7.80), s(58, 4.43), s(60, 7.44), s(36, 4.15)];
+/// assert_eq!(select_gentlest(&rounds, 3), Some(1));
+/// // With no tolerance it is `select_round`'s choice among the best.
+/// assert_eq!(select_gentlest(&rounds, 0), Some(2));
+/// assert_eq!(select_gentlest(&[], 3), None);
+/// ```
+pub fn select_gentlest(scores: &[ValidationScore], tolerance: usize) -> Option<usize> {
+    let best = scores.iter().map(|s| s.successes).max()?;
+    let floor = best.saturating_sub(tolerance);
+    let peak = |s: &ValidationScore| s.peak_sum_n.unwrap_or(f64::INFINITY);
+    scores
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.successes >= floor)
+        .min_by(|(ka, a), (kb, b)| {
+            peak(a)
+                .total_cmp(&peak(b))
+                .then(b.successes.cmp(&a.successes))
+                .then(kb.cmp(ka))
+        })
+        .map(|(k, _)| k)
+}
+
 /// The model of `dir` (a [`train_with_takeovers`] directory of `rounds` rounds) that
 /// `selection` chooses: its round and directory, and the validation successes of every
 /// round it compared (empty for [`Selection::Last`]).
@@ -1737,16 +1858,26 @@ pub fn selected_model(
     selection: Selection,
     perception: &Perception,
 ) -> Result<(usize, PathBuf, Vec<usize>), Error> {
-    match selection {
-        Selection::Last => Ok((rounds, round_model_dir(dir, rounds), Vec::new())),
+    let scores = |trials, need_peaks| {
+        (0..=rounds)
+            .map(|k| validation_score(&round_model_dir(dir, k), perception, trials, need_peaks))
+            .collect::<Result<Vec<_>, _>>()
+    };
+    let (k, scores) = match selection {
+        Selection::Last => return Ok((rounds, round_model_dir(dir, rounds), Vec::new())),
         Selection::BestOnValidation { trials } => {
-            let successes = (0..=rounds)
-                .map(|k| validation_successes(&round_model_dir(dir, k), perception, trials))
-                .collect::<Result<Vec<_>, _>>()?;
-            let k = select_round(&successes).unwrap_or(rounds);
-            Ok((k, round_model_dir(dir, k), successes))
+            let scores = scores(trials, false)?;
+            let successes: Vec<usize> = scores.iter().map(|s| s.successes).collect();
+            (select_round(&successes), scores)
         }
-    }
+        Selection::GentlestOnValidation { trials, tolerance } => {
+            let scores = scores(trials, true)?;
+            (select_gentlest(&scores, tolerance), scores)
+        }
+    };
+    let k = k.unwrap_or(rounds);
+    let successes = scores.iter().map(|s| s.successes).collect();
+    Ok((k, round_model_dir(dir, k), successes))
 }
 
 /// A group of trials in a [`Study`].
@@ -2270,6 +2401,77 @@ pub fn trial_line(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A trial that ended with `end` and whose prosthesis read `forces_n` (Table I's
+    /// channel order) for one second, zero before and after.
+    fn trial(end: TrialEnd, forces_n: [f64; 5]) -> TrialLog {
+        let sample = |t: f64, f| nti_core::Stamped::new(t, nti_core::ProsthesisSample::new(f));
+        TrialLog {
+            end,
+            steps: Vec::new(),
+            samples: (0..=30)
+                .map(|i| {
+                    let t = i as f64 * 0.1;
+                    sample(
+                        t,
+                        if (1.0..=2.0).contains(&t) {
+                            forces_n
+                        } else {
+                            [0.0; 5]
+                        },
+                    )
+                })
+                .collect(),
+            retract_steps: 0,
+            retract_aborted: None,
+            arm_left: None,
+            halt_to_command_s: None,
+            safe_state_errors: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_validation_score_averages_the_nostril_peaks_of_the_successes_only() {
+        let logs = vec![
+            // Nostril peaks 1 + 2 + 3 = 6 N; F1 and F2 are not the nostril's.
+            (
+                30_000,
+                trial(TrialEnd::Success, [1.0, 2.0, 3.0, 40.0, 50.0]),
+            ),
+            // A failure's forces do not count, however high.
+            (
+                30_001,
+                trial(TrialEnd::StepLimit, [9.0, 9.0, 9.0, 0.0, 0.0]),
+            ),
+            (30_002, trial(TrialEnd::Success, [0.5, 0.5, 1.0, 0.0, 0.0])),
+        ];
+        let score = ValidationScore::of(&logs);
+        assert_eq!(score.successes, 2);
+        assert!((score.peak_sum_n.unwrap() - 4.0).abs() < 1e-12, "{score:?}");
+        // No success: no peaks to rank by.
+        let none = ValidationScore::of(&logs[1..2]);
+        assert_eq!(
+            none,
+            ValidationScore {
+                successes: 0,
+                peak_sum_n: None
+            }
+        );
+    }
+
+    #[test]
+    fn gentlest_falls_back_to_the_most_successes_without_peaks() {
+        // Rounds without successes (no peaks) lose to any gentler-known round in reach.
+        let s = |successes, peak_sum_n| ValidationScore {
+            successes,
+            peak_sum_n,
+        };
+        assert_eq!(select_gentlest(&[s(0, None), s(0, None)], 3), Some(1));
+        assert_eq!(select_gentlest(&[s(3, Some(9.0)), s(1, None)], 3), Some(0));
+        // Equal peaks: more successes, then the later round.
+        let rounds = [s(58, Some(4.0)), s(59, Some(4.0)), s(59, Some(4.0))];
+        assert_eq!(select_gentlest(&rounds, 3), Some(2));
+    }
 
     #[test]
     fn the_three_seed_sets_are_disjoint() {

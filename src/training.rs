@@ -16,7 +16,7 @@
 //! assert_eq!(train.steps, 10);
 //! ```
 
-use crate::experiment::{selected_model, train_with_takeovers, Recipe, Selection, TakeoverPlan};
+use crate::experiment::{selected_model, train_with_takeovers, Recipe, TakeoverPlan};
 use crate::perception::{Perception, PerceptionConfig};
 use crate::report::save_loss_curve;
 use crate::system::training_episodes;
@@ -84,7 +84,7 @@ pub struct DatasetTraining {
     /// 40 rollouts with the default rule).
     pub takeover_rounds: Option<usize>,
     /// Validation trials per model for choosing among the rounds
-    /// ([`Selection::BestOnValidation`]); `None`: the recipe's selection.
+    /// ([`Selection::with_trials`] of the recipe's selection); `None`: the recipe's.
     pub selection_trials: Option<usize>,
 }
 
@@ -121,7 +121,7 @@ impl DatasetTraining {
             plan.rounds = rounds;
         }
         if let Some(trials) = self.selection_trials {
-            recipe.selection = Selection::BestOnValidation { trials };
+            recipe.selection = recipe.selection.with_trials(trials);
         }
         recipe
     }
@@ -238,6 +238,7 @@ pub fn train_on_dataset(run: &DatasetTraining, out: &mut dyn Write) -> Result<()
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::experiment::Selection;
 
     #[test]
     fn presets_read_and_print_their_names() {
@@ -301,12 +302,19 @@ mod tests {
             run.recipe().selection,
             Selection::BestOnValidation { trials: 20 }
         );
-        // The thirteenth sitting's plan from today's recipe: two rounds, 20 trials.
+        // Today's recipe with two rounds and 20 trials keeps its kind of selection,
+        // with the tolerance's share of the trials (3 of 60: 1 of 20).
         run.recipe = Recipe::nti();
         run.takeover_rounds = Some(2);
         let recipe = run.recipe();
         assert_eq!(recipe.takeover.unwrap().rounds, 2);
-        assert_eq!(recipe.selection, Selection::BestOnValidation { trials: 20 });
+        assert_eq!(
+            recipe.selection,
+            Selection::GentlestOnValidation {
+                trials: 20,
+                tolerance: 1
+            }
+        );
         assert_eq!(recipe.loss_form, Recipe::nti().loss_form);
     }
 

@@ -3,8 +3,8 @@
 //! with other settings.
 
 use nti::experiment::{
-    select_round, ActionHistory, DaggerLabel, Group, ProsthesisOracle, Recipe, RoundKind, SeedSet,
-    Selection, Study, TakeoverPlan, TakeoverRule,
+    select_round, validation_score, ActionHistory, DaggerLabel, Group, ProsthesisOracle, Recipe,
+    RoundKind, SeedSet, Selection, Study, TakeoverPlan, TakeoverRule,
 };
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_policy::{TrainConfig, Variant};
@@ -152,7 +152,7 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
     // The validation scores are kept too, not rerun.
     assert_eq!(
         again.chosen_round(Variant::Racct, 7).unwrap(),
-        (chosen, successes)
+        (chosen, successes.clone())
     );
     assert_eq!(
         std::fs::metadata(dir.path().join("models/racct-seed7/validation.json"))
@@ -161,6 +161,28 @@ fn a_study_keeps_what_it_finished_and_refuses_other_settings() {
             .unwrap(),
         validated
     );
+    // A count kept before peaks were recorded serves a choice by successes, but a choice
+    // by peaks runs the trials again (and keeps their peaks).
+    let kept = dir.path().join("models/racct-seed7/validation.json");
+    let mut old = scored("models/racct-seed7/validation.json");
+    assert_eq!(old["peaks_recorded"], true, "{old}");
+    assert_eq!(old["peak_sum_n"].is_null(), successes[0] == 0, "{old}");
+    let fields = old.as_object_mut().unwrap();
+    fields.remove("peaks_recorded");
+    fields.remove("peak_sum_n");
+    let planted = 1 - successes[0]; // a count no trial gave: shows it was read back
+    fields.insert("successes".into(), planted.into());
+    std::fs::write(&kept, old.to_string()).unwrap();
+    let model = dir.path().join("models/racct-seed7");
+    let by_count = validation_score(&model, &perception, 1, false).unwrap();
+    assert_eq!(by_count.successes, planted);
+    let by_peaks = validation_score(&model, &perception, 1, true).unwrap();
+    assert_eq!(by_peaks.successes, successes[0]);
+    assert_eq!(
+        scored("models/racct-seed7/validation.json")["peaks_recorded"],
+        true
+    );
+
     // The reopened study's lines are its own: the one group read back, not repeated
     // after the first opening's two.
     let lines = std::fs::read_to_string(dir.path().join("trials.jsonl")).unwrap();
