@@ -415,6 +415,9 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     let started = Instant::now();
     if !config.committee.is_empty() {
         let mut committee = Committee::load(&config.committee)?;
+        for (dir, member) in config.committee.iter().zip(committee.members()) {
+            same_variant(dir, member.config().variant(), config.variant)?;
+        }
         let first = committee.members()[0].config();
         let perception = perception_for(first);
         let mut run = Run {
@@ -431,16 +434,7 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     if let Some(dir) = &config.checkpoint {
         // A saved policy is scored as it is: no demonstrations are recorded or read.
         let mut policy = ChunkingPolicy::load(dir)?;
-        // The variant names the ensembles scored; another variant's would score the
-        // model with an ensemble it was never chosen with.
-        let saved = policy.config().variant();
-        if saved != config.variant {
-            return Err(Error::Config(format!(
-                "{}: a {saved} checkpoint asked to be scored as {}: pass --variant {saved}",
-                dir.display(),
-                config.variant
-            )));
-        }
+        same_variant(dir, policy.config().variant(), config.variant)?;
         let perception = perception_for(policy.config());
         let mut run = Run {
             config,
@@ -708,6 +702,19 @@ impl Run<'_> {
         }
         Ok(())
     }
+}
+
+/// A saved model of `saved` asked to be scored as `asked`: the variant names the ensembles
+/// scored, and another variant's would score the model with an ensemble it was never
+/// chosen with, so it is refused.
+fn same_variant(dir: &Path, saved: Variant, asked: Variant) -> Result<(), Error> {
+    if saved == asked {
+        return Ok(());
+    }
+    Err(Error::Config(format!(
+        "{}: a {saved} checkpoint asked to be scored as {asked}: pass --variant {saved}",
+        dir.display()
+    )))
 }
 
 #[cfg(test)]
@@ -995,6 +1002,16 @@ mod tests {
             ensembles: vec!["oldest:0.01".into()],
             checkpoint: Some(crate::system::shipped_checkpoint()),
             ..config()
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("pass --variant racct"), "{e}");
+        assert!(!c.out.join("study.jsonl").exists());
+        // So is a committee with such a member.
+        let shipped = crate::system::shipped_checkpoint();
+        let c = PolicyStudyConfig {
+            checkpoint: None,
+            committee: vec![shipped.clone(), shipped],
+            ..c
         };
         let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
         assert!(e.to_string().contains("pass --variant racct"), "{e}");
