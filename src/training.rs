@@ -84,7 +84,8 @@ pub struct DatasetTraining {
     /// 40 rollouts with the default rule).
     pub takeover_rounds: Option<usize>,
     /// Validation trials per model for choosing among the rounds
-    /// ([`Selection::with_trials`] of the recipe's selection); `None`: the recipe's.
+    /// ([`Selection::with_trials`](crate::experiment::Selection::with_trials) of the
+    /// recipe's selection); `None`: the recipe's.
     pub selection_trials: Option<usize>,
 }
 
