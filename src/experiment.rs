@@ -1711,10 +1711,14 @@ pub struct ValidationScore {
 impl ValidationScore {
     /// The score of trials that ended with `logs`.
     pub fn of(logs: &[(u64, TrialLog)]) -> Self {
-        let sums: Vec<f64> = logs
+        let successes: Vec<&TrialLog> = logs
             .iter()
-            .filter(|(_, log)| log.end.is_success())
-            .filter_map(|(_, log)| trial_metrics(log))
+            .map(|(_, log)| log)
+            .filter(|log| log.end.is_success())
+            .collect();
+        let sums: Vec<f64> = successes
+            .iter()
+            .filter_map(|log| trial_metrics(log))
             .map(|m| {
                 [Channel::Fx, Channel::Fy, Channel::Fz]
                     .iter()
@@ -1723,7 +1727,7 @@ impl ValidationScore {
             })
             .collect();
         ValidationScore {
-            successes: logs.iter().filter(|(_, log)| log.end.is_success()).count(),
+            successes: successes.len(),
             peak_sum_n: (!sums.is_empty()).then(|| sums.iter().sum::<f64>() / sums.len() as f64),
         }
     }
@@ -1858,25 +1862,20 @@ pub fn selected_model(
     selection: Selection,
     perception: &Perception,
 ) -> Result<(usize, PathBuf, Vec<usize>), Error> {
-    let scores = |trials, need_peaks| {
-        (0..=rounds)
-            .map(|k| validation_score(&round_model_dir(dir, k), perception, trials, need_peaks))
-            .collect::<Result<Vec<_>, _>>()
-    };
-    let (k, scores) = match selection {
+    let (trials, need_peaks) = match selection {
         Selection::Last => return Ok((rounds, round_model_dir(dir, rounds), Vec::new())),
-        Selection::BestOnValidation { trials } => {
-            let scores = scores(trials, false)?;
-            let successes: Vec<usize> = scores.iter().map(|s| s.successes).collect();
-            (select_round(&successes), scores)
-        }
-        Selection::GentlestOnValidation { trials, tolerance } => {
-            let scores = scores(trials, true)?;
-            (select_gentlest(&scores, tolerance), scores)
-        }
+        Selection::BestOnValidation { trials } => (trials, false),
+        Selection::GentlestOnValidation { trials, .. } => (trials, true),
+    };
+    let scores = (0..=rounds)
+        .map(|k| validation_score(&round_model_dir(dir, k), perception, trials, need_peaks))
+        .collect::<Result<Vec<_>, _>>()?;
+    let successes: Vec<usize> = scores.iter().map(|s| s.successes).collect();
+    let k = match selection {
+        Selection::GentlestOnValidation { tolerance, .. } => select_gentlest(&scores, tolerance),
+        _ => select_round(&successes),
     };
     let k = k.unwrap_or(rounds);
-    let successes = scores.iter().map(|s| s.successes).collect();
     Ok((k, round_model_dir(dir, k), successes))
 }
 
