@@ -92,6 +92,10 @@ struct Args {
     /// inserted length, tip progress and position; privileged; never shipped)
     #[arg(long)]
     tip_oracle: bool,
+    /// Diagnostic: keep where the tube was pressed when each trial ended (the phantom's
+    /// hidden state; nti::diagnosis) in its study.jsonl line, under "diagnosis"
+    #[arg(long)]
+    diagnose: bool,
     /// Score this checkpoint instead of training one (the recipe flags are then ignored;
     /// not with --takeover-rounds, which trains its own first policy).
     #[arg(long)]
@@ -167,6 +171,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         oracle: a.oracle,
         history: a.history,
         tip_oracle: a.tip_oracle,
+        diagnose: a.diagnose,
         committee: a.committee,
         checkpoint: a.checkpoint,
         takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?.map(

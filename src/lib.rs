@@ -30,6 +30,7 @@ pub use nti_teleop as teleop;
 pub mod benchmark;
 pub mod console;
 pub mod demos;
+pub mod diagnosis;
 pub mod dry_run;
 pub mod evaluation;
 pub mod experiment;

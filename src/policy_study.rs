@@ -24,6 +24,7 @@ use crate::experiment::{
     RoundKind, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, HISTORY_ACTION_DIM,
     ORACLE_EXTRA_STATE, TIP_ORACLE_EXTRA_STATE,
 };
+use crate::diagnosis::{run_diagnosed_trials, TrialDiagnosis};
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
 use crate::Error;
@@ -95,6 +96,10 @@ pub struct PolicyStudyConfig {
     /// Diagnostic: a policy that also sees the tube's hidden state (true inserted length,
     /// tip progress and position; privileged, never shipped). First trainings only.
     pub tip_oracle: bool,
+    /// Diagnostic: keep a [`crate::diagnosis::TrialDiagnosis`] of every trial in its
+    /// study.jsonl line (`"diagnosis"`, one per trial: where the tube was pressed when
+    /// it ended). Not with the oracles or a history.
+    pub diagnose: bool,
     /// The policy also sees its own last `history` executed increments
     /// ([`crate::experiment::ActionHistory`]); 0: off. First trainings only for now.
     pub history: usize,
@@ -406,6 +411,11 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
             "--tip-oracle runs alone: without --oracle, --history and takeover rounds".into(),
         ));
     }
+    if config.diagnose && (config.oracle || config.tip_oracle || config.history > 0) {
+        return Err(Error::Config(
+            "--diagnose probes the plain policy: drop --oracle, --tip-oracle and --history".into(),
+        ));
+    }
     if config.history > MAX_HISTORY {
         return Err(Error::Config(format!(
             "--history {}: at most {MAX_HISTORY} steps",
@@ -650,6 +660,10 @@ impl Run<'_> {
             path: path.display().to_string(),
             source,
         };
+        std::fs::create_dir_all(&a.out).map_err(|source| Error::Io {
+            path: a.out.display().to_string(),
+            source,
+        })?;
         let mut file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
@@ -659,6 +673,7 @@ impl Run<'_> {
         for spec in ensembles {
             policy.set_ensemble(parse_ensemble(spec, a.variant)?)?;
             let (seeds, trial) = (trial_seeds.clone(), TrialConfig::default());
+            let mut diagnoses: Vec<(u64, Option<TrialDiagnosis>)> = Vec::new();
             let logs = if a.oracle {
                 run_oracle_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
             } else if a.tip_oracle {
@@ -666,6 +681,12 @@ impl Run<'_> {
             } else if a.history > 0 {
                 let p = self.perception;
                 run_history_trials(policy, a.history, p, &phantom, &camera, seeds, &trial)
+            } else if a.diagnose {
+                let p = self.perception;
+                let runs = run_diagnosed_trials(policy, p, &phantom, &camera, seeds, &trial)?;
+                let (logs, found) = runs.into_iter().map(|(s, l, d)| ((s, l), (s, d))).unzip();
+                diagnoses = found;
+                Ok(logs)
             } else {
                 run_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
             }?;
@@ -681,12 +702,18 @@ impl Run<'_> {
                 .map(|(s, l)| format!("{s}: {}", l.end))
                 .collect();
             let elapsed_s = self.started.elapsed().as_secs_f64();
-            let line = json!({
+            let mut line = json!({
                 "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(), "first_seed": trial_seeds.start,
                 "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
                 "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "tip_oracle": a.tip_oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "committee": a.committee, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
             });
+            if a.diagnose {
+                line["diagnosis"] = json!(diagnoses
+                    .iter()
+                    .map(|(s, d)| json!({ "seed": s, "diagnosis": d }))
+                    .collect::<Vec<_>>());
+            }
             writeln!(file, "{line}").map_err(io)?;
             writeln!(
                 self.out,
@@ -748,6 +775,7 @@ mod tests {
             oracle: true,
             history: 0,
             tip_oracle: false,
+            diagnose: false,
             committee: Vec::new(),
             checkpoint: None,
             takeover: None,
@@ -819,6 +847,7 @@ mod tests {
             oracle: false,
             history: 0,
             tip_oracle: false,
+            diagnose: false,
             committee: Vec::new(),
             ..config()
         };
@@ -1016,5 +1045,37 @@ mod tests {
         let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
         assert!(e.to_string().contains("pass --variant racct"), "{e}");
         assert!(!c.out.join("study.jsonl").exists());
+    }
+
+    #[test]
+    fn a_diagnosed_checkpoint_keeps_one_diagnosis_per_trial_in_a_new_directory() {
+        // The study directory does not exist yet: scoring a checkpoint makes it.
+        let dir = tempfile::tempdir().unwrap();
+        let c = PolicyStudyConfig {
+            out: dir.path().join("new").join("study"),
+            oracle: false,
+            diagnose: true,
+            trials: 1,
+            checkpoint: Some(crate::system::shipped_checkpoint()),
+            ..config()
+        };
+        run_policy_study(&c, &mut Vec::new()).unwrap();
+        let text = std::fs::read_to_string(c.out.join("study.jsonl")).unwrap();
+        let line: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+        let diagnoses = line["diagnosis"].as_array().unwrap();
+        assert_eq!(diagnoses.len(), 1);
+        assert_eq!(diagnoses[0]["seed"], 30_000);
+        let d: TrialDiagnosis =
+            serde_json::from_value(diagnoses[0]["diagnosis"].clone()).unwrap();
+        assert!(d.deepest_progress_m >= d.last.tip_progress_m);
+        // Diagnosing an oracle is refused before any work.
+        let c = PolicyStudyConfig {
+            out: dir.path().join("other"),
+            oracle: true,
+            ..c
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(e.to_string().contains("--diagnose probes the plain policy"), "{e}");
+        assert!(!c.out.exists());
     }
 }

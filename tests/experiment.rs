@@ -773,3 +773,52 @@ fn a_finished_trainings_recordings_are_deleted_and_a_lost_round_is_recorded_agai
     assert_eq!(read("dagger/r1/takeover.json"), report);
     assert_eq!(read("r1/model.safetensors"), weights);
 }
+
+#[test]
+fn a_diagnosed_trial_ends_as_the_plain_one_and_says_where_the_tube_was_pressed() {
+    use nti::system::TrialEnd;
+    let (phantom, camera) = (
+        nti_sim::PhantomConfig::default(),
+        nti_sim::CameraConfig::default(),
+    );
+    let perception = nti::perception::Perception::new(Default::default());
+    let config = nti::system::TrialConfig::default();
+    let mut pusher = Pusher(Vec::new());
+    let plain =
+        nti::experiment::run_trials(&mut pusher, &perception, &phantom, &camera, 3..4, &config)
+            .unwrap();
+    let probed = nti::diagnosis::run_diagnosed_trials(
+        &mut pusher,
+        &perception,
+        &phantom,
+        &camera,
+        3..4,
+        &config,
+    )
+    .unwrap();
+    let ((_, plain), (seed, log, diagnosis)) = (&plain[0], &probed[0]);
+    assert_eq!(*seed, 3);
+    // The probe only reads: the same end and the same steps, timing aside.
+    assert_eq!(log.end, plain.end);
+    assert_eq!(log.steps.len(), plain.steps.len());
+    for (a, b) in log.steps.iter().zip(&plain.steps) {
+        assert_eq!((a.pose, a.ee_force, a.action), (b.pose, b.ee_force, b.action));
+    }
+    let d = diagnosis.as_ref().unwrap();
+    assert_eq!(d.last.step + 1, log.steps.len());
+    let last = log.steps.last().unwrap();
+    assert_eq!(d.last.ee_force_n, last.ee_force.norm_n());
+    let peak = log.steps.iter().map(|s| s.ee_force.norm_n()).fold(0.0, f64::max);
+    assert_eq!(d.at_peak_ee_force.ee_force_n, peak);
+    assert!(d.deepest_progress_m >= d.last.tip_progress_m);
+    // Pushing straight along x at the full rate jams the tube in the nostril ring for
+    // the whole trial, where the experienced operator would have backed off and turned.
+    assert_eq!(log.end, TrialEnd::Failure("Timeout".into()));
+    assert_eq!(d.last.region, nti_sim::Region::Nasal);
+    let largest = d.last.loads.largest.unwrap();
+    assert_eq!(largest.kind, nti_sim::WallKind::Nostril);
+    assert!(largest.normal_n <= d.last.loads.nostril_n);
+    assert!((1..=largest.nodes).contains(&largest.node));
+    assert!(d.last.action[0] > 0.0, "the pusher pushed: {:?}", d.last.action);
+    assert!(d.last.expert[0] < 0.0, "the expert backs off: {:?}", d.last.expert);
+}

@@ -1,0 +1,279 @@
+//! **Diagnostics, never a policy input**: where a closed-loop trial on the phantom went
+//! wrong, read from the phantom's hidden state.
+//!
+//! A trial's own log says *that* the safety layer halted at 8 N; it does not say where
+//! the tube was pressed, how deep the tip was, or whether the experienced operator
+//! would have pushed on. [`run_diagnosed_trials`] runs the same trials as
+//! [`crate::experiment::run_trials`] (the same actions, the same ends: the probe only
+//! reads) and keeps, per trial, a [`TrialDiagnosis`]: the tube at its last step and at
+//! the step of its largest end-effector force ([`TubeSnapshot`]), each with the load on
+//! every kind of wall ([`WallLoads`]) and the steady experienced operator's plan from
+//! that state ([`crate::experiment::DaggerLabel::Plan`]).
+//!
+//! ```
+//! use nti::diagnosis::WallLoads;
+//! use nti::sim::{Phantom, PhantomConfig};
+//! // A phantom at rest: the tube touches no wall yet.
+//! let phantom = Phantom::new(PhantomConfig::default(), 7).unwrap();
+//! let loads = WallLoads::of(&phantom);
+//! assert_eq!(loads.total_n(), 0.0);
+//! assert!(loads.largest.is_none());
+//! ```
+
+use crate::experiment::{dagger_expert, DaggerLabeller};
+use crate::perception::Perception;
+use crate::system::{run_shared_phantom_trial, StepLog, TrialConfig, TrialLog};
+use crate::Error;
+use nti_policy::Policy;
+use nti_sim::{CameraConfig, Phantom, PhantomConfig, Region, WallKind};
+use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
+use std::ops::Range;
+use std::rc::Rc;
+
+/// The normal force the tube puts on each kind of wall (last physics sub-step), newtons,
+/// and the single contact that carries the most.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct WallLoads {
+    /// The face around the nostril.
+    pub face_n: f64,
+    /// The nostril ring (the 3-D sensor).
+    pub nostril_n: f64,
+    /// Rigid printed walls that carry no sensor.
+    pub rigid_n: f64,
+    /// The nasal roof near the sphenoid (F1).
+    pub sphenoid_n: f64,
+    /// The posterior pharyngeal wall (F2).
+    pub posterior_pharynx_n: f64,
+    /// The collapsed oesophagus.
+    pub oesophagus_n: f64,
+    /// The contact with the largest normal force, if any.
+    pub largest: Option<LargestContact>,
+}
+
+/// One contact of the tube with a wall.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LargestContact {
+    /// Rod node (1 next to the gripper, `nodes` the tip).
+    pub node: usize,
+    /// Rod nodes in all, so `node == nodes` is the tip.
+    pub nodes: usize,
+    /// The wall's kind.
+    pub kind: WallKind,
+    /// Its normal force, newtons.
+    pub normal_n: f64,
+}
+
+impl WallLoads {
+    /// The loads of `phantom`'s tube now.
+    pub fn of(phantom: &Phantom) -> Self {
+        let rod = phantom.rod();
+        let mut loads = WallLoads::default();
+        for c in &rod.contacts {
+            let slot = match c.kind {
+                WallKind::Face => &mut loads.face_n,
+                WallKind::Nostril => &mut loads.nostril_n,
+                WallKind::Rigid => &mut loads.rigid_n,
+                WallKind::Sphenoid => &mut loads.sphenoid_n,
+                WallKind::PosteriorPharynx => &mut loads.posterior_pharynx_n,
+                WallKind::Oesophagus => &mut loads.oesophagus_n,
+            };
+            *slot += c.normal_force_n;
+            if loads.largest.is_none_or(|l| c.normal_force_n > l.normal_n) {
+                loads.largest = Some(LargestContact {
+                    node: c.node,
+                    nodes: rod.phi.len(),
+                    kind: c.kind,
+                    normal_n: c.normal_force_n,
+                });
+            }
+        }
+        loads
+    }
+
+    /// The sum over every wall, newtons.
+    pub fn total_n(&self) -> f64 {
+        self.face_n
+            + self.nostril_n
+            + self.rigid_n
+            + self.sphenoid_n
+            + self.posterior_pharynx_n
+            + self.oesophagus_n
+    }
+}
+
+/// The tube at one control step, as the phantom knows it and the policy does not.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TubeSnapshot {
+    /// Control step (0 = the first).
+    pub step: usize,
+    /// The tip's region.
+    pub region: Region,
+    /// The tip's progress along the airway's centreline, metres (0 at the face plane).
+    pub tip_progress_m: f64,
+    /// Tube length past the nostril, metres.
+    pub inserted_length_m: f64,
+    /// Magnitude of the measured end-effector force the safety layer checked, newtons.
+    pub ee_force_n: f64,
+    /// The load on each wall.
+    pub loads: WallLoads,
+    /// The increment the policy sent `[dx, dz, dθ]` (m, m, rad; zero on a halt).
+    pub action: [f64; 3],
+    /// The steady experienced operator's plan from the same state `[dx, dz, dθ]`
+    /// ([`crate::experiment::DaggerLabel::Plan`]).
+    pub expert: [f64; 3],
+    /// The policy's ensembled confidence.
+    pub confidence: f32,
+}
+
+/// Where one trial went: its deepest point and the tube at the two steps that tell most.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrialDiagnosis {
+    /// The deepest tip progress of the trial, metres.
+    pub deepest_progress_m: f64,
+    /// The tip's region at that point.
+    pub deepest_region: Region,
+    /// The last control step (the halting one, for a halt).
+    pub last: TubeSnapshot,
+    /// The step of the largest measured end-effector force.
+    pub at_peak_ee_force: TubeSnapshot,
+}
+
+impl TrialDiagnosis {
+    /// The diagnosis of a trial's snapshots, `None` for a trial without a control step.
+    pub fn of(snapshots: &[TubeSnapshot]) -> Option<Self> {
+        let last = *snapshots.last()?;
+        let deepest = snapshots
+            .iter()
+            .max_by(|a, b| a.tip_progress_m.total_cmp(&b.tip_progress_m))?;
+        let peak = snapshots
+            .iter()
+            .max_by(|a, b| a.ee_force_n.total_cmp(&b.ee_force_n))?;
+        Some(TrialDiagnosis {
+            deepest_progress_m: deepest.tip_progress_m,
+            deepest_region: deepest.region,
+            last,
+            at_peak_ee_force: *peak,
+        })
+    }
+}
+
+/// [`crate::experiment::run_trials`] with a [`TrialDiagnosis`] per trial (`None` for a
+/// trial that ended before its first control step). The policy drives every step; the
+/// expert only labels, so the trials end as they would without the probe.
+pub fn run_diagnosed_trials(
+    policy: &mut dyn Policy,
+    perception: &Perception,
+    phantom: &PhantomConfig,
+    camera: &CameraConfig,
+    seeds: Range<u64>,
+    config: &TrialConfig,
+) -> Result<Vec<(u64, TrialLog, Option<TrialDiagnosis>)>, Error> {
+    let mut out = Vec::new();
+    for seed in seeds {
+        let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
+        let mut labeller = DaggerLabeller::new(
+            &mut *policy,
+            shared.clone(),
+            dagger_expert(seed),
+            config.limits,
+        );
+        let label = labeller.label();
+        let snapshots = Rc::new(RefCell::new(Vec::<TubeSnapshot>::new()));
+        let (seen, probed) = (snapshots.clone(), shared.clone());
+        let mut hook = move |log: &StepLog, _: &image::RgbImage, _: &crate::system::StepDetail| {
+            let p = probed.borrow();
+            let state = p.privileged();
+            let expert = label.get().unwrap_or_default();
+            let mut list = seen.borrow_mut();
+            let step = list.len();
+            list.push(TubeSnapshot {
+                step,
+                region: state.region,
+                tip_progress_m: state.tip_progress_m,
+                inserted_length_m: p.inserted_length_m(),
+                ee_force_n: log.ee_force.norm_n(),
+                loads: WallLoads::of(&p),
+                action: [log.action.dx_m, log.action.dz_m, log.action.dtheta_rad],
+                expert: [expert.dx_m, expert.dz_m, expert.dtheta_rad],
+                confidence: log.confidence,
+            });
+        };
+        let log = run_shared_phantom_trial(
+            shared,
+            &mut labeller,
+            perception,
+            camera,
+            config,
+            &mut hook,
+        )?;
+        let diagnosis = TrialDiagnosis::of(&snapshots.borrow());
+        out.push((seed, log, diagnosis));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn snapshot(step: usize, progress: f64, ee: f64) -> TubeSnapshot {
+        TubeSnapshot {
+            step,
+            region: if progress < 0.08 {
+                Region::Nasal
+            } else {
+                Region::Bend
+            },
+            tip_progress_m: progress,
+            inserted_length_m: progress,
+            ee_force_n: ee,
+            loads: WallLoads::default(),
+            action: [0.0; 3],
+            expert: [0.0; 3],
+            confidence: 1.0,
+        }
+    }
+
+    #[test]
+    fn the_sensed_walls_loads_are_the_phantoms_own_f1_and_f2() {
+        use nti_sim::{Controller, OperatorKind, ScriptedOperator};
+        // Drive the experienced operator until the tip presses the posterior wall.
+        let mut p = Phantom::new(PhantomConfig::default(), 5).unwrap();
+        let mut op = ScriptedOperator::new(OperatorKind::Experienced, 5);
+        let mut seen_f2 = false;
+        for _ in 0..200 {
+            let inc = op.act(&p);
+            p.step(inc).unwrap();
+            let (loads, forces) = (WallLoads::of(&p), p.true_forces());
+            assert!((loads.sphenoid_n - forces.f1_n).abs() < 1e-12);
+            assert!((loads.posterior_pharynx_n - forces.f2_n).abs() < 1e-12);
+            if loads.nostril_n == 0.0 {
+                assert_eq!(forces.nostril_n, [0.0, 0.0]);
+            }
+            let largest = loads.largest.map_or(0.0, |l| l.normal_n);
+            assert!(largest <= loads.total_n() + 1e-12);
+            seen_f2 |= loads.posterior_pharynx_n > 0.3;
+            if nti_sim::termination(&p).is_some() {
+                break;
+            }
+        }
+        assert!(seen_f2, "the tip did strike the posterior wall");
+    }
+
+    #[test]
+    fn a_diagnosis_keeps_the_deepest_point_the_last_step_and_the_peak_force_step() {
+        let snaps = [
+            snapshot(0, 0.01, 1.0),
+            snapshot(1, 0.09, 3.0),
+            snapshot(2, 0.10, 9.0),
+            snapshot(3, 0.07, 2.0),
+        ];
+        let d = TrialDiagnosis::of(&snaps).unwrap();
+        assert_eq!(d.deepest_progress_m, 0.10);
+        assert_eq!(d.deepest_region, Region::Bend);
+        assert_eq!(d.last.step, 3);
+        assert_eq!(d.at_peak_ee_force.step, 2);
+        assert!(TrialDiagnosis::of(&[]).is_none());
+    }
+}
