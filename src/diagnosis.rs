@@ -24,10 +24,10 @@ use crate::experiment::{dagger_expert, DaggerLabeller};
 use crate::perception::Perception;
 use crate::system::{run_shared_phantom_trial, StepLog, TrialConfig, TrialLog};
 use crate::Error;
-use nti_policy::Policy;
+use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_sim::{CameraConfig, Phantom, PhantomConfig, Region, WallKind};
 use serde::{Deserialize, Serialize};
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::ops::Range;
 use std::rc::Rc;
 
@@ -117,7 +117,10 @@ pub struct TubeSnapshot {
     pub ee_force_n: f64,
     /// The load on each wall.
     pub loads: WallLoads,
-    /// The increment the policy sent `[dx, dz, dθ]` (m, m, rad; zero on a halt).
+    /// The increment the policy asked for `[dx, dz, dθ]` (m, m, rad), before the
+    /// loop's clamping and the safety layer's verdict.
+    pub wanted: [f64; 3],
+    /// The increment the loop sent (clamped; zero on a halt).
     pub action: [f64; 3],
     /// The steady experienced operator's plan from the same state `[dx, dz, dθ]`
     /// ([`crate::experiment::DaggerLabel::Plan`]).
@@ -133,6 +136,9 @@ pub struct TrialDiagnosis {
     pub deepest_progress_m: f64,
     /// The tip's region at that point.
     pub deepest_region: Region,
+    /// The tip's progress at every control step, metres: how it went in, and whether it
+    /// came out again.
+    pub progress_m: Vec<f64>,
     /// The last control step (the halting one, for a halt).
     pub last: TubeSnapshot,
     /// The step of the largest measured end-effector force.
@@ -152,6 +158,7 @@ impl TrialDiagnosis {
         Some(TrialDiagnosis {
             deepest_progress_m: deepest.tip_progress_m,
             deepest_region: deepest.region,
+            progress_m: snapshots.iter().map(|s| s.tip_progress_m).collect(),
             last,
             at_peak_ee_force: *peak,
         })
@@ -172,8 +179,13 @@ pub fn run_diagnosed_trials(
     let mut out = Vec::new();
     for seed in seeds {
         let shared = nti_sim::share(Phantom::new(*phantom, seed)?);
+        let mut asked = Asked {
+            inner: &mut *policy,
+            last: Rc::new(Cell::new([0.0; 3])),
+        };
+        let wanted = asked.last.clone();
         let mut labeller = DaggerLabeller::new(
-            &mut *policy,
+            &mut asked,
             shared.clone(),
             dagger_expert(seed),
             config.limits,
@@ -194,6 +206,7 @@ pub fn run_diagnosed_trials(
                 inserted_length_m: p.inserted_length_m(),
                 ee_force_n: log.ee_force.norm_n(),
                 loads: WallLoads::of(&p),
+                wanted: wanted.get(),
                 action: [log.action.dx_m, log.action.dz_m, log.action.dtheta_rad],
                 expert: [expert.dx_m, expert.dz_m, expert.dtheta_rad],
                 confidence: log.confidence,
@@ -213,6 +226,29 @@ pub fn run_diagnosed_trials(
     Ok(out)
 }
 
+/// Passes `inner`'s actions through and keeps the latest one as asked.
+struct Asked<'a> {
+    inner: &'a mut dyn Policy,
+    last: Rc<Cell<[f64; 3]>>,
+}
+
+impl Policy for Asked<'_> {
+    fn reset(&mut self) {
+        self.inner.reset();
+    }
+
+    fn act(&mut self, observation: &Observation) -> Result<PolicyAction, PolicyError> {
+        let out = self.inner.act(observation)?;
+        let a = |i: usize| out.action.get(i).copied().unwrap_or(0.0) as f64;
+        self.last.set([a(0), a(1), a(2)]);
+        Ok(out)
+    }
+
+    fn last_chunk(&self) -> Option<&nti_policy::ChunkPrediction> {
+        self.inner.last_chunk()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -229,6 +265,7 @@ mod tests {
             inserted_length_m: progress,
             ee_force_n: ee,
             loads: WallLoads::default(),
+            wanted: [0.0; 3],
             action: [0.0; 3],
             expert: [0.0; 3],
             confidence: 1.0,
@@ -274,6 +311,7 @@ mod tests {
         assert_eq!(d.deepest_region, Region::Bend);
         assert_eq!(d.last.step, 3);
         assert_eq!(d.at_peak_ee_force.step, 2);
+        assert_eq!(d.progress_m, [0.01, 0.09, 0.10, 0.07]);
         assert!(TrialDiagnosis::of(&[]).is_none());
     }
 }

@@ -820,5 +820,8 @@ fn a_diagnosed_trial_ends_as_the_plain_one_and_says_where_the_tube_was_pressed()
     assert!(largest.normal_n <= d.last.loads.nostril_n);
     assert!((1..=largest.nodes).contains(&largest.node));
     assert!(d.last.action[0] > 0.0, "the pusher pushed: {:?}", d.last.action);
+    // It asked for 5 mm; the loop's limits sent less.
+    assert_eq!(d.last.wanted[0] as f32, 0.005);
+    assert!(d.last.action[0] < 0.005);
     assert!(d.last.expert[0] < 0.0, "the expert backs off: {:?}", d.last.expert);
 }
