@@ -139,6 +139,11 @@ pub struct TrialDiagnosis {
     /// The tip's progress at every control step, metres: how it went in, and whether it
     /// came out again.
     pub progress_m: Vec<f64>,
+    /// The increment sent at every control step `[dx, dz, dθ]` (m, m, rad).
+    pub sent: Vec<[f64; 3]>,
+    /// The steady experienced operator's plan at every control step, from the state the
+    /// policy acted on (see [`TubeSnapshot::expert`]).
+    pub expert: Vec<[f64; 3]>,
     /// The last control step (the halting one, for a halt).
     pub last: TubeSnapshot,
     /// The step of the largest measured end-effector force.
@@ -159,6 +164,8 @@ impl TrialDiagnosis {
             deepest_progress_m: deepest.tip_progress_m,
             deepest_region: deepest.region,
             progress_m: snapshots.iter().map(|s| s.tip_progress_m).collect(),
+            sent: snapshots.iter().map(|s| s.action).collect(),
+            expert: snapshots.iter().map(|s| s.expert).collect(),
             last,
             at_peak_ee_force: *peak,
         })
@@ -312,6 +319,7 @@ mod tests {
         assert_eq!(d.last.step, 3);
         assert_eq!(d.at_peak_ee_force.step, 2);
         assert_eq!(d.progress_m, [0.01, 0.09, 0.10, 0.07]);
+        assert_eq!((d.sent.len(), d.expert.len()), (4, 4));
         assert!(TrialDiagnosis::of(&[]).is_none());
     }
 }

@@ -811,6 +811,10 @@ fn a_diagnosed_trial_ends_as_the_plain_one_and_says_where_the_tube_was_pressed()
     let peak = log.steps.iter().map(|s| s.ee_force.norm_n()).fold(0.0, f64::max);
     assert_eq!(d.at_peak_ee_force.ee_force_n, peak);
     assert!(d.deepest_progress_m >= d.last.tip_progress_m);
+    assert_eq!(d.progress_m.len(), log.steps.len());
+    for (sent, step) in d.sent.iter().zip(&log.steps) {
+        assert_eq!(*sent, step.action.to_array());
+    }
     // Pushing straight along x at the full rate jams the tube in the nostril ring for
     // the whole trial, where the experienced operator would have backed off and turned.
     assert_eq!(log.end, TrialEnd::Failure("Timeout".into()));
