@@ -219,14 +219,8 @@ pub fn run_diagnosed_trials(
                 confidence: log.confidence,
             });
         };
-        let log = run_shared_phantom_trial(
-            shared,
-            &mut labeller,
-            perception,
-            camera,
-            config,
-            &mut hook,
-        )?;
+        let log =
+            run_shared_phantom_trial(shared, &mut labeller, perception, camera, config, &mut hook)?;
         let diagnosis = TrialDiagnosis::of(&snapshots.borrow());
         out.push((seed, log, diagnosis));
     }

@@ -17,6 +17,7 @@
 //! assert_eq!(takeover_rule(&[5.0, 2.5, 150.0]).unwrap(), Default::default());
 //! ```
 
+use crate::diagnosis::{run_diagnosed_trials, TrialDiagnosis};
 use crate::experiment::{
     finished_steps, history_training_episodes, kept_demonstrations, oracle_training_episodes,
     run_history_trials, run_oracle_trials, run_tip_oracle_trials, run_trials,
@@ -24,7 +25,6 @@ use crate::experiment::{
     RoundKind, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, HISTORY_ACTION_DIM,
     ORACLE_EXTRA_STATE, TIP_ORACLE_EXTRA_STATE,
 };
-use crate::diagnosis::{run_diagnosed_trials, TrialDiagnosis};
 use crate::perception::{Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
 use crate::Error;
@@ -1065,8 +1065,7 @@ mod tests {
         let diagnoses = line["diagnosis"].as_array().unwrap();
         assert_eq!(diagnoses.len(), 1);
         assert_eq!(diagnoses[0]["seed"], 30_000);
-        let d: TrialDiagnosis =
-            serde_json::from_value(diagnoses[0]["diagnosis"].clone()).unwrap();
+        let d: TrialDiagnosis = serde_json::from_value(diagnoses[0]["diagnosis"].clone()).unwrap();
         assert!(d.deepest_progress_m >= d.last.tip_progress_m);
         // Diagnosing an oracle is refused before any work.
         let c = PolicyStudyConfig {
@@ -1075,7 +1074,10 @@ mod tests {
             ..c
         };
         let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
-        assert!(e.to_string().contains("--diagnose probes the plain policy"), "{e}");
+        assert!(
+            e.to_string().contains("--diagnose probes the plain policy"),
+            "{e}"
+        );
         assert!(!c.out.exists());
     }
 }

@@ -802,13 +802,20 @@ fn a_diagnosed_trial_ends_as_the_plain_one_and_says_where_the_tube_was_pressed()
     assert_eq!(log.end, plain.end);
     assert_eq!(log.steps.len(), plain.steps.len());
     for (a, b) in log.steps.iter().zip(&plain.steps) {
-        assert_eq!((a.pose, a.ee_force, a.action), (b.pose, b.ee_force, b.action));
+        assert_eq!(
+            (a.pose, a.ee_force, a.action),
+            (b.pose, b.ee_force, b.action)
+        );
     }
     let d = diagnosis.as_ref().unwrap();
     assert_eq!(d.last.step + 1, log.steps.len());
     let last = log.steps.last().unwrap();
     assert_eq!(d.last.ee_force_n, last.ee_force.norm_n());
-    let peak = log.steps.iter().map(|s| s.ee_force.norm_n()).fold(0.0, f64::max);
+    let peak = log
+        .steps
+        .iter()
+        .map(|s| s.ee_force.norm_n())
+        .fold(0.0, f64::max);
     assert_eq!(d.at_peak_ee_force.ee_force_n, peak);
     assert!(d.deepest_progress_m >= d.last.tip_progress_m);
     assert_eq!(d.progress_m.len(), log.steps.len());
@@ -823,9 +830,17 @@ fn a_diagnosed_trial_ends_as_the_plain_one_and_says_where_the_tube_was_pressed()
     assert_eq!(largest.kind, nti_sim::WallKind::Nostril);
     assert!(largest.normal_n <= d.last.loads.nostril_n);
     assert!((1..=largest.nodes).contains(&largest.node));
-    assert!(d.last.action[0] > 0.0, "the pusher pushed: {:?}", d.last.action);
+    assert!(
+        d.last.action[0] > 0.0,
+        "the pusher pushed: {:?}",
+        d.last.action
+    );
     // It asked for 5 mm; the loop's limits sent less.
     assert_eq!(d.last.wanted[0] as f32, 0.005);
     assert!(d.last.action[0] < 0.005);
-    assert!(d.last.expert[0] < 0.0, "the expert backs off: {:?}", d.last.expert);
+    assert!(
+        d.last.expert[0] < 0.0,
+        "the expert backs off: {:?}",
+        d.last.expert
+    );
 }
