@@ -24,8 +24,12 @@ use crate::experiment::{dagger_expert, DaggerLabeller};
 use crate::perception::Perception;
 use crate::system::{run_shared_phantom_trial, StepLog, TrialConfig, TrialLog};
 use crate::Error;
+use nti_core::IncrementLimits;
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
-use nti_sim::{CameraConfig, Phantom, PhantomConfig, Region, WallKind};
+use nti_sim::{
+    CameraConfig, Controller, OperatorKind, Phantom, PhantomConfig, Region, ScriptedOperator,
+    WallKind,
+};
 use serde::{Deserialize, Serialize};
 use std::cell::{Cell, RefCell};
 use std::ops::Range;
@@ -172,6 +176,55 @@ impl TrialDiagnosis {
     }
 }
 
+impl TrialDiagnosis {
+    /// The sum `[dx, dz, dθ]` of the increments sent over the steps that began with the
+    /// tip less than `progress_m` along the airway: how far the arm moved while the
+    /// tube was still that shallow (a swing begun in the nose shows as a large dz).
+    pub fn sent_below(&self, progress_m: f64) -> [f64; 3] {
+        sum_below(&self.progress_m, &self.sent, progress_m)
+    }
+}
+
+fn sum_below(progress_m: &[f64], sent: &[[f64; 3]], below_m: f64) -> [f64; 3] {
+    let mut sum = [0.0; 3];
+    for (_, a) in progress_m.iter().zip(sent).filter(|(p, _)| **p < below_m) {
+        for (s, v) in sum.iter_mut().zip(a) {
+            *s += v;
+        }
+    }
+    sum
+}
+
+/// [`TrialDiagnosis::sent_below`] for a scripted operator driving alone, one sum per
+/// seed (its increments clamped to `limits`, as the loop would; at most `max_steps`
+/// steps, until the phantom's judge ends the episode): the yardstick for a policy's.
+pub fn operator_sent_below(
+    phantom: &PhantomConfig,
+    kind: OperatorKind,
+    seeds: Range<u64>,
+    limits: &IncrementLimits,
+    max_steps: usize,
+    progress_m: f64,
+) -> Result<Vec<[f64; 3]>, Error> {
+    let mut out = Vec::new();
+    for seed in seeds {
+        let mut p = Phantom::new(*phantom, seed)?;
+        let mut op = ScriptedOperator::new(kind, seed);
+        let (mut progress, mut sent) = (Vec::new(), Vec::new());
+        for _ in 0..max_steps {
+            let inc = op.act(&p).clamped(limits);
+            progress.push(p.privileged().tip_progress_m);
+            sent.push(inc.to_array());
+            p.step(inc)?;
+            if nti_sim::termination(&p).is_some() {
+                break;
+            }
+        }
+        out.push(sum_below(&progress, &sent, progress_m));
+    }
+    Ok(out)
+}
+
 /// [`crate::experiment::run_trials`] with a [`TrialDiagnosis`] per trial (`None` for a
 /// trial that ended before its first control step). The policy drives every step; the
 /// expert only labels, so the trials end as they would without the probe.
@@ -300,6 +353,32 @@ mod tests {
     }
 
     #[test]
+    fn an_operators_motion_below_a_depth_is_its_sent_sum_and_grows_with_the_depth() {
+        let (cfg, limits) = (PhantomConfig::default(), IncrementLimits::default());
+        let kind = OperatorKind::Experienced;
+        let shallow = operator_sent_below(&cfg, kind, 5..7, &limits, 250, 0.04).unwrap();
+        let all = operator_sent_below(&cfg, kind, 5..7, &limits, 250, f64::INFINITY).unwrap();
+        assert_eq!(shallow.len(), 2);
+        for (s, a) in shallow.iter().zip(&all) {
+            // Inserting means advancing: positive dx, more of it for the whole episode.
+            assert!(s[0] > 0.0 && a[0] > s[0], "{s:?} {a:?}");
+        }
+        // The whole episode's sum is the pose it ends at less the pose it began at.
+        let mut p = Phantom::new(cfg, 5).unwrap();
+        let start = p.commanded_pose();
+        let mut op = ScriptedOperator::new(kind, 5);
+        for _ in 0..250 {
+            p.step(op.act(&p).clamped(&limits)).unwrap();
+            if nti_sim::termination(&p).is_some() {
+                break;
+            }
+        }
+        let end = p.commanded_pose();
+        assert!((all[0][0] - (end.x_m - start.x_m)).abs() < 1e-9);
+        assert!((all[0][1] - (end.z_m - start.z_m)).abs() < 1e-9);
+    }
+
+    #[test]
     fn a_diagnosis_keeps_the_deepest_point_the_last_step_and_the_peak_force_step() {
         let snaps = [
             snapshot(0, 0.01, 1.0),
@@ -314,6 +393,16 @@ mod tests {
         assert_eq!(d.at_peak_ee_force.step, 2);
         assert_eq!(d.progress_m, [0.01, 0.09, 0.10, 0.07]);
         assert_eq!((d.sent.len(), d.expert.len()), (4, 4));
+        let mut d = d;
+        d.sent = vec![
+            [1.0, 2.0, 3.0],
+            [10.0, 20.0, 30.0],
+            [5.0, 5.0, 5.0],
+            [0.5, 0.5, 0.5],
+        ];
+        // Steps 0 and 3 began shallower than 8 cm, step 1 and 2 deeper.
+        assert_eq!(d.sent_below(0.08), [1.5, 2.5, 3.5]);
+        assert_eq!(d.sent_below(0.0), [0.0; 3]);
         assert!(TrialDiagnosis::of(&[]).is_none());
     }
 }
