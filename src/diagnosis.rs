@@ -8,7 +8,11 @@
 //! reads) and keeps, per trial, a [`TrialDiagnosis`]: the tube at its last step and at
 //! the step of its largest end-effector force ([`TubeSnapshot`]), each with the load on
 //! every kind of wall ([`WallLoads`]) and the steady experienced operator's plan from
-//! that state ([`crate::experiment::DaggerLabel::Plan`]).
+//! that state ([`crate::experiment::DaggerLabel::Plan`]), and at every step the tip's
+//! progress, the increment sent and that plan. [`TrialDiagnosis::sent_below`] sums how
+//! far the arm moved while the tube was still shallow, and [`operator_sent_below`] gives
+//! the same sum for a scripted operator on the same seeds, the yardstick (docs/policy.md,
+//! seventeenth sitting: a swing begun in the nose is the policy's leading failure).
 //!
 //! ```
 //! use nti::diagnosis::WallLoads;
@@ -174,9 +178,7 @@ impl TrialDiagnosis {
             at_peak_ee_force: *peak,
         })
     }
-}
 
-impl TrialDiagnosis {
     /// The sum `[dx, dz, dθ]` of the increments sent over the steps that began with the
     /// tip less than `progress_m` along the airway: how far the arm moved while the
     /// tube was still that shallow (a swing begun in the nose shows as a large dz).
