@@ -714,7 +714,9 @@ impl Run<'_> {
                     .map(|(s, d)| json!({ "seed": s, "diagnosis": d }))
                     .collect::<Vec<_>>());
             }
-            writeln!(file, "{line}").map_err(io)?;
+            // One write per line: studies running side by side append to the same file
+            // (opened in append mode), and a line written in pieces could interleave.
+            file.write_all(format!("{line}\n").as_bytes()).map_err(io)?;
             writeln!(
                 self.out,
                 "{tag} {spec}: {ok}/{} on {} seeds [{:.0} s]",
