@@ -119,7 +119,10 @@ pub struct TubeSnapshot {
     pub region: Region,
     /// The tip's progress along the airway's centreline, metres (0 at the face plane).
     pub tip_progress_m: f64,
-    /// Tube length past the nostril, metres.
+    /// Tube length past the nostril, metres ([`Phantom::inserted_length_m`]). Meaningless
+    /// once the tip has come out of the nose: it is measured from the tube's first
+    /// crossing of the nostril plane, wherever that is (along the face, for instance);
+    /// [`TubeSnapshot::tip_progress_m`] says where the tip is.
     pub inserted_length_m: f64,
     /// Magnitude of the measured end-effector force the safety layer checked, newtons.
     pub ee_force_n: f64,
