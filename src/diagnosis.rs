@@ -26,7 +26,7 @@
 
 use crate::experiment::{dagger_expert, DaggerLabeller};
 use crate::perception::Perception;
-use crate::system::{run_shared_phantom_trial, StepLog, TrialConfig, TrialLog};
+use crate::system::{policy_increment, run_shared_phantom_trial, StepLog, TrialConfig, TrialLog};
 use crate::Error;
 use nti_core::IncrementLimits;
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
@@ -272,8 +272,8 @@ pub fn run_diagnosed_trials(
                 ee_force_n: log.ee_force.norm_n(),
                 loads: WallLoads::of(&p),
                 wanted: wanted.get(),
-                action: [log.action.dx_m, log.action.dz_m, log.action.dtheta_rad],
-                expert: [expert.dx_m, expert.dz_m, expert.dtheta_rad],
+                action: log.action.to_array(),
+                expert: expert.to_array(),
                 confidence: log.confidence,
             });
         };
@@ -298,8 +298,7 @@ impl Policy for Asked<'_> {
 
     fn act(&mut self, observation: &Observation) -> Result<PolicyAction, PolicyError> {
         let out = self.inner.act(observation)?;
-        let a = |i: usize| out.action.get(i).copied().unwrap_or(0.0) as f64;
-        self.last.set([a(0), a(1), a(2)]);
+        self.last.set(policy_increment(&out.action).to_array());
         Ok(out)
     }
 

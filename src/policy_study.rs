@@ -673,7 +673,7 @@ impl Run<'_> {
         for spec in ensembles {
             policy.set_ensemble(parse_ensemble(spec, a.variant)?)?;
             let (seeds, trial) = (trial_seeds.clone(), TrialConfig::default());
-            let mut diagnoses: Vec<(u64, Option<TrialDiagnosis>)> = Vec::new();
+            let mut diagnoses: Vec<Option<TrialDiagnosis>> = Vec::new();
             let logs = if a.oracle {
                 run_oracle_trials(policy, self.perception, &phantom, &camera, seeds, &trial)
             } else if a.tip_oracle {
@@ -684,7 +684,7 @@ impl Run<'_> {
             } else if a.diagnose {
                 let p = self.perception;
                 let runs = run_diagnosed_trials(policy, p, &phantom, &camera, seeds, &trial)?;
-                let (logs, found) = runs.into_iter().map(|(s, l, d)| ((s, l), (s, d))).unzip();
+                let (logs, found) = runs.into_iter().map(|(s, l, d)| ((s, l), d)).unzip();
                 diagnoses = found;
                 Ok(logs)
             } else {
@@ -709,9 +709,10 @@ impl Run<'_> {
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
             });
             if a.diagnose {
-                line["diagnosis"] = json!(diagnoses
+                line["diagnosis"] = json!(logs
                     .iter()
-                    .map(|(s, d)| json!({ "seed": s, "diagnosis": d }))
+                    .zip(&diagnoses)
+                    .map(|((s, _), d)| json!({ "seed": s, "diagnosis": d }))
                     .collect::<Vec<_>>());
             }
             // One write per line: studies running side by side append to the same file
