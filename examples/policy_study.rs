@@ -88,6 +88,10 @@ struct Args {
     /// trainings only, not with --oracle or takeover rounds)
     #[arg(long, default_value_t = 0)]
     history: usize,
+    /// The policy's state also carries the tube's shape outside the nose from Camera 1
+    /// (visible length and slack; a model property)
+    #[arg(long)]
+    tube_shape: bool,
     /// Diagnostic: train and run an oracle that also sees the tube's hidden state (true
     /// inserted length, tip progress and position; privileged; never shipped)
     #[arg(long)]
@@ -170,6 +174,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         score_checkpoints: a.score_checkpoints,
         oracle: a.oracle,
         history: a.history,
+        tube_shape: a.tube_shape,
         tip_oracle: a.tip_oracle,
         diagnose: a.diagnose,
         committee: a.committee,

@@ -2023,12 +2023,9 @@ impl Study {
             recipe.demonstrations,
             filter_fraction,
         )?;
-        let base = PolicyConfig::small(Variant::Racct);
-        let perception = Perception::new(PerceptionConfig {
-            image_width: base.image_width,
-            image_height: base.image_height,
-            ..Default::default()
-        });
+        let perception = Perception::new(PerceptionConfig::for_model(
+            &recipe.policy_config(Variant::Racct),
+        ));
         Ok(Study {
             dir: dir.to_path_buf(),
             recipe: recipe.clone(),

@@ -29,6 +29,9 @@ pub struct PerceptionConfig {
     /// model that takes RGB-shaped input (the paper preset's ResNet-18); 1 by
     /// default.
     pub image_channels: usize,
+    /// Append [`tube_shape_state`] to the state vector (a model's
+    /// [`PolicyConfig::tube_shape_state`]); off by default.
+    pub tube_shape_state: bool,
 }
 
 impl Default for PerceptionConfig {
@@ -38,20 +41,34 @@ impl Default for PerceptionConfig {
             image_width: 64,
             image_height: 48,
             image_channels: 1,
+            tube_shape_state: false,
         }
     }
 }
 
 impl PerceptionConfig {
-    /// The default tracker with the image a policy's model takes (width,
-    /// height and channels of its configuration).
+    /// The default tracker with the inputs a policy's model takes (the width,
+    /// height and channels of its image, and whether its state carries the
+    /// tube's shape).
     pub fn for_model(config: &PolicyConfig) -> Self {
         Self {
             image_width: config.image_width,
             image_height: config.image_height,
             image_channels: config.image_channels,
+            tube_shape_state: config.tube_shape_state,
             ..Self::default()
         }
+    }
+
+    /// Length of the state vector this perception builds: [`STATE_DIM`], plus
+    /// [`TUBE_SHAPE_STATE`] with [`PerceptionConfig::tube_shape_state`].
+    pub fn state_dim(&self) -> usize {
+        STATE_DIM
+            + if self.tube_shape_state {
+                TUBE_SHAPE_STATE
+            } else {
+                0
+            }
     }
 }
 
@@ -148,8 +165,9 @@ impl<S: CoarseSegmenter> Perception<S> {
 
     /// The policy's observation of a perceived frame and the arm's pose and
     /// force: the mask image (repeated to the model's channels) and
-    /// [`state_vector`]. Training examples and the control loop both build
-    /// their observations here.
+    /// [`state_vector`], followed by [`tube_shape_state`] when the
+    /// configuration asks for it. Training examples and the control loop both
+    /// build their observations here.
     pub fn observation(
         &self,
         perceived: &Perceived,
@@ -162,10 +180,14 @@ impl<S: CoarseSegmenter> Perception<S> {
         } else {
             perceived.image.repeat(channels)
         };
+        let mut state = state_vector(pose, ee_force);
+        if self.config.tube_shape_state {
+            state.extend(tube_shape_state(perceived.tube.as_ref()));
+        }
         Observation {
             image_shape: self.image_shape(),
             image,
-            state: state_vector(pose, ee_force),
+            state,
         }
     }
 
@@ -209,6 +231,55 @@ impl<S: CoarseSegmenter> Perception<S> {
                 }
             })
     }
+}
+
+/// Length of [`state_vector`].
+pub const STATE_DIM: usize = 6;
+
+/// Length of [`tube_shape_state`].
+pub const TUBE_SHAPE_STATE: usize = 2;
+
+/// Largest slack [`tube_shape_state`] reports (a skeleton that folds back on
+/// itself would give any value).
+pub const MAX_SLACK: f64 = 2.0;
+
+/// Features of the tube's shape outside the nose, from Camera 1's tracker:
+/// `[length_px / 100, slack]`, both zero when no tube was selected.
+///
+/// - `length_px / 100`: the skeleton's path length (hundreds of pixels): the
+///   tube that is still outside.
+/// - `slack`: the path length over the straight distance between the path's
+///   two ends, minus one, at most [`MAX_SLACK`]: 0 for a straight tube,
+///   growing as it bows. A tube whose tip stalls in the nose while the arm
+///   advances bows outside it, which the arm's pose does not show (on the
+///   phantom: 0.03–0.08 while a tube slides in, rising to 0.5 as one stalls).
+///
+/// The tracker's curvature score is not used: it barely moves (0.98–1.0 on
+/// the phantom), and a feature of almost no spread is amplified by the
+/// normalisation. Nor is a "found" flag, which is 1 in nearly every training
+/// frame for the same reason.
+///
+/// ```
+/// use nti::perception::{tube_shape_state, TUBE_SHAPE_STATE};
+/// assert_eq!(tube_shape_state(None), [0.0; TUBE_SHAPE_STATE]);
+/// ```
+pub fn tube_shape_state(tube: Option<&TubeObservation>) -> [f32; TUBE_SHAPE_STATE] {
+    let Some(t) = tube else {
+        return [0.0; TUBE_SHAPE_STATE];
+    };
+    let [(x0, y0), (x1, y1)] = t.ends;
+    let chord_px = (f64::from(x1) - f64::from(x0)).hypot(f64::from(y1) - f64::from(y0));
+    let slack = if chord_px >= 1.0 && t.length_px.is_finite() {
+        (t.length_px / chord_px - 1.0).clamp(0.0, MAX_SLACK)
+    } else {
+        0.0
+    };
+    let length = if t.length_px.is_finite() {
+        t.length_px / 100.0
+    } else {
+        0.0
+    };
+    [length as f32, slack as f32]
 }
 
 /// The policy's state vector: `[x_m, z_m, theta_rad, fx_n, fy_n, fz_n]`.
@@ -354,6 +425,93 @@ mod tests {
         assert_eq!(obs.image_shape, [3, 3, 4]);
         assert_eq!(obs.image, perceived.image.repeat(3));
         assert_eq!(obs.state, state_vector(&pose, &Force3::new(1.0, 2.0, 3.0)));
+    }
+
+    /// A 320 × 240 grey frame with a blue tube 9 px wide along the polyline `points`.
+    fn frame_with_tube(points: &[(f64, f64)]) -> RgbImage {
+        let mut img = RgbImage::from_pixel(320, 240, image::Rgb([90, 90, 90]));
+        for pair in points.windows(2) {
+            let ((x0, y0), (x1, y1)) = (pair[0], pair[1]);
+            let n = ((x1 - x0).hypot(y1 - y0) * 4.0) as usize;
+            for i in 0..=n {
+                let t = i as f64 / n as f64;
+                let (x, y) = (x0 + t * (x1 - x0), y0 + t * (y1 - y0));
+                for dy in -4i32..=4 {
+                    for dx in -4i32..=4 {
+                        let (px, py) = (x.round() as i32 + dx, y.round() as i32 + dy);
+                        img.put_pixel(px as u32, py as u32, image::Rgb([30, 60, 200]));
+                    }
+                }
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn a_straight_tube_has_no_slack_and_its_length_is_the_skeletons() {
+        let p = Perception::new(PerceptionConfig::default());
+        let perceived = p.perceive(&frame_with_tube(&[(40.0, 120.0), (280.0, 120.0)]));
+        let tube = perceived.tube.as_ref().expect("the bar is a tube");
+        let [length, slack] = tube_shape_state(Some(tube));
+        assert!(slack.abs() < 0.02, "slack {slack}");
+        assert_eq!(length, (tube.length_px / 100.0) as f32);
+        // The drawn bar is 240 px plus 4 px at each end; its skeleton runs within it,
+        // shortened at most by the bar's width.
+        assert!((2.39..=2.48).contains(&length), "length {length}");
+    }
+
+    #[test]
+    fn a_tube_bent_at_a_right_angle_has_the_slack_of_its_geometry() {
+        // Two 45° legs of 100√2 px each: path 2·100√2 over a chord of 200 px, so the
+        // slack is √2 − 1 (diagonal skeleton steps count √2, so the path is exact
+        // but for the rounded corner and the ends).
+        let p = Perception::new(PerceptionConfig::default());
+        let frame = frame_with_tube(&[(60.0, 170.0), (160.0, 70.0), (260.0, 170.0)]);
+        let perceived = p.perceive(&frame);
+        let [_, slack] = tube_shape_state(perceived.tube.as_ref());
+        let expected = std::f32::consts::SQRT_2 - 1.0;
+        assert!(
+            (slack - expected).abs() < 0.04,
+            "slack {slack}, expected {expected}"
+        );
+    }
+
+    #[test]
+    fn the_tube_shape_follows_the_pose_and_force_in_the_state_when_asked_for() {
+        let frame = frame_with_tube(&[(40.0, 120.0), (280.0, 120.0)]);
+        let (pose, force) = (PlanarPose::new(0.1, 0.2, 0.3), Force3::new(1.0, 2.0, 3.0));
+        let plain = Perception::new(PerceptionConfig::default());
+        let perceived = plain.perceive(&frame);
+        assert_eq!(plain.config().state_dim(), STATE_DIM);
+        assert_eq!(
+            plain.observation(&perceived, &pose, &force).state,
+            state_vector(&pose, &force)
+        );
+        let config = PerceptionConfig {
+            tube_shape_state: true,
+            ..PerceptionConfig::default()
+        };
+        let shaped = Perception::new(config);
+        let state = shaped.observation(&perceived, &pose, &force).state;
+        assert_eq!(state.len(), shaped.config().state_dim());
+        assert_eq!(state[..STATE_DIM], state_vector(&pose, &force)[..]);
+        assert_eq!(
+            state[STATE_DIM..],
+            tube_shape_state(perceived.tube.as_ref())
+        );
+        assert!(state[STATE_DIM] > 0.0);
+        // No tube: zeros, not a failure.
+        let blank = shaped.perceive(&RgbImage::from_pixel(320, 240, image::Rgb([90, 90, 90])));
+        let state = shaped.observation(&blank, &pose, &force).state;
+        assert_eq!(state[STATE_DIM..], [0.0; TUBE_SHAPE_STATE]);
+    }
+
+    #[test]
+    fn a_model_with_the_tube_shape_gets_a_perception_that_adds_it() {
+        let mut cfg = PolicyConfig::small(nti_policy::Variant::Racct);
+        assert!(!PerceptionConfig::for_model(&cfg).tube_shape_state);
+        cfg.tube_shape_state = true;
+        assert!(PerceptionConfig::for_model(&cfg).tube_shape_state);
     }
 
     #[test]

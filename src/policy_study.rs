@@ -25,7 +25,7 @@ use crate::experiment::{
     RoundKind, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, HISTORY_ACTION_DIM,
     ORACLE_EXTRA_STATE, TIP_ORACLE_EXTRA_STATE,
 };
-use crate::perception::{Perception, PerceptionConfig};
+use crate::perception::{Perception, PerceptionConfig, TUBE_SHAPE_STATE};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
 use crate::Error;
 use nti_data::ForceFilterConfig;
@@ -103,6 +103,10 @@ pub struct PolicyStudyConfig {
     /// The policy also sees its own last `history` executed increments
     /// ([`crate::experiment::ActionHistory`]); 0: off. First trainings only for now.
     pub history: usize,
+    /// The policy's state also carries the tube's shape outside the nose as Camera 1's
+    /// tracker measures it ([`crate::perception::tube_shape_state`]; a model property,
+    /// [`PolicyConfig::tube_shape_state`]).
+    pub tube_shape: bool,
     /// Score this checkpoint instead of training one.
     pub checkpoint: Option<PathBuf>,
     /// Score a [`Committee`] of these checkpoints (their actions averaged) instead of
@@ -133,6 +137,10 @@ impl PolicyStudyConfig {
         cfg.state_dim += self.history * HISTORY_ACTION_DIM;
         if self.tip_oracle {
             cfg.state_dim += TIP_ORACLE_EXTRA_STATE;
+        }
+        if self.tube_shape {
+            cfg.tube_shape_state = true;
+            cfg.state_dim += TUBE_SHAPE_STATE;
         }
         cfg.loss.form = self.loss;
         if let Some(w) = self.window.filter(|_| cfg.recurrent_decoder) {
@@ -436,6 +444,7 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
             kept: None,
             window: first.recurrent_window,
             image: [first.image_height, first.image_width],
+            tube_shape: first.tube_shape_state,
             started,
             out,
         };
@@ -452,6 +461,7 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
             kept: None,
             window: policy.config().recurrent_window,
             image: [policy.config().image_height, policy.config().image_width],
+            tube_shape: policy.config().tube_shape_state,
             started,
             out,
         };
@@ -483,6 +493,7 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         kept: Some(kept.len()),
         window: cfg.recurrent_window,
         image: [cfg.image_height, cfg.image_width],
+        tube_shape: cfg.tube_shape_state,
         started,
         out,
     };
@@ -520,13 +531,9 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
     Ok(())
 }
 
-/// The perception a policy of `cfg` is fed by (its image size).
+/// The perception a policy of `cfg` is fed by (its image and state inputs).
 fn perception_for(cfg: &PolicyConfig) -> Perception {
-    Perception::new(PerceptionConfig {
-        image_width: cfg.image_width,
-        image_height: cfg.image_height,
-        ..Default::default()
-    })
+    Perception::new(PerceptionConfig::for_model(cfg))
 }
 
 /// A policy the study scores: one model or a [`Committee`], whose run-time ensemble
@@ -558,6 +565,8 @@ struct Run<'a> {
     window: usize,
     /// The model image (height, width), as written to `study.jsonl`.
     image: [usize; 2],
+    /// Whether the model's state carries the tube's shape, as written to `study.jsonl`.
+    tube_shape: bool,
     started: Instant,
     out: &'a mut dyn Write,
 }
@@ -705,7 +714,7 @@ impl Run<'_> {
             let mut line = json!({
                 "tag": tag, "variant": a.variant.to_string(), "set": set.name(), "ensemble": spec, "success": ok, "trials": logs.len(), "first_seed": trial_seeds.start,
                 "demos": a.demos, "kept": self.kept, "dart": a.dart, "steady": a.steady, "steps": a.steps, "batch": a.batch, "lr": a.lr, "loss": loss_name(a.loss),
-                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "tip_oracle": a.tip_oracle, "history": a.history, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "committee": a.committee, "seed": a.seed,
+                "cosine": a.cosine, "warmup": a.warmup, "vae": !a.no_vae, "oracle": a.oracle, "tip_oracle": a.tip_oracle, "history": a.history, "tube_shape": self.tube_shape, "window": self.window, "image": self.image, "checkpoint": a.checkpoint, "committee": a.committee, "seed": a.seed,
                 "fit": fit, "peaks_of_successes": peaks, "ends": ends, "elapsed_s": elapsed_s,
             });
             if a.diagnose {
@@ -750,6 +759,7 @@ fn same_variant(dir: &Path, saved: Variant, asked: Variant) -> Result<(), Error>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::perception::STATE_DIM;
 
     fn config() -> PolicyStudyConfig {
         PolicyStudyConfig {
@@ -777,6 +787,7 @@ mod tests {
             score_checkpoints: false,
             oracle: true,
             history: 0,
+            tube_shape: false,
             tip_oracle: false,
             diagnose: false,
             committee: Vec::new(),
@@ -849,6 +860,7 @@ mod tests {
             variant: Variant::Acct,
             oracle: false,
             history: 0,
+            tube_shape: false,
             tip_oracle: false,
             diagnose: false,
             committee: Vec::new(),
@@ -1020,6 +1032,49 @@ mod tests {
         let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
         assert!(e.to_string().contains("no-such-model"), "{e}");
         assert!(!c.demonstrations_dir().exists());
+    }
+
+    #[test]
+    fn a_policy_with_the_tube_shape_trains_on_it_and_its_checkpoint_runs_with_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            demos: 3,
+            dart: 0.0,
+            filter_fraction: 1.0,
+            steps: 2,
+            image_size: None,
+            oracle: false,
+            tube_shape: true,
+            trials: 1,
+            ..config()
+        };
+        let cfg = c.policy_config();
+        assert!(cfg.tube_shape_state);
+        assert_eq!(cfg.state_dim, STATE_DIM + TUBE_SHAPE_STATE);
+        run_policy_study(&c, &mut Vec::new()).unwrap();
+        // The saved model says so, and scoring it builds the same state (a state of
+        // another length would fail the policy's first step).
+        let saved = ChunkingPolicy::load(&c.out.join("models").join("t")).unwrap();
+        assert!(saved.config().tube_shape_state);
+        assert_eq!(saved.config().state_dim, STATE_DIM + TUBE_SHAPE_STATE);
+        let scored = PolicyStudyConfig {
+            tag: "again".into(),
+            tube_shape: false,
+            checkpoint: Some(c.out.join("models").join("t")),
+            ..c.clone()
+        };
+        run_policy_study(&scored, &mut Vec::new()).unwrap();
+        let text = std::fs::read_to_string(c.out.join("study.jsonl")).unwrap();
+        let lines: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines.len(), 2);
+        for line in &lines {
+            assert_eq!(line["tube_shape"], true, "{line}");
+            assert_eq!(line["trials"], 1);
+        }
     }
 
     #[test]

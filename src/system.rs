@@ -96,7 +96,8 @@ pub fn write_episode(
 
 /// The policy training episode of dataset episode `position`: every frame
 /// through [`Perception`] (the same path as at run time), the state vector
-/// `[x, z, θ, Fx, Fy, Fz]` of the end effector, and the recorded increment
+/// `[x, z, θ, Fx, Fy, Fz]` of the end effector (then the tube-shape features
+/// when the perception adds them), and the recorded increment
 /// `[dx, dz, dθ]` as the action.
 pub fn training_episode(
     dataset: &Dataset,
@@ -111,7 +112,8 @@ pub fn training_episode(
     let shape = perception.image_shape();
     let n = episode.steps.len();
     let mut images = Vec::with_capacity(n * shape.iter().product::<usize>());
-    let mut states = Vec::with_capacity(n * 6);
+    let state_dim = perception.config().state_dim();
+    let mut states = Vec::with_capacity(n * state_dim);
     let mut actions = Vec::with_capacity(n * 3);
     for step in &episode.steps {
         let perceived = perception.perceive(&step.frame);
@@ -121,7 +123,9 @@ pub fn training_episode(
         states.extend(observation.state);
         actions.extend(step.values.action.to_array().iter().map(|&v| v as f32));
     }
-    Ok(TrainingEpisode::new(shape, images, 6, states, 3, actions)?)
+    Ok(TrainingEpisode::new(
+        shape, images, state_dim, states, 3, actions,
+    )?)
 }
 
 /// Training episodes of several dataset positions, perceived on two threads.

@@ -178,11 +178,7 @@ pub fn train_on_dataset(run: &DatasetTraining, out: &mut dyn Write) -> Result<()
             positions.len()
         )));
     }
-    let perception = Perception::new(PerceptionConfig {
-        image_width: cfg.image_width,
-        image_height: cfg.image_height,
-        ..Default::default()
-    });
+    let perception = Perception::new(PerceptionConfig::for_model(&cfg));
     eprintln!("perceiving {} episodes ...", positions.len());
     let episodes = training_episodes(&dataset, &positions, &perception)?;
     train.progress = true;

@@ -3,7 +3,7 @@
 //! observation the autonomous loop hands the policy for that frame (the same
 //! perception of the same pixels, the same state vector), bit for bit.
 
-use nti::perception::{state_vector, Perception, PerceptionConfig};
+use nti::perception::{state_vector, Perception, PerceptionConfig, STATE_DIM, TUBE_SHAPE_STATE};
 use nti::system::{
     record_episode, run_shared_phantom_trial, training_episode, write_episode, StepLog, TrialConfig,
 };
@@ -69,7 +69,31 @@ impl Policy for WatchingPolicy {
 
 #[test]
 fn the_training_example_of_a_frame_the_loop_saw_is_the_observation_it_fed_the_policy() {
-    let perception = Perception::new(PerceptionConfig::default());
+    the_loop_and_the_training_example_agree(PerceptionConfig::default());
+}
+
+#[test]
+fn with_the_tube_shape_in_the_state_the_loop_and_the_training_example_agree() {
+    let config = PerceptionConfig {
+        tube_shape_state: true,
+        ..PerceptionConfig::default()
+    };
+    assert_eq!(config.state_dim(), STATE_DIM + TUBE_SHAPE_STATE);
+    let seen = the_loop_and_the_training_example_agree(config);
+    // The state carries a real tube: its visible length is that of the tube outside
+    // the nose (hundreds of pixels), and it is the tracker's measure of the frame.
+    for o in &seen {
+        assert_eq!(o.state.len(), STATE_DIM + TUBE_SHAPE_STATE);
+        assert!(o.state[STATE_DIM] > 1.0, "visible length {:?}", o.state);
+    }
+}
+
+/// Runs the experienced operator through the autonomous loop with `config`'s
+/// perception, records what the loop saw as a dataset episode, and checks that its
+/// training example is, step by step, the observation the loop handed the policy.
+/// Returns those observations.
+fn the_loop_and_the_training_example_agree(config: PerceptionConfig) -> Vec<Observation> {
+    let perception = Perception::new(config);
     let camera = CameraConfig::default();
     let phantom = nti_sim::share(Phantom::new(PhantomConfig::default(), SEED).unwrap());
     let seen = Rc::new(RefCell::new(Vec::new()));
@@ -136,6 +160,7 @@ fn the_training_example_of_a_frame_the_loop_saw_is_the_observation_it_fed_the_po
     }
     // The mask image is not blank: the comparison is of real perception.
     assert!(seen.iter().any(|o| o.image.iter().any(|&v| v > 0.0)));
+    seen.clone()
 }
 
 /// A dataset in `dir` holding `record` alone, as `operator`'s episode of phantom `seed`.

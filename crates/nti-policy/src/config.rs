@@ -155,8 +155,16 @@ pub struct PolicyConfig {
     pub image_height: usize,
     /// Image width in pixels.
     pub image_width: usize,
-    /// Length of the state vector (end-effector pose then end-effector 3-D force).
+    /// Length of the state vector (end-effector pose then end-effector 3-D force, then
+    /// the tube-shape features when [`PolicyConfig::tube_shape_state`] is set).
     pub state_dim: usize,
+    /// **Ours**: the state ends with features of the tube's shape outside the nose, as
+    /// Camera 1's tracker measures it (`nti::perception::tube_shape_state`: its visible
+    /// length and how far it bows), so that a tube that buckles while the arm
+    /// advances can be told from one that slides in. Off in the paper's and the small
+    /// presets and in checkpoints written before it existed.
+    #[serde(default)]
+    pub tube_shape_state: bool,
     /// Length of one action vector.
     pub action_dim: usize,
     /// Actions predicted per step, k (paper: 80).
@@ -235,6 +243,7 @@ impl PolicyConfig {
                 EnsembleConfig::act()
             },
             recurrent_window: if variant.is_recurrent() { 4 } else { 1 },
+            tube_shape_state: false,
             image_key: "observation.images.cam1".into(),
             state_key: "observation.state".into(),
             action_key: "action".into(),
@@ -262,6 +271,7 @@ impl PolicyConfig {
             n_decoder_layers_used: 1,
             latent_dim: 16,
             recurrent_window: if variant.is_recurrent() { 3 } else { 1 },
+            tube_shape_state: false,
             ..PolicyConfig::paper(variant)
         }
     }
