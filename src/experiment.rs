@@ -127,6 +127,9 @@ pub struct Recipe {
     /// Which of a training's models (the first training and each takeover round) is
     /// the result.
     pub selection: Selection,
+    /// Whether the policy's state also carries the tube's shape outside the nose
+    /// ([`crate::perception::tube_shape_state`], [`PolicyConfig::tube_shape_state`]).
+    pub tube_shape_state: bool,
 }
 
 /// How the result of a training with takeover rounds is chosen among its models (the
@@ -200,6 +203,7 @@ impl Recipe {
             plain_ensemble: (IndexOrder::OldestFirst, 0.01),
             takeover: None,
             selection: Selection::Last,
+            tube_shape_state: false,
         }
     }
 
@@ -248,11 +252,15 @@ impl Recipe {
         cfg
     }
 
-    /// Sets the recipe's loss, CVAE switch and ensemble on any configuration (e.g. the
-    /// paper preset's).
+    /// Sets the recipe's loss, CVAE switch, ensemble and state inputs on any
+    /// configuration (e.g. the paper preset's).
     pub fn apply(&self, cfg: &mut PolicyConfig) {
         cfg.loss.form = self.loss_form;
         cfg.use_vae = self.use_vae;
+        if self.tube_shape_state && !cfg.tube_shape_state {
+            cfg.tube_shape_state = true;
+            cfg.state_dim += crate::perception::TUBE_SHAPE_STATE;
+        }
         let (order, decay) = if cfg.confidence_head {
             self.confidence_ensemble
         } else {
@@ -2424,6 +2432,24 @@ mod tests {
             halt_to_command_s: None,
             safe_state_errors: Vec::new(),
         }
+    }
+
+    #[test]
+    fn a_recipe_with_the_tube_shape_widens_the_state_once_and_perception_follows() {
+        let plain = Recipe::nti().policy_config(Variant::Racct);
+        assert!(!plain.tube_shape_state);
+        let recipe = Recipe {
+            tube_shape_state: true,
+            ..Recipe::nti()
+        };
+        let mut cfg = recipe.policy_config(Variant::Act);
+        assert!(cfg.tube_shape_state);
+        let widened = plain.state_dim + crate::perception::TUBE_SHAPE_STATE;
+        assert_eq!(cfg.state_dim, widened);
+        recipe.apply(&mut cfg);
+        assert_eq!(cfg.state_dim, widened, "applied twice, widened once");
+        let perception = Perception::new(PerceptionConfig::for_model(&cfg));
+        assert_eq!(perception.config().state_dim(), cfg.state_dim);
     }
 
     #[test]
