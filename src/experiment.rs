@@ -219,8 +219,11 @@ impl Recipe {
     /// (fifteenth sitting: more successes than two rounds chosen on 20 trials, over five
     /// training seeds judged on 60 further validation seeds) as the gentlest of those
     /// within 3 successes of the best ([`Selection::GentlestOnValidation`]; sixteenth
-    /// sitting: as many successes on the further seeds, 11–26 % lower nostril peaks).
-    /// scripts/make_shipped_model.sh trains the shipped RACCT with it (training seed 2).
+    /// sitting: as many successes on the further seeds, 11–26 % lower nostril peaks),
+    /// with the tube's shape outside the nose in the state (eighteenth sitting: 284
+    /// against 278 of 300 on a fresh validation block over five training seeds, at
+    /// nostril peaks within 0.04 N). scripts/make_shipped_model.sh trains the shipped
+    /// RACCT with it (training seed 1).
     pub fn nti() -> Self {
         Recipe {
             name: "nti",
@@ -241,6 +244,7 @@ impl Recipe {
                 trials: 60,
                 tolerance: 3,
             },
+            tube_shape_state: true,
             ..Recipe::paper()
         }
     }
@@ -2436,11 +2440,11 @@ mod tests {
 
     #[test]
     fn a_recipe_with_the_tube_shape_widens_the_state_once_and_perception_follows() {
-        let plain = Recipe::nti().policy_config(Variant::Racct);
+        let plain = Recipe::paper().policy_config(Variant::Racct);
         assert!(!plain.tube_shape_state);
         let recipe = Recipe {
             tube_shape_state: true,
-            ..Recipe::nti()
+            ..Recipe::paper()
         };
         let mut cfg = recipe.policy_config(Variant::Act);
         assert!(cfg.tube_shape_state);
