@@ -261,9 +261,8 @@ impl Recipe {
     pub fn apply(&self, cfg: &mut PolicyConfig) {
         cfg.loss.form = self.loss_form;
         cfg.use_vae = self.use_vae;
-        if self.tube_shape_state && !cfg.tube_shape_state {
-            cfg.tube_shape_state = true;
-            cfg.state_dim += crate::perception::TUBE_SHAPE_STATE;
+        if self.tube_shape_state {
+            crate::perception::add_tube_shape_state(cfg);
         }
         let (order, decay) = if cfg.confidence_head {
             self.confidence_ensemble

@@ -239,6 +239,16 @@ pub const STATE_DIM: usize = 6;
 /// Length of [`tube_shape_state`].
 pub const TUBE_SHAPE_STATE: usize = 2;
 
+/// Makes `config` a model whose state carries [`tube_shape_state`]: sets
+/// [`PolicyConfig::tube_shape_state`] and widens the state by
+/// [`TUBE_SHAPE_STATE`], once (a model that has it already is left as it is).
+pub fn add_tube_shape_state(config: &mut PolicyConfig) {
+    if !config.tube_shape_state {
+        config.tube_shape_state = true;
+        config.state_dim += TUBE_SHAPE_STATE;
+    }
+}
+
 /// Largest slack [`tube_shape_state`] reports (a skeleton that folds back on
 /// itself would give any value).
 pub const MAX_SLACK: f64 = 2.0;

@@ -25,7 +25,7 @@ use crate::experiment::{
     RoundKind, SeedSet, TakeoverPlan, TakeoverReport, TakeoverRule, HISTORY_ACTION_DIM,
     ORACLE_EXTRA_STATE, TIP_ORACLE_EXTRA_STATE,
 };
-use crate::perception::{Perception, PerceptionConfig, TUBE_SHAPE_STATE};
+use crate::perception::{add_tube_shape_state, Perception, PerceptionConfig};
 use crate::system::{training_episodes, trial_metrics, TrialConfig};
 use crate::Error;
 use nti_data::ForceFilterConfig;
@@ -139,8 +139,7 @@ impl PolicyStudyConfig {
             cfg.state_dim += TIP_ORACLE_EXTRA_STATE;
         }
         if self.tube_shape {
-            cfg.tube_shape_state = true;
-            cfg.state_dim += TUBE_SHAPE_STATE;
+            add_tube_shape_state(&mut cfg);
         }
         cfg.loss.form = self.loss;
         if let Some(w) = self.window.filter(|_| cfg.recurrent_decoder) {
@@ -759,7 +758,7 @@ fn same_variant(dir: &Path, saved: Variant, asked: Variant) -> Result<(), Error>
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::perception::STATE_DIM;
+    use crate::perception::{STATE_DIM, TUBE_SHAPE_STATE};
 
     fn config() -> PolicyStudyConfig {
         PolicyStudyConfig {
