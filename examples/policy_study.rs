@@ -138,6 +138,11 @@ struct Args {
     /// the later ones DAgger rounds (nti::experiment::TakeoverPlan::takeovers_first)
     #[arg(long, default_value_t = 0)]
     takeovers_first: usize,
+    /// The yardstick: score this scripted operator (doctor, experienced, novice) on the
+    /// trial seeds instead of a policy; with --diagnose, where each trial loaded the
+    /// nostril (nti::diagnosis::NostrilPeaks). Nothing is trained or loaded
+    #[arg(long)]
+    operator: Option<nti::sim::OperatorKind>,
 }
 
 fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
@@ -179,6 +184,7 @@ fn config(a: Args) -> Result<PolicyStudyConfig, nti::Error> {
         diagnose: a.diagnose,
         committee: a.committee,
         checkpoint: a.checkpoint,
+        operator: a.operator,
         takeover: takeover_plan(a.takeover_rounds, a.takeover_rollouts, &a.takeover_rule)?.map(
             |mut plan| {
                 if a.dagger {

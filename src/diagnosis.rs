@@ -28,7 +28,7 @@ use crate::experiment::{dagger_expert, DaggerLabeller};
 use crate::perception::Perception;
 use crate::system::{policy_increment, run_shared_phantom_trial, StepLog, TrialConfig, TrialLog};
 use crate::Error;
-use nti_core::IncrementLimits;
+use nti_core::{IncrementLimits, ProsthesisSample, Stamped};
 use nti_policy::{Observation, Policy, PolicyAction, PolicyError};
 use nti_sim::{
     CameraConfig, Controller, OperatorKind, Phantom, PhantomConfig, Region, ScriptedOperator,
@@ -115,6 +115,9 @@ impl WallLoads {
 pub struct TubeSnapshot {
     /// Control step (0 = the first).
     pub step: usize,
+    /// The arm's time at the start of the step, seconds (the prosthesis samples' clock).
+    #[serde(default)]
+    pub time_s: f64,
     /// The tip's region.
     pub region: Region,
     /// The tip's progress along the airway's centreline, metres (0 at the face plane).
@@ -159,6 +162,11 @@ pub struct TrialDiagnosis {
     pub last: TubeSnapshot,
     /// The step of the largest measured end-effector force.
     pub at_peak_ee_force: TubeSnapshot,
+    /// Where the tip was when each nostril channel peaked, and each channel's peak per
+    /// region ([`NostrilPeaks`]); `None` for a trial without prosthesis samples (and in
+    /// diagnoses written before it existed).
+    #[serde(default)]
+    pub nostril_peaks: Option<NostrilPeaks>,
 }
 
 impl TrialDiagnosis {
@@ -179,7 +187,27 @@ impl TrialDiagnosis {
             expert: snapshots.iter().map(|s| s.expert).collect(),
             last,
             at_peak_ee_force: *peak,
+            nostril_peaks: None,
         })
+    }
+
+    /// The diagnosis of a trial's snapshots with its [`NostrilPeaks`] read from the
+    /// trial's prosthesis samples.
+    pub fn of_trial(
+        snapshots: &[TubeSnapshot],
+        samples: &[Stamped<ProsthesisSample>],
+    ) -> Option<Self> {
+        let places: Vec<StepPlace> = snapshots
+            .iter()
+            .map(|s| StepPlace {
+                time_s: s.time_s,
+                tip_progress_m: s.tip_progress_m,
+                region: s.region,
+            })
+            .collect();
+        let mut d = Self::of(snapshots)?;
+        d.nostril_peaks = NostrilPeaks::of(samples, &places);
+        Some(d)
     }
 
     /// The sum `[dx, dz, dθ]` of the increments sent over the steps that began with the
@@ -198,6 +226,188 @@ fn sum_below(progress_m: &[f64], sent: &[[f64; 3]], below_m: f64) -> [f64; 3] {
         }
     }
     sum
+}
+
+/// Where the tip was at one control step: what [`NostrilPeaks`] files a sample under.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepPlace {
+    /// The step's start, seconds (the prosthesis samples' clock).
+    pub time_s: f64,
+    /// The tip's progress along the airway's centreline, metres.
+    pub tip_progress_m: f64,
+    /// The tip's region.
+    pub region: Region,
+}
+
+/// The largest reading of one nostril channel in a trial and where the tip was then.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PeakAt {
+    /// The largest absolute reading, newtons (the evaluation's peak).
+    pub peak_n: f64,
+    /// When it was read, seconds.
+    pub time_s: f64,
+    /// The tip's progress at the start of that control step, metres.
+    pub tip_progress_m: f64,
+    /// The tip's region then.
+    pub region: Region,
+}
+
+/// The nostril channels' peaks of one region of the airway.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RegionPeaks {
+    /// The tip's region.
+    pub region: Region,
+    /// The largest absolute Fx, Fy, Fz read while the tip was there, newtons.
+    pub peak_n: [f64; 3],
+    /// Time spent there, seconds (the control steps that began there).
+    pub duration_s: f64,
+}
+
+/// **Where the nostril is loaded**: the peak of each nostril channel (Fx, Fy, Fz) of a
+/// trial with the tip's place at that moment, and each channel's peak per region the tip
+/// passed through. A policy and an operator with the same mean peak may load the
+/// nostril in different phases; comparing [`NostrilPeaks::by_region`] on the same seeds
+/// says which phase a policy's excess comes from.
+///
+/// Each sample is filed under the last control step that began at or before it (samples
+/// before the first step under the first); a sample with a non-finite channel is skipped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NostrilPeaks {
+    /// Fx, Fy, Fz: the trial's peak and where the tip was.
+    pub overall: [PeakAt; 3],
+    /// One entry per region with at least one step, in the order first reached.
+    pub by_region: Vec<RegionPeaks>,
+}
+
+impl NostrilPeaks {
+    /// The peaks of `samples` filed under `steps` (in time order); `None` without a step
+    /// or without a finite sample.
+    pub fn of(samples: &[Stamped<ProsthesisSample>], steps: &[StepPlace]) -> Option<Self> {
+        let first = steps.first()?;
+        let blank = PeakAt {
+            peak_n: -1.0,
+            time_s: 0.0,
+            tip_progress_m: first.tip_progress_m,
+            region: first.region,
+        };
+        let mut overall = [blank; 3];
+        // The last step lasts until the last sample read.
+        let end_s = samples
+            .iter()
+            .map(|s| s.time_s)
+            .filter(|t| t.is_finite())
+            .fold(steps[steps.len() - 1].time_s, f64::max);
+        let mut by_region: Vec<RegionPeaks> = Vec::new();
+        for (k, s) in steps.iter().enumerate() {
+            let next = steps.get(k + 1).map_or(end_s, |n| n.time_s);
+            match by_region.iter_mut().find(|r| r.region == s.region) {
+                Some(r) => r.duration_s += next - s.time_s,
+                None => by_region.push(RegionPeaks {
+                    region: s.region,
+                    peak_n: [0.0; 3],
+                    duration_s: next - s.time_s,
+                }),
+            }
+        }
+        let mut any = false;
+        let mut k = 0;
+        for sample in samples {
+            let f = &sample.value.forces_n[..3];
+            if !sample.time_s.is_finite() || f.iter().any(|v| !v.is_finite()) {
+                continue;
+            }
+            while k + 1 < steps.len() && steps[k + 1].time_s <= sample.time_s {
+                k += 1;
+            }
+            let place = &steps[k];
+            any = true;
+            let region = by_region
+                .iter_mut()
+                .find(|r| r.region == place.region)
+                .expect("every step's region is listed");
+            for c in 0..3 {
+                let v = f[c].abs();
+                region.peak_n[c] = region.peak_n[c].max(v);
+                if v > overall[c].peak_n {
+                    overall[c] = PeakAt {
+                        peak_n: v,
+                        time_s: sample.time_s,
+                        tip_progress_m: place.tip_progress_m,
+                        region: place.region,
+                    };
+                }
+            }
+        }
+        any.then_some(NostrilPeaks { overall, by_region })
+    }
+}
+
+/// One scripted-operator trial with its [`NostrilPeaks`]: the yardstick for a policy's
+/// on the same seeds ([`operator_nostril_peaks`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OperatorTrial {
+    /// The trial's seed.
+    pub seed: u64,
+    /// Whether the phantom's judge called it a success.
+    pub success: bool,
+    /// How it ended, in words (`success` or the failure mode).
+    pub end: String,
+    /// Peak of every prosthesis channel, newtons, in [`nti_core::Channel::ALL`] order.
+    pub peaks_n: [f64; 5],
+    /// Where the nostril was loaded.
+    pub nostril_peaks: Option<NostrilPeaks>,
+}
+
+/// The scripted operator `kind` on `seeds`, as the evaluation runs it (the phantom's
+/// own episode loop, [`nti_sim::run_episode`], without rendering), with the tip's place
+/// at every step for [`NostrilPeaks`].
+pub fn operator_nostril_peaks(
+    phantom: &PhantomConfig,
+    kind: OperatorKind,
+    seeds: Range<u64>,
+) -> Result<Vec<OperatorTrial>, Error> {
+    let mut out = Vec::new();
+    for seed in seeds {
+        let mut driver = PlacedOperator {
+            inner: ScriptedOperator::new(kind, seed),
+            places: Vec::new(),
+        };
+        let options = nti_sim::EpisodeOptions {
+            render: false,
+            ..Default::default()
+        };
+        let rec = nti_sim::run_episode(phantom, seed, &mut driver, &options)?;
+        let end = match rec.outcome.failure {
+            None => "success".to_string(),
+            Some(f) => format!("{f:?}"),
+        };
+        out.push(OperatorTrial {
+            seed,
+            success: rec.outcome.success,
+            end,
+            peaks_n: nti_core::Channel::ALL.map(|c| rec.outcome.metrics.channel(c).peak_n),
+            nostril_peaks: NostrilPeaks::of(&rec.samples, &driver.places),
+        });
+    }
+    Ok(out)
+}
+
+/// A scripted operator that notes where the tip is each time it is asked to act.
+struct PlacedOperator {
+    inner: ScriptedOperator,
+    places: Vec<StepPlace>,
+}
+
+impl Controller for PlacedOperator {
+    fn act(&mut self, phantom: &Phantom) -> nti_core::PoseIncrement {
+        let state = phantom.privileged();
+        self.places.push(StepPlace {
+            time_s: phantom.time_s(),
+            tip_progress_m: state.tip_progress_m,
+            region: state.region,
+        });
+        self.inner.act(phantom)
+    }
 }
 
 /// [`TrialDiagnosis::sent_below`] for a scripted operator driving alone, one sum per
@@ -266,6 +476,7 @@ pub fn run_diagnosed_trials(
             let step = list.len();
             list.push(TubeSnapshot {
                 step,
+                time_s: log.time_s,
                 region: state.region,
                 tip_progress_m: state.tip_progress_m,
                 inserted_length_m: p.inserted_length_m(),
@@ -279,7 +490,7 @@ pub fn run_diagnosed_trials(
         };
         let log =
             run_shared_phantom_trial(shared, &mut labeller, perception, camera, config, &mut hook)?;
-        let diagnosis = TrialDiagnosis::of(&snapshots.borrow());
+        let diagnosis = TrialDiagnosis::of_trial(&snapshots.borrow(), &log.samples);
         out.push((seed, log, diagnosis));
     }
     Ok(out)
@@ -314,6 +525,7 @@ mod tests {
     fn snapshot(step: usize, progress: f64, ee: f64) -> TubeSnapshot {
         TubeSnapshot {
             step,
+            time_s: step as f64 * 0.1,
             region: if progress < 0.08 {
                 Region::Nasal
             } else {
@@ -380,6 +592,123 @@ mod tests {
         let end = p.commanded_pose();
         assert!((all[0][0] - (end.x_m - start.x_m)).abs() < 1e-9);
         assert!((all[0][1] - (end.z_m - start.z_m)).abs() < 1e-9);
+    }
+
+    fn sample(time_s: f64, fx: f64, fy: f64, fz: f64) -> Stamped<ProsthesisSample> {
+        Stamped::new(time_s, ProsthesisSample::new([fx, fy, fz, 9.0, 9.0]))
+    }
+
+    fn place(time_s: f64, tip_progress_m: f64, region: Region) -> StepPlace {
+        StepPlace {
+            time_s,
+            tip_progress_m,
+            region,
+        }
+    }
+
+    #[test]
+    fn nostril_peaks_are_filed_under_the_step_and_region_the_tip_was_in() {
+        let steps = [
+            place(0.0, 0.01, Region::Nasal),
+            place(1.0, 0.09, Region::Bend),
+            place(2.0, 0.12, Region::Pharynx),
+            place(3.0, 0.06, Region::Nasal),
+        ];
+        let samples = [
+            sample(0.5, 1.0, -0.5, 0.2),
+            sample(1.0, -3.0, 0.1, 0.3), // at a step's start: that step's
+            sample(1.7, f64::NAN, 9.0, 9.0), // skipped: not finite
+            sample(2.5, 2.0, 0.2, -2.5),
+            sample(3.5, 1.5, 0.7, 0.1),
+        ];
+        let p = NostrilPeaks::of(&samples, &steps).unwrap();
+        assert_eq!(p.overall[0].peak_n, 3.0);
+        assert_eq!(
+            (
+                p.overall[0].time_s,
+                p.overall[0].tip_progress_m,
+                p.overall[0].region
+            ),
+            (1.0, 0.09, Region::Bend)
+        );
+        assert_eq!(
+            (p.overall[1].peak_n, p.overall[1].region),
+            (0.7, Region::Nasal)
+        );
+        assert_eq!(p.overall[1].time_s, 3.5);
+        assert_eq!(
+            (p.overall[2].peak_n, p.overall[2].region),
+            (2.5, Region::Pharynx)
+        );
+        // Regions in the order first reached; the nasal passage twice (in, then out).
+        let regions: Vec<Region> = p.by_region.iter().map(|r| r.region).collect();
+        assert_eq!(regions, [Region::Nasal, Region::Bend, Region::Pharynx]);
+        assert_eq!(p.by_region[0].peak_n, [1.5, 0.7, 0.2]);
+        assert_eq!(p.by_region[1].peak_n, [3.0, 0.1, 0.3]);
+        assert_eq!(p.by_region[2].peak_n, [2.0, 0.2, 2.5]);
+        // One second at each step; the last lasts to the last sample, 3.5 s.
+        assert_eq!(p.by_region[0].duration_s, 1.5);
+        assert_eq!(
+            (p.by_region[1].duration_s, p.by_region[2].duration_s),
+            (1.0, 1.0)
+        );
+        // A sample before the first step is the first step's.
+        let early = NostrilPeaks::of(&[sample(-0.1, 4.0, 0.0, 0.0)], &steps).unwrap();
+        assert_eq!(early.overall[0].region, Region::Nasal);
+        assert_eq!(early.by_region[0].peak_n[0], 4.0);
+        // Nothing to file, or nowhere to file it.
+        assert!(NostrilPeaks::of(&[], &steps).is_none());
+        assert!(NostrilPeaks::of(&[sample(0.0, f64::NAN, 0.0, 0.0)], &steps).is_none());
+        assert!(NostrilPeaks::of(&samples, &[]).is_none());
+    }
+
+    #[test]
+    fn an_operators_nostril_peaks_are_its_trials_peaks_and_its_episode_is_unchanged() {
+        let cfg = PhantomConfig::default();
+        let kind = OperatorKind::Experienced;
+        let trials = operator_nostril_peaks(&cfg, kind, 5..7).unwrap();
+        assert_eq!(trials.len(), 2);
+        for t in &trials {
+            // The same episode as the evaluation's bare operator: the recording
+            // wrapper only reads.
+            let mut op = ScriptedOperator::new(kind, t.seed);
+            let options = nti_sim::EpisodeOptions {
+                render: false,
+                ..Default::default()
+            };
+            let rec = nti_sim::run_episode(&cfg, t.seed, &mut op, &options).unwrap();
+            assert_eq!(t.success, rec.outcome.success);
+            assert!(
+                t.success,
+                "the experienced operator intubates seed {}",
+                t.seed
+            );
+            assert_eq!(t.end, "success");
+            let p = t.nostril_peaks.as_ref().unwrap();
+            for c in 0..3 {
+                let channel = nti_core::Channel::ALL[c];
+                assert_eq!(t.peaks_n[c], rec.outcome.metrics.channel(channel).peak_n);
+                // Every sample is filed: the overall peak is the evaluation's peak, and
+                // the largest of the regions'.
+                assert_eq!(p.overall[c].peak_n, t.peaks_n[c]);
+                let most = p.by_region.iter().map(|r| r.peak_n[c]).fold(0.0, f64::max);
+                assert_eq!(most, t.peaks_n[c]);
+            }
+            // A success went through the nose, the bend and the pharynx into the trachea,
+            // and the time spent adds up to the episode's.
+            let regions: Vec<Region> = p.by_region.iter().map(|r| r.region).collect();
+            for r in [
+                Region::Nasal,
+                Region::Bend,
+                Region::Pharynx,
+                Region::Trachea,
+            ] {
+                assert!(regions.contains(&r), "{regions:?}");
+            }
+            let spent: f64 = p.by_region.iter().map(|r| r.duration_s).sum();
+            let last = rec.samples.last().unwrap().time_s - rec.steps[0].time_s;
+            assert!((spent - last).abs() < 1e-9, "{spent} {last}");
+        }
     }
 
     #[test]

@@ -17,7 +17,7 @@
 //! assert_eq!(takeover_rule(&[5.0, 2.5, 150.0]).unwrap(), Default::default());
 //! ```
 
-use crate::diagnosis::{run_diagnosed_trials, TrialDiagnosis};
+use crate::diagnosis::{operator_nostril_peaks, run_diagnosed_trials, TrialDiagnosis};
 use crate::experiment::{
     finished_steps, history_training_episodes, kept_demonstrations, oracle_training_episodes,
     run_history_trials, run_oracle_trials, run_tip_oracle_trials, run_trials,
@@ -114,6 +114,10 @@ pub struct PolicyStudyConfig {
     pub committee: Vec<PathBuf>,
     /// Expert-takeover rounds after the first training (none: behaviour cloning only).
     pub takeover: Option<TakeoverPlan>,
+    /// The yardstick: score this scripted operator on the trial seeds instead of a
+    /// policy (the evaluation's operator trials; with [`PolicyStudyConfig::diagnose`],
+    /// each trial's [`crate::diagnosis::NostrilPeaks`]). Nothing is trained or loaded.
+    pub operator: Option<OperatorKind>,
 }
 
 impl PolicyStudyConfig {
@@ -380,6 +384,73 @@ pub fn takeover_plan(
     }))
 }
 
+/// [`PolicyStudyConfig::operator`]: the scripted operator on the trial seeds, one line
+/// in `study.jsonl` shaped as a policy's (`success`, `trials`, `peaks_of_successes`,
+/// `ends`, and with `diagnose` a `"diagnosis"` entry per trial holding its
+/// [`crate::diagnosis::NostrilPeaks`]).
+fn score_operator(
+    config: &PolicyStudyConfig,
+    kind: OperatorKind,
+    started: Instant,
+    out: &mut dyn Write,
+) -> Result<(), Error> {
+    let seeds = config.trial_seeds();
+    let trials = operator_nostril_peaks(&PhantomConfig::default(), kind, seeds.clone())?;
+    let ok = trials.iter().filter(|t| t.success).count();
+    let names = nti_core::Channel::ALL.map(|c| c.name());
+    let peaks: Vec<serde_json::Value> = trials
+        .iter()
+        .filter(|t| t.success)
+        .map(|t| {
+            json!(names
+                .iter()
+                .zip(t.peaks_n)
+                .collect::<std::collections::BTreeMap<_, _>>())
+        })
+        .collect();
+    let ends: Vec<String> = trials
+        .iter()
+        .map(|t| format!("{}: {}", t.seed, t.end))
+        .collect();
+    let mut line = json!({
+        "tag": config.tag, "operator": kind.name(), "set": config.seed_set().name(),
+        "success": ok, "trials": trials.len(), "first_seed": seeds.start,
+        "peaks_of_successes": peaks, "ends": ends,
+        "elapsed_s": started.elapsed().as_secs_f64(),
+    });
+    if config.diagnose {
+        line["diagnosis"] = json!(trials
+            .iter()
+            .map(|t| json!({ "seed": t.seed, "nostril_peaks": t.nostril_peaks }))
+            .collect::<Vec<_>>());
+    }
+    let path = config.out.join("study.jsonl");
+    let io = |source| Error::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    std::fs::create_dir_all(&config.out).map_err(|source| Error::Io {
+        path: config.out.display().to_string(),
+        source,
+    })?;
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(io)?;
+    file.write_all(format!("{line}\n").as_bytes()).map_err(io)?;
+    writeln!(
+        out,
+        "{} operator {}: {ok}/{} on {} seeds",
+        config.tag,
+        kind.name(),
+        trials.len(),
+        config.seed_set().name()
+    )
+    .map_err(io)?;
+    Ok(())
+}
+
 /// Runs the study of `config`: records the demonstrations unless kept, trains (or
 /// loads [`PolicyStudyConfig::checkpoint`]) and scores each ensemble, then the takeover
 /// rounds. Appends to `OUT/study.jsonl`; one line per score to `out`, progress to stderr.
@@ -430,6 +501,22 @@ pub fn run_policy_study(config: &PolicyStudyConfig, out: &mut dyn Write) -> Resu
         )));
     }
     let started = Instant::now();
+    if let Some(kind) = config.operator {
+        if config.checkpoint.is_some()
+            || !config.committee.is_empty()
+            || config.takeover_plan().is_some()
+            || config.oracle
+            || config.tip_oracle
+            || config.history > 0
+        {
+            return Err(Error::Config(
+                "--operator scores a scripted operator alone: drop --checkpoint, --committee, \
+                 --takeover-rounds, --oracle, --tip-oracle and --history"
+                    .into(),
+            ));
+        }
+        return score_operator(config, kind, started, out);
+    }
     if !config.committee.is_empty() {
         let mut committee = Committee::load(&config.committee)?;
         for (dir, member) in config.committee.iter().zip(committee.members()) {
@@ -792,6 +879,7 @@ mod tests {
             committee: Vec::new(),
             checkpoint: None,
             takeover: None,
+            operator: None,
         }
     }
 
@@ -1133,6 +1221,57 @@ mod tests {
         let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
         assert!(
             e.to_string().contains("--diagnose probes the plain policy"),
+            "{e}"
+        );
+        assert!(!c.out.exists());
+    }
+
+    #[test]
+    fn the_operator_yardstick_scores_its_trials_and_files_its_nostril_peaks() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = PolicyStudyConfig {
+            out: dir.path().join("study"),
+            oracle: false,
+            diagnose: true,
+            trials: 2,
+            operator: Some(OperatorKind::Experienced),
+            ..config()
+        };
+        let mut said = Vec::new();
+        run_policy_study(&c, &mut said).unwrap();
+        assert!(String::from_utf8(said)
+            .unwrap()
+            .contains("operator experienced: 2/2"));
+        // Nothing was trained or recorded: only the line.
+        let entries: Vec<_> = std::fs::read_dir(&c.out).unwrap().collect();
+        assert_eq!(entries.len(), 1);
+        let text = std::fs::read_to_string(c.out.join("study.jsonl")).unwrap();
+        let line: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+        assert_eq!(
+            (line["success"].as_u64(), line["trials"].as_u64()),
+            (Some(2), Some(2))
+        );
+        assert_eq!(line["first_seed"], 30_000);
+        let peaks = line["peaks_of_successes"].as_array().unwrap();
+        let diagnoses = line["diagnosis"].as_array().unwrap();
+        for (k, (p, d)) in peaks.iter().zip(diagnoses).enumerate() {
+            assert_eq!(d["seed"], 30_000 + k as u64);
+            let n: crate::diagnosis::NostrilPeaks =
+                serde_json::from_value(d["nostril_peaks"].clone()).unwrap();
+            for (c, name) in ["Fx", "Fy", "Fz"].iter().enumerate() {
+                assert_eq!(n.overall[c].peak_n, p[name].as_f64().unwrap());
+            }
+        }
+        // An operator with a policy to score is refused before any work.
+        let c = PolicyStudyConfig {
+            out: dir.path().join("other"),
+            checkpoint: Some(crate::system::shipped_checkpoint()),
+            ..c
+        };
+        let e = run_policy_study(&c, &mut Vec::new()).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("--operator scores a scripted operator alone"),
             "{e}"
         );
         assert!(!c.out.exists());

@@ -843,4 +843,17 @@ fn a_diagnosed_trial_ends_as_the_plain_one_and_says_where_the_tube_was_pressed()
         "the expert backs off: {:?}",
         d.last.expert
     );
+    // Where the nostril was loaded: every sample filed, so the overall peaks are the
+    // trial's own (the evaluation's), and a tube jammed in the nose loaded it there.
+    let metrics = nti::system::trial_metrics(log).unwrap();
+    let peaks = d.nostril_peaks.as_ref().unwrap();
+    for (c, channel) in nti_core::Channel::ALL[..3].iter().enumerate() {
+        assert_eq!(peaks.overall[c].peak_n, metrics.channel(*channel).peak_n);
+    }
+    assert!(peaks
+        .by_region
+        .iter()
+        .all(|r| r.region == nti_sim::Region::Nasal || r.region == nti_sim::Region::Outside));
+    assert_eq!(peaks.overall[0].region, nti_sim::Region::Nasal);
+    assert_eq!(d.last.time_s, log.steps.last().unwrap().time_s);
 }
