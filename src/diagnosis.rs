@@ -13,6 +13,11 @@
 //! far the arm moved while the tube was still shallow, and [`operator_sent_below`] gives
 //! the same sum for a scripted operator on the same seeds, the yardstick (docs/policy.md,
 //! seventeenth sitting: a swing begun in the nose is the policy's leading failure).
+//! [`NostrilPeaks`] says where the nostril was loaded (each channel's peak with the tip's
+//! region then, and each region's peaks), for a policy's trial
+//! ([`TrialDiagnosis::nostril_peaks`]) and for a scripted operator's on the same seeds
+//! ([`operator_nostril_peaks`]): which phase a policy's excess over the operator comes
+//! from (docs/policy.md, nineteenth sitting).
 //!
 //! ```
 //! use nti::diagnosis::WallLoads;
