@@ -220,12 +220,17 @@ pub fn evaluation_header(
         .map(|r| (r.variant, r.train_seed, r.successes, r.trials))
         .collect();
     format!(
-        "{} trials per group on the {} seeds {}..{}; recipe `{}`; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant, {}; training seeds {:?} for {} (the others: the first).{}\n\n{}",
+        "{} trials per group on the {} seeds {}..{}; recipe `{}`{}; {} demonstrations recorded on seeds {}.., {} kept (filter at {} of the safety thresholds); {} training steps per variant, {}; training seeds {:?} for {} (the others: the first).{}\n\n{}",
         config.trials(),
         config.set.name(),
         seeds.start,
         seeds.end,
         recipe.name,
+        if recipe.tube_shape_state {
+            " (the state carries the tube's shape outside the nose)"
+        } else {
+            ""
+        },
         recipe.demonstrations,
         SeedSet::Demonstration.first(),
         kept,
@@ -418,7 +423,8 @@ mod tests {
         let header = evaluation_header(&config, &recipe, &(50_000..50_004), 70, &runs);
         assert_eq!(
             header,
-            "4 trials per group on the test seeds 50000..50004; recipe `nti`; 80 demonstrations \
+            "4 trials per group on the test seeds 50000..50004; recipe `nti` (the state carries \
+             the tube's shape outside the nose); 80 demonstrations \
              recorded on seeds 1.., 70 kept (filter at 0.7 of the safety thresholds); 2000 \
              training steps per variant, 3 DAgger rounds; training seeds [0, 1] for \
              act, racct (the others: the first). Models chosen on the validation seeds: act \
@@ -426,5 +432,8 @@ mod tests {
              | variant | success per training seed | mean ± std |\n|---|---|---|\n\
              | act | 3/4, 1/4 | 50.0 ± 35.4 % |\n"
         );
+        // The paper's formulation has no such input, and its header says none.
+        let paper = evaluation_header(&config, &Recipe::paper(), &(50_000..50_004), 70, &runs);
+        assert!(paper.contains("recipe `paper`; "), "{paper}");
     }
 }
