@@ -61,7 +61,7 @@ def main():
     ap.add_argument("study")
     ap.add_argument("--operator", required=True)
     ap.add_argument("tags", nargs="*")
-    a = ap.parse_args()
+    a = ap.parse_intermixed_args()
     lines = {}
     for text in open(a.study):
         line = json.loads(text)
