@@ -384,6 +384,25 @@ pub fn takeover_plan(
     }))
 }
 
+/// `OUT/study.jsonl`, opened for appending (its directory made if needed), and its path.
+/// Each line goes in one write: studies running side by side append to the same file.
+fn open_study_lines(out: &Path) -> Result<(std::fs::File, PathBuf), Error> {
+    let path = out.join("study.jsonl");
+    std::fs::create_dir_all(out).map_err(|source| Error::Io {
+        path: out.display().to_string(),
+        source,
+    })?;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(|source| Error::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+    Ok((file, path))
+}
+
 /// [`PolicyStudyConfig::operator`]: the scripted operator on the trial seeds, one line
 /// in `study.jsonl` shaped as a policy's (`success`, `trials`, `peaks_of_successes`,
 /// `ends`, and with `diagnose` a `"diagnosis"` entry per trial holding its
@@ -424,20 +443,11 @@ fn score_operator(
             .map(|t| json!({ "seed": t.seed, "nostril_peaks": t.nostril_peaks }))
             .collect::<Vec<_>>());
     }
-    let path = config.out.join("study.jsonl");
+    let (mut file, path) = open_study_lines(&config.out)?;
     let io = |source| Error::Io {
         path: path.display().to_string(),
         source,
     };
-    std::fs::create_dir_all(&config.out).map_err(|source| Error::Io {
-        path: config.out.display().to_string(),
-        source,
-    })?;
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&path)
-        .map_err(io)?;
     file.write_all(format!("{line}\n").as_bytes()).map_err(io)?;
     writeln!(
         out,
@@ -750,20 +760,11 @@ impl Run<'_> {
         let a = self.config;
         let (phantom, camera) = (PhantomConfig::default(), CameraConfig::default());
         let set = a.seed_set();
-        let path = a.out.join("study.jsonl");
+        let (mut file, path) = open_study_lines(&a.out)?;
         let io = |source| Error::Io {
             path: path.display().to_string(),
             source,
         };
-        std::fs::create_dir_all(&a.out).map_err(|source| Error::Io {
-            path: a.out.display().to_string(),
-            source,
-        })?;
-        let mut file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(&path)
-            .map_err(io)?;
         let trial_seeds = a.trial_seeds();
         for spec in ensembles {
             policy.set_ensemble(parse_ensemble(spec, a.variant)?)?;
