@@ -357,8 +357,8 @@ pub struct OperatorTrial {
     pub success: bool,
     /// How it ended, in words (`success` or the failure mode).
     pub end: String,
-    /// Peak of every prosthesis channel, newtons, in [`nti_core::Channel::ALL`] order.
-    pub peaks_n: [f64; 5],
+    /// Force metrics of the prosthesis trace, as the evaluation scores it.
+    pub metrics: nti_forces::TraceMetrics,
     /// Where the nostril was loaded.
     pub nostril_peaks: Option<NostrilPeaks>,
 }
@@ -390,8 +390,8 @@ pub fn operator_nostril_peaks(
             seed,
             success: rec.outcome.success,
             end,
-            peaks_n: nti_core::Channel::ALL.map(|c| rec.outcome.metrics.channel(c).peak_n),
             nostril_peaks: NostrilPeaks::of(&rec.samples, &driver.places),
+            metrics: rec.outcome.metrics,
         });
     }
     Ok(out)
@@ -692,12 +692,13 @@ mod tests {
             let p = t.nostril_peaks.as_ref().unwrap();
             for c in 0..3 {
                 let channel = nti_core::Channel::ALL[c];
-                assert_eq!(t.peaks_n[c], rec.outcome.metrics.channel(channel).peak_n);
+                let peak = t.metrics.channel(channel).peak_n;
+                assert_eq!(peak, rec.outcome.metrics.channel(channel).peak_n);
                 // Every sample is filed: the overall peak is the evaluation's peak, and
                 // the largest of the regions'.
-                assert_eq!(p.overall[c].peak_n, t.peaks_n[c]);
+                assert_eq!(p.overall[c].peak_n, peak);
                 let most = p.by_region.iter().map(|r| r.peak_n[c]).fold(0.0, f64::max);
-                assert_eq!(most, t.peaks_n[c]);
+                assert_eq!(most, peak);
             }
             // A success went through the nose, the bend and the pharynx into the trachea,
             // and the time spent adds up to the episode's.

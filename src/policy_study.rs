@@ -416,16 +416,10 @@ fn score_operator(
     let seeds = config.trial_seeds();
     let trials = operator_nostril_peaks(&PhantomConfig::default(), kind, seeds.clone())?;
     let ok = trials.iter().filter(|t| t.success).count();
-    let names = nti_core::Channel::ALL.map(|c| c.name());
     let peaks: Vec<serde_json::Value> = trials
         .iter()
         .filter(|t| t.success)
-        .map(|t| {
-            json!(names
-                .iter()
-                .zip(t.peaks_n)
-                .collect::<std::collections::BTreeMap<_, _>>())
-        })
+        .map(|t| json!(t.metrics.per_channel(|c| c.peak_n)))
         .collect();
     let ends: Vec<String> = trials
         .iter()
